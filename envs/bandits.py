@@ -1,0 +1,184 @@
+"""The paper's JAX-native bandits (one step per episode) and a contextual bandit for MLP policies.
+
+- `SinglePeak`: reward 1 on (peak_low, peak_high), 0 elsewhere, plus N(0, noise^2).
+- `DoublePeak`: r(a) = 1.1 exp(-1.2 (a+2)^2) + 0.9 exp(-0.9 (a-1)^2), plus N(0, noise^2).
+- `DiscreteBandit`: n arms whose means are drawn once per run (the authors' recipe), permuted so
+  that the optimal arm's index carries no information, plus N(0, noise^2) per sample.
+- `ContextualBandit`: the observation is a one-hot context drawn per episode and the optimal arm
+  depends on it, so only an observation-dependent (MLP) policy can solve it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+from envs.base import Env, State, initial_state
+from envs.spaces import Box, Discrete
+from ppo_jax.config import ConfigError
+
+
+def _require(ok: bool, message: str) -> None:
+    if not ok:
+        raise ConfigError(message)
+
+
+def _one_step(state: State, reward: jax.Array, key: jax.Array) -> State:
+    """Every bandit episode ends after its single action: terminated, never truncated."""
+    return state.replace(
+        reward=reward.astype(jnp.float32),
+        terminated=jnp.ones((), bool),
+        truncated=jnp.zeros((), bool),
+        final_obs=state.obs,
+        key=key,
+    )
+
+
+class _ConstantObservationBandit(Env):
+    observation_size = 1
+
+    def reset(self, key: jax.Array, task: Any = None) -> State:
+        if task is None:
+            key, task_key = jax.random.split(key)
+            task = self.sample_task(task_key)
+        return initial_state(jnp.zeros((1,), jnp.float32), key, task)
+
+    def mean_reward(self, action: jax.Array, task: Any) -> jax.Array:
+        raise NotImplementedError
+
+    def step(self, state: State, action: jax.Array) -> State:
+        key, noise_key = jax.random.split(state.key)
+        noise = self.noise * jax.random.normal(noise_key, ())
+        return _one_step(state, self.mean_reward(action, state.task) + noise, key)
+
+
+@dataclasses.dataclass(frozen=True)
+class SinglePeak(_ConstantObservationBandit):
+    noise: float = 0.1
+    low: float = -1.5
+    high: float = 1.5
+    peak_low: float = -1.0
+    peak_high: float = -0.8
+    name = "single-peak"
+
+    def __post_init__(self):
+        _require(self.noise >= 0, f"env.noise={self.noise} is invalid; allowed: a number >= 0")
+        _require(self.low < self.high, f"env.low={self.low}, env.high={self.high} are invalid; allowed: low < high")
+        _require(self.peak_low < self.peak_high, f"env.peak_low={self.peak_low}, env.peak_high={self.peak_high} "
+                 "are invalid; allowed: peak_low < peak_high")
+
+    @property
+    def action_space(self) -> Box:
+        return Box((self.low,), (self.high,))
+
+    def mean_reward(self, action: jax.Array, task: Any = ()) -> jax.Array:
+        a = action[..., 0]
+        return jnp.where((a > self.peak_low) & (a < self.peak_high), 1.0, 0.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class DoublePeak(_ConstantObservationBandit):
+    noise: float = 0.1
+    low: float = -5.0
+    high: float = 5.0
+    name = "double-peak"
+
+    def __post_init__(self):
+        _require(self.noise >= 0, f"env.noise={self.noise} is invalid; allowed: a number >= 0")
+        _require(self.low < self.high, f"env.low={self.low}, env.high={self.high} are invalid; allowed: low < high")
+
+    @property
+    def action_space(self) -> Box:
+        return Box((self.low,), (self.high,))
+
+    def mean_reward(self, action: jax.Array, task: Any = ()) -> jax.Array:
+        a = action[..., 0]
+        return 1.1 * jnp.exp(-1.2 * (a + 2.0) ** 2) + 0.9 * jnp.exp(-0.9 * (a - 1.0) ** 2)
+
+
+ARM_ZERO, ARM_HALF, ARM_OPTIMAL = 0, 1, 2
+
+
+@dataclasses.dataclass(frozen=True)
+class DiscreteBandit(_ConstantObservationBandit):
+    num_actions: int = 100
+    noise: float = 1e-3
+    permute: bool = True
+    name = "discrete-bandit"
+
+    def __post_init__(self):
+        _require(self.num_actions >= 2, f"env.num_actions={self.num_actions} is invalid; allowed: an integer >= 2")
+        _require(self.noise >= 0, f"env.noise={self.noise} is invalid; allowed: a number >= 0")
+
+    @property
+    def action_space(self) -> Discrete:
+        return Discrete(self.num_actions)
+
+    def sample_task(self, key: jax.Array) -> dict[str, jax.Array]:
+        """Arm means as in the authors' code: all 0.1 N(0,1); the first floor(n/2) redrawn as
+        0.5 + 0.1 N(0,1); arm 0 set to 1.0. Then a random permutation hides the optimal arm."""
+        n = self.num_actions
+        k_means, k_perm = jax.random.split(key)
+        z_zero, z_half = 0.1 * jax.random.normal(k_means, (2, n))
+        half = jnp.arange(n) < n // 2
+        means = jnp.where(half, 0.5 + z_half, z_zero)
+        means = means.at[0].set(1.0)
+        group = jnp.where(half, ARM_HALF, ARM_ZERO).at[0].set(ARM_OPTIMAL)
+        if self.permute:
+            order = jax.random.permutation(k_perm, n)
+            means, group = means[order], group[order]
+        return {"means": means.astype(jnp.float32), "group": group.astype(jnp.int32)}
+
+    def mean_reward(self, action: jax.Array, task: Any) -> jax.Array:
+        return task["means"][action]
+
+    def policy_metrics(self, task: Any, probs: jax.Array) -> dict[str, jax.Array]:
+        """p_optimal: mass on the optimal arm; p_half: mass on the ~0.5 arms (the 'stuck' arms)."""
+        group = task["group"]
+        return {
+            "p_optimal": jnp.sum(jnp.where(group == ARM_OPTIMAL, probs, 0.0), axis=-1),
+            "p_half": jnp.sum(jnp.where(group == ARM_HALF, probs, 0.0), axis=-1),
+        }
+
+
+@dataclasses.dataclass(frozen=True)
+class ContextualBandit(Env):
+    num_contexts: int = 4
+    num_actions: int = 10
+    noise: float = 0.1
+    name = "contextual-bandit"
+
+    def __post_init__(self):
+        _require(self.num_contexts >= 1, f"env.num_contexts={self.num_contexts} is invalid; allowed: an integer >= 1")
+        _require(self.num_actions >= 2, f"env.num_actions={self.num_actions} is invalid; allowed: an integer >= 2")
+        _require(self.noise >= 0, f"env.noise={self.noise} is invalid; allowed: a number >= 0")
+
+    @property
+    def observation_size(self) -> int:
+        return self.num_contexts
+
+    @property
+    def action_space(self) -> Discrete:
+        return Discrete(self.num_actions)
+
+    def sample_task(self, key: jax.Array) -> dict[str, jax.Array]:
+        """Each context gets its own optimal arm (reward 1); every other arm pays 0."""
+        best = jax.random.randint(key, (self.num_contexts,), 0, self.num_actions)
+        return {"best": best}
+
+    def reset(self, key: jax.Array, task: Any = None) -> State:
+        if task is None:
+            key, task_key = jax.random.split(key)
+            task = self.sample_task(task_key)
+        key, context_key = jax.random.split(key)
+        context = jax.random.randint(context_key, (), 0, self.num_contexts)
+        return initial_state(jax.nn.one_hot(context, self.num_contexts, dtype=jnp.float32), key, task)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        key, noise_key = jax.random.split(state.key)
+        context = jnp.argmax(state.obs)
+        reward = jnp.where(action == state.task["best"][context], 1.0, 0.0)
+        return _one_step(state, reward + self.noise * jax.random.normal(noise_key, ()), key)

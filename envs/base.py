@@ -1,0 +1,128 @@
+"""The functional environment interface that bandits and MJX scenes both meet, and auto-reset.
+
+An environment is a plain Python object with static attributes (`observation_size`,
+`action_space`) and three pure, jit-traceable functions:
+
+    task  = env.sample_task(key)          # what is drawn once per run (e.g. a bandit's arm means)
+    state = env.reset(key, task=None)     # a fresh episode; task=None draws one from `key`
+    state = env.step(state, action)       # one transition, without any reset
+
+`State.terminated` (a true end: no bootstrap) and `State.truncated` (a time limit: bootstrap from
+`final_obs`) are kept apart. `AutoReset` wraps an environment so that a finished episode is
+replaced by a fresh `reset` with a new key (never a cached first state) while `final_obs` keeps
+the observation the finished episode ended on.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from envs.spaces import Box, Discrete  # noqa: F401  (re-exported: the interface's action spaces)
+
+
+@struct.dataclass
+class State:
+    obs: jax.Array            # observation the agent acts on next
+    reward: jax.Array         # reward of the last step (float32 scalar)
+    terminated: jax.Array     # the last step ended the episode for good
+    truncated: jax.Array      # the last step hit a time limit (the episode could have gone on)
+    final_obs: jax.Array      # observation the last step reached, before any auto-reset
+    key: jax.Array            # this environment's own PRNG key (reward noise, resets)
+    task: Any                 # per-run parameters, kept across episodes
+    inner: Any = ()           # simulator state (MJX data), () for bandits
+    episode_return: jax.Array = struct.field(default_factory=lambda: jnp.zeros((), jnp.float32))
+    episode_length: jax.Array = struct.field(default_factory=lambda: jnp.zeros((), jnp.int32))
+    completed_return: jax.Array = struct.field(default_factory=lambda: jnp.zeros((), jnp.float32))
+    completed_length: jax.Array = struct.field(default_factory=lambda: jnp.zeros((), jnp.int32))
+
+    @property
+    def done(self) -> jax.Array:
+        return jnp.logical_or(self.terminated, self.truncated)
+
+
+class Env:
+    """Base class: subclasses set `observation_size` and `action_space` and implement reset/step."""
+
+    name: str = "env"
+    observation_size: int
+    action_space: Box | Discrete
+    max_episode_steps: int | None = None
+
+    def sample_task(self, key: jax.Array) -> Any:
+        del key
+        return ()
+
+    def reset(self, key: jax.Array, task: Any = None) -> State:
+        raise NotImplementedError
+
+    def step(self, state: State, action: jax.Array) -> State:
+        raise NotImplementedError
+
+    def policy_metrics(self, task: Any, probs: jax.Array) -> dict[str, jax.Array]:
+        """Optional diagnostics of a discrete policy's probabilities `probs` under this run's task."""
+        del task, probs
+        return {}
+
+
+def initial_state(obs: jax.Array, key: jax.Array, task: Any, inner: Any = ()) -> State:
+    """A State at the start of an episode, with the dtypes a step produces (so jit compiles once)."""
+    return State(
+        obs=obs,
+        reward=jnp.zeros((), jnp.float32),
+        terminated=jnp.zeros((), bool),
+        truncated=jnp.zeros((), bool),
+        final_obs=obs,
+        key=key,
+        task=task,
+        inner=inner,
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class AutoReset:
+    """Resets a finished episode with a fresh draw, applies an optional time limit, tracks returns.
+
+    After a step that ended an episode, `completed_return`/`completed_length` hold that episode's
+    return and length and `obs` is the first observation of the next one.
+    """
+
+    env: Env
+    max_episode_steps: int | None = None
+
+    def __getattr__(self, name: str) -> Any:  # observation_size, action_space, policy_metrics ...
+        if name == "env":  # not yet set (copy, unpickling): avoid recursing
+            raise AttributeError(name)
+        return getattr(self.env, name)
+
+    def reset(self, key: jax.Array, task: Any = None) -> State:
+        return self.env.reset(key, task)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        after = self.env.step(state, action)
+        episode_return = state.episode_return + after.reward
+        episode_length = state.episode_length + 1
+        truncated = after.truncated
+        if self.max_episode_steps is not None:
+            truncated = jnp.logical_or(truncated, episode_length >= self.max_episode_steps)
+        truncated = jnp.logical_and(truncated, jnp.logical_not(after.terminated))
+        done = jnp.logical_or(after.terminated, truncated)
+
+        key, reset_key = jax.random.split(after.key)
+        fresh = self.env.reset(reset_key, after.task)
+        pick = lambda new, old: jnp.where(done, new, old)  # noqa: E731
+        return after.replace(
+            obs=pick(fresh.obs, after.obs),
+            inner=jax.tree_util.tree_map(pick, fresh.inner, after.inner),
+            final_obs=after.obs,
+            truncated=truncated,
+            key=key,
+            episode_return=jnp.where(done, 0.0, episode_return).astype(jnp.float32),
+            episode_length=jnp.where(done, 0, episode_length).astype(jnp.int32),
+            completed_return=jnp.where(done, episode_return, 0.0).astype(jnp.float32),
+            completed_length=jnp.where(done, episode_length, 0).astype(jnp.int32),
+        )

@@ -1,0 +1,77 @@
+"""CLI names -> environment classes (imported on demand) and each one's default (paper) PPO settings."""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+from typing import Any, Mapping
+
+from ppo_jax.config import ConfigError, PPOConfig, apply_overrides
+
+# The paper's set-up for the constructed environments (appendix "Experimental setups" and the
+# authors' code): tabular policies, advantage = reward - batch mean, normalised per minibatch.
+_BANDIT = dict(network="tabular", baseline="batch-mean", normalize_advantages=True, gamma=1.0,
+               gae_lambda=1.0, beta_bias_init=-4.0, lr=0.1, epochs=10, adam_eps=1e-8)
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvSpec:
+    name: str
+    target: str                   # "module:Class"; the class's dataclass fields are the env parameters
+    description: str
+    ppo_defaults: Mapping[str, Any]
+
+    def env_class(self) -> type:
+        module, cls = self.target.split(":")
+        return getattr(importlib.import_module(module), cls)
+
+    def default_params(self) -> Any:
+        return self.env_class()()
+
+    def default_config(self) -> PPOConfig:
+        return PPOConfig(**self.ppo_defaults)
+
+
+ENVS: dict[str, EnvSpec] = {
+    spec.name: spec
+    for spec in [
+        EnvSpec("single-peak", "envs.bandits:SinglePeak",
+                "reward 1 on (-1.0, -0.8), 0 elsewhere, noise N(0, 0.1^2); failure mode 1",
+                dict(_BANDIT, policy="gaussian", iterations=100, batch_size=512, minibatches=16)),
+        EnvSpec("double-peak", "envs.bandits:DoublePeak",
+                "peaks 1.1 at a=-2 and 0.9 at a=+1, noise N(0, 0.1^2); failure mode 2",
+                dict(_BANDIT, policy="gaussian", iterations=100, batch_size=512, minibatches=16, epochs=20)),
+        EnvSpec("discrete-bandit", "envs.bandits:DiscreteBandit",
+                "n arms: one pays 1.0, ~n/2 pay ~0.5, the rest ~0; failure mode 3",
+                dict(_BANDIT, policy="softmax", iterations=50, batch_size=32, minibatches=1)),
+        EnvSpec("contextual-bandit", "envs.bandits:ContextualBandit",
+                "one-hot context, the optimal arm depends on it (needs an MLP policy)",
+                dict(policy="softmax", network="mlp", baseline="value", iterations=100, batch_size=256,
+                     minibatches=4, epochs=4, lr=3e-3, gamma=1.0, gae_lambda=1.0)),
+    ]
+}
+
+
+def get_spec(name: str) -> EnvSpec:
+    if name not in ENVS:
+        raise ConfigError(f"unknown environment {name!r}; allowed: {', '.join(ENVS)}")
+    return ENVS[name]
+
+
+def make(name: str, **params: Any) -> Any:
+    """The environment `name` with its parameters (e.g. `make('discrete-bandit', num_actions=10)`).
+
+    Bad parameters raise ConfigError (the classes check themselves in `__post_init__`)."""
+    spec = get_spec(name)
+    env = spec.env_class()()
+    fields = {f.name for f in dataclasses.fields(env)}
+    for key in params:
+        if key not in fields:
+            raise ConfigError(f"unknown key 'env.{key}' for {name}; allowed: "
+                              + ", ".join(f"env.{f}" for f in sorted(fields)))
+    return dataclasses.replace(env, **params)
+
+
+def make_from_text(name: str, overrides: Mapping[str, str]) -> Any:
+    """As `make`, with parameter values given as text (from `--set env.KEY=VALUE`)."""
+    return apply_overrides(get_spec(name).env_class()(), overrides, prefix="env.")

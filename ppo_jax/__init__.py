@@ -1,0 +1,42 @@
+"""ppo-jax: PPO in JAX with the surrogate objective and the policy family as static switches.
+
+    import jax, envs, ppo_jax
+    env = envs.make("discrete-bandit", num_actions=100)
+    config = envs.get_spec("discrete-bandit").default_config().replace(objective="kl-reverse")
+    train = jax.jit(jax.vmap(ppo_jax.make_train(config, env)))
+    state, metrics = train(ppo_jax.seed_keys(range(20)))   # metrics[name]: [20 seeds, 50 iterations]
+
+Exports are loaded on first use, so that `ppo-jax` can reject bad input before importing JAX.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+__version__ = "0.1.0"
+
+_EXPORTS = {
+    "ConfigError": "ppo_jax.config",
+    "PPOConfig": "ppo_jax.config",
+    "Hyperparams": "ppo_jax.train",
+    "TrainState": "ppo_jax.train",
+    "Trainer": "ppo_jax.train",
+    "make_train": "ppo_jax.train",
+    "make_trainer": "ppo_jax.train",
+    "RunResult": "ppo_jax.runner",
+    "run_seeds": "ppo_jax.runner",
+    "seed_keys": "ppo_jax.runner",
+    "load_run": "ppo_jax.results",
+}
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(_EXPORTS[name]), name)
+    raise AttributeError(f"module 'ppo_jax' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(list(globals()) + __all__)

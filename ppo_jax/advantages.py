@@ -1,0 +1,40 @@
+"""Advantage estimates: GAE with termination and truncation kept apart, the batch-mean baseline, normalisation.
+
+Arrays are time-major, [T, N]. `next_values[t]` is V of the observation step t reached (its
+`final_obs`, before any auto-reset), so a truncated step bootstraps from where it really ended
+while a terminated one does not bootstrap at all; either way the recursion stops at an episode end.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+
+def gae(rewards: jax.Array, values: jax.Array, next_values: jax.Array, terminated: jax.Array,
+        truncated: jax.Array, gamma: float, gae_lambda: float) -> tuple[jax.Array, jax.Array]:
+    """Returns (advantages, value targets), each [T, N]."""
+    not_terminal = 1.0 - terminated.astype(rewards.dtype)
+    continues = 1.0 - jnp.logical_or(terminated, truncated).astype(rewards.dtype)
+    deltas = rewards + gamma * not_terminal * next_values - values
+
+    def backward(carry, x):
+        delta, cont = x
+        advantage = delta + gamma * gae_lambda * cont * carry
+        return advantage, advantage
+
+    _, advantages = jax.lax.scan(backward, jnp.zeros_like(deltas[0]), (deltas, continues), reverse=True)
+    return advantages, advantages + values
+
+
+def batch_mean_advantages(rewards: jax.Array, terminated: jax.Array, truncated: jax.Array,
+                          gamma: float) -> jax.Array:
+    """Discounted reward-to-go within the rollout minus its batch mean: the paper's bandit baseline
+    (for one-step episodes this is reward minus the batch's mean reward)."""
+    zeros = jnp.zeros_like(rewards)
+    returns, _ = gae(rewards, zeros, zeros, terminated, truncated, gamma, 1.0)
+    return returns - jnp.mean(returns)
+
+
+def normalize(advantages: jax.Array, eps: float = 1e-8) -> jax.Array:
+    return (advantages - jnp.mean(advantages)) / (jnp.std(advantages) + eps)

@@ -1,0 +1,296 @@
+"""The static run configuration: a frozen, hashable dataclass, its validation, and `--set` parsing.
+
+Static choices (objective, policy, sizes, switches) pick code at trace time. The four continuous
+hyperparameters a user may sweep (`lr`, `clip_eps`, `kl_beta`, `entropy_coef`) also live here as
+defaults, but the trainer reads them from a `Hyperparams` pytree so that `jax.vmap` can map over them.
+
+This module imports no JAX: the CLI validates input with it before anything is imported or compiled.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import types
+import typing
+from typing import Any, Mapping
+
+OBJECTIVES = ("clip", "kl-forward", "kl-reverse", "none")
+POLICIES = ("gaussian", "beta", "softmax", "discretized")
+CONTINUOUS_POLICIES = ("gaussian", "beta", "discretized")
+DISCRETE_POLICIES = ("softmax",)
+NETWORKS = ("tabular", "mlp")
+REWARD_SCALINGS = ("none", "constant", "return-std")
+BASELINES = ("value", "batch-mean")
+ACTIVATIONS = ("tanh", "relu", "swish")
+
+# Names of the fields that a `Hyperparams` pytree carries and that `jax.vmap` may map over.
+SWEEPABLE = ("lr", "clip_eps", "kl_beta", "entropy_coef")
+
+
+class ConfigError(ValueError):
+    """A bad value in a configuration; the message is one line that names it and what is allowed."""
+
+
+@dataclasses.dataclass(frozen=True)
+class PPOConfig:
+    """Everything that fixes one compiled PPO program (plus defaults for the sweepable floats).
+
+    `batch_size` is the number of samples collected per iteration per seed: `num_envs` parallel
+    environments each run `batch_size // num_envs` steps (`num_envs=None` means one step per env).
+    """
+
+    # The two design choices under study.
+    objective: str = "clip"
+    policy: str = "gaussian"
+    # Run length and batch shape.
+    iterations: int = 100
+    batch_size: int = 512
+    num_envs: int | None = None
+    epochs: int = 10
+    minibatches: int = 16
+    # Sweepable floats (defaults for the `Hyperparams` pytree).
+    lr: float = 3e-4
+    clip_eps: float = 0.2
+    kl_beta: float = 3.0
+    entropy_coef: float = 0.0
+    # Returns and advantages.
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    baseline: str = "value"
+    normalize_advantages: bool = True
+    # Losses and optimiser.
+    value_coef: float = 0.5
+    clip_value: bool = False
+    value_clip_eps: float = 0.2
+    value_lr: float | None = None
+    max_grad_norm: float | None = None
+    anneal_lr: bool = False
+    adam_eps: float = 1e-8
+    # Normalisation of inputs and rewards.
+    normalize_observations: bool = False
+    obs_clip: float = 10.0
+    reward_scaling: str = "none"
+    reward_scale: float = 1.0
+    reward_clip: float = 10.0
+    # Networks and policy parameterisation.
+    network: str = "mlp"
+    hidden_sizes: tuple[int, ...] = (64, 64)
+    activation: str = "tanh"
+    state_dependent_std: bool = False
+    beta_bias_init: float = 0.0
+    discrete_bins: int = 31
+    clip_actions: bool = True
+    # Episodes (None: the environment's own limit).
+    max_episode_steps: int | None = None
+
+    # ---- derived sizes -------------------------------------------------------------------
+    @property
+    def envs_per_seed(self) -> int:
+        return self.batch_size if self.num_envs is None else self.num_envs
+
+    @property
+    def steps_per_env(self) -> int:
+        return self.batch_size // self.envs_per_seed
+
+    @property
+    def minibatch_size(self) -> int:
+        return self.batch_size // self.minibatches
+
+    @property
+    def env_steps(self) -> int:
+        """Environment steps per seed over the whole run."""
+        return self.iterations * self.batch_size
+
+    def replace(self, **changes: Any) -> "PPOConfig":
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        out = dataclasses.asdict(self)
+        out["hidden_sizes"] = list(self.hidden_sizes)
+        return out
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> "PPOConfig":
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ConfigError(f"unknown config key {unknown[0]!r}; allowed: {', '.join(sorted(known))}")
+        values = dict(data)
+        if "hidden_sizes" in values:
+            values["hidden_sizes"] = tuple(values["hidden_sizes"])
+        return cls(**values)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2, sort_keys=True)
+
+    # ---- validation ----------------------------------------------------------------------
+    def validate(self) -> "PPOConfig":
+        """Raises ConfigError naming the first bad value; returns self when all are valid."""
+        _check_types(self)
+        _choice("objective", self.objective, OBJECTIVES)
+        _choice("policy", self.policy, POLICIES)
+        _choice("network", self.network, NETWORKS)
+        _choice("reward_scaling", self.reward_scaling, REWARD_SCALINGS)
+        _choice("baseline", self.baseline, BASELINES)
+        _choice("activation", self.activation, ACTIVATIONS)
+        for name in ("iterations", "batch_size", "epochs", "minibatches", "discrete_bins"):
+            _at_least(name, getattr(self, name), 1)
+        if self.discrete_bins < 2:
+            raise ConfigError(f"discrete_bins={self.discrete_bins} is invalid; allowed: an integer >= 2")
+        if self.num_envs is not None:
+            _at_least("num_envs", self.num_envs, 1)
+            if self.batch_size % self.num_envs:
+                raise ConfigError(
+                    f"batch_size={self.batch_size} is not divisible by num_envs={self.num_envs}; "
+                    "allowed: batch_size a multiple of num_envs")
+        if self.batch_size % self.minibatches:
+            raise ConfigError(
+                f"batch_size={self.batch_size} is not divisible into minibatches={self.minibatches}; "
+                "allowed: batch_size a multiple of minibatches")
+        if self.max_episode_steps is not None:
+            _at_least("max_episode_steps", self.max_episode_steps, 1)
+        for name in ("lr", "adam_eps", "clip_eps", "value_clip_eps", "obs_clip", "reward_clip", "reward_scale"):
+            _positive(name, getattr(self, name))
+        for name in ("value_lr", "max_grad_norm"):
+            if getattr(self, name) is not None:
+                _positive(name, getattr(self, name))
+        for name in ("kl_beta", "entropy_coef", "value_coef"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ConfigError(f"{name}={value} is invalid; allowed: a finite number >= 0")
+        for name in ("gamma", "gae_lambda"):
+            value = getattr(self, name)
+            if not (0.0 <= value <= 1.0):
+                raise ConfigError(f"{name}={value} is invalid; allowed: a number in [0, 1]")
+        if not math.isfinite(self.beta_bias_init):
+            raise ConfigError(f"beta_bias_init={self.beta_bias_init} is invalid; allowed: a finite number")
+        if not self.hidden_sizes or any(h < 1 for h in self.hidden_sizes):
+            raise ConfigError(f"hidden_sizes={list(self.hidden_sizes)} is invalid; allowed: positive integers, e.g. 64,64")
+        if self.network == "tabular" and self.baseline == "value":
+            raise ConfigError("baseline='value' needs network='mlp' (a tabular policy has no value network); "
+                              "allowed with network='tabular': baseline='batch-mean'")
+        return self
+
+
+def _choice(name: str, value: Any, allowed: tuple[str, ...]) -> None:
+    if value not in allowed:
+        raise ConfigError(f"{name}={value!r} is not known; allowed: {', '.join(allowed)}")
+
+
+def _at_least(name: str, value: int, low: int) -> None:
+    if value < low:
+        raise ConfigError(f"{name}={value} is invalid; allowed: an integer >= {low}")
+
+
+def _positive(name: str, value: float) -> None:
+    if not (math.isfinite(value) and value > 0):
+        raise ConfigError(f"{name}={value} is invalid; allowed: a finite number > 0")
+
+
+def _check_types(config: Any) -> None:
+    hints = typing.get_type_hints(type(config))
+    for field in dataclasses.fields(config):
+        value = getattr(config, field.name)
+        if not _matches(value, hints[field.name]):
+            raise ConfigError(f"{field.name}={value!r} has the wrong type; allowed: {_describe(hints[field.name])}")
+
+
+def _matches(value: Any, hint: Any) -> bool:
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        return any(_matches(value, arg) for arg in typing.get_args(hint))
+    if hint is type(None):
+        return value is None
+    if origin is tuple:
+        return isinstance(value, tuple) and all(_matches(v, typing.get_args(hint)[0]) for v in value)
+    if hint is bool:
+        return isinstance(value, bool)
+    if hint is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    if hint is float:
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
+    return isinstance(value, hint)
+
+
+def _describe(hint: Any) -> str:
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        return " or ".join(_describe(a) for a in typing.get_args(hint))
+    if hint is type(None):
+        return "none"
+    if origin is tuple:
+        return f"a comma-separated list of {_describe(typing.get_args(hint)[0])}s"
+    return {bool: "true/false", int: "an integer", float: "a number", str: "a string"}.get(hint, str(hint))
+
+
+# ---- `--set KEY=VALUE` parsing ---------------------------------------------------------------
+
+def parse_value(name: str, text: str, hint: Any) -> Any:
+    """Turns the text of `--set name=text` into a value of the field's type, or raises ConfigError."""
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        args = typing.get_args(hint)
+        if type(None) in args and text.strip().lower() in ("none", "null", ""):
+            return None
+        errors = []
+        for arg in args:
+            if arg is type(None):
+                continue
+            try:
+                return parse_value(name, text, arg)
+            except ConfigError as err:
+                errors.append(err)
+        raise ConfigError(f"{name}={text!r} has the wrong type; allowed: {_describe(hint)}")
+    if origin is tuple:
+        parts = [p for p in text.replace(" ", "").split(",") if p]
+        return tuple(parse_value(name, p, typing.get_args(hint)[0]) for p in parts)
+    if hint is bool:
+        low = text.strip().lower()
+        if low in ("true", "1", "yes", "on"):
+            return True
+        if low in ("false", "0", "no", "off"):
+            return False
+        raise ConfigError(f"{name}={text!r} has the wrong type; allowed: true/false")
+    if hint is int:
+        try:
+            return int(text)
+        except ValueError:
+            raise ConfigError(f"{name}={text!r} has the wrong type; allowed: an integer") from None
+    if hint is float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise ConfigError(f"{name}={text!r} has the wrong type; allowed: a number") from None
+        return value
+    return text
+
+
+def field_hints(cls: type) -> dict[str, Any]:
+    return typing.get_type_hints(cls)
+
+
+def apply_overrides(obj: Any, overrides: Mapping[str, str], *, prefix: str = "") -> Any:
+    """Returns a copy of dataclass `obj` with the textual `overrides` parsed into its fields."""
+    hints = field_hints(type(obj))
+    known = [f.name for f in dataclasses.fields(obj)]
+    changes = {}
+    for key, text in overrides.items():
+        if key not in hints:
+            listing = ", ".join(prefix + k for k in known) or "(none)"
+            raise ConfigError(f"unknown key {prefix + key!r}; allowed: {listing}")
+        changes[key] = parse_value(prefix + key, text, hints[key])
+    return dataclasses.replace(obj, **changes)
+
+
+def describe_fields(obj: Any, prefix: str = "") -> list[tuple[str, str, str]]:
+    """(key, type, default) rows for `ppo-jax train --help`."""
+    hints = field_hints(type(obj))
+    rows = []
+    for field in dataclasses.fields(obj):
+        value = getattr(obj, field.name)
+        if isinstance(value, tuple):
+            value = ",".join(str(v) for v in value)
+        rows.append((prefix + field.name, _describe(hints[field.name]), str(value)))
+    return rows

@@ -1,0 +1,118 @@
+"""Policy and value networks (flax): a tabular policy for bandits and MLPs for observation-dependent policies.
+
+Every policy module maps observations [..., obs_size] to the family's parameter dict with batch
+shape [...]; the value module maps them to [...] scalars. Initialisation follows the paper's code:
+orthogonal hidden layers (gain sqrt 2), policy heads with gain 0.01 (so the initial policy is
+nearly state-independent), value head gain 1; Gaussian log-std a learned vector initialised at 0.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Callable, Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+from ppo_jax.config import PPOConfig
+from ppo_jax.distributions import Family, Gaussian, initial_fill
+
+_ACTIVATIONS: dict[str, Callable[[jax.Array], jax.Array]] = {
+    "tanh": nn.tanh, "relu": nn.relu, "swish": nn.swish,
+}
+
+
+class TabularPolicy(nn.Module):
+    """The distribution's own parameters, one table for every observation (the bandit set-up)."""
+
+    entries: tuple[tuple[str, tuple[int, ...], float], ...]  # (name, shape, initial value)
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> dict[str, jax.Array]:
+        out = {}
+        for name, shape, fill in self.entries:
+            table = self.param(name, nn.initializers.constant(fill), shape)
+            out[name] = jnp.broadcast_to(table, obs.shape[:-1] + tuple(shape))
+        return out
+
+
+class MLP(nn.Module):
+    hidden_sizes: Sequence[int]
+    activation: str = "tanh"
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        act = _ACTIVATIONS[self.activation]
+        for size in self.hidden_sizes:
+            x = act(nn.Dense(size, kernel_init=nn.initializers.orthogonal(jnp.sqrt(2.0)),
+                             bias_init=nn.initializers.zeros)(x))
+        return x
+
+
+class MLPPolicy(nn.Module):
+    """An MLP torso with one linear head per distribution parameter.
+
+    The Gaussian log-std is a state-independent learned vector unless `state_dependent_std`.
+    Beta heads start at bias `beta_bias_init` (0: alpha = beta ~ 1.69, the reference; -4: near uniform).
+    """
+
+    shapes: Any                  # dict name -> shape (distributions.Family.param_shapes())
+    hidden_sizes: Sequence[int]
+    activation: str
+    gaussian: bool
+    state_dependent_std: bool
+    beta_bias_init: float
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> dict[str, jax.Array]:
+        h = MLP(self.hidden_sizes, self.activation)(obs)
+        out = {}
+        for name, shape in self.shapes.items():
+            if self.gaussian and name == "log_scale" and not self.state_dependent_std:
+                log_scale = self.param("log_scale", nn.initializers.zeros, shape)
+                out[name] = jnp.broadcast_to(log_scale, obs.shape[:-1] + tuple(shape))
+                continue
+            bias = self.beta_bias_init if name in ("alpha_raw", "beta_raw") else 0.0
+            size = math.prod(shape)
+            flat = nn.Dense(size, kernel_init=nn.initializers.orthogonal(0.01),
+                            bias_init=nn.initializers.constant(bias), name=name)(h)
+            out[name] = flat.reshape(obs.shape[:-1] + tuple(shape))
+        return out
+
+
+class ValueMLP(nn.Module):
+    hidden_sizes: Sequence[int]
+    activation: str = "tanh"
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> jax.Array:
+        h = MLP(self.hidden_sizes, self.activation)(obs)
+        return nn.Dense(1, kernel_init=nn.initializers.orthogonal(1.0), bias_init=nn.initializers.zeros)(h)[..., 0]
+
+
+@dataclasses.dataclass(frozen=True)
+class Networks:
+    policy: nn.Module
+    value: nn.Module | None   # None when the baseline is the batch mean (no critic)
+
+    def init(self, key: jax.Array, obs_size: int) -> dict[str, Any]:
+        policy_key, value_key = jax.random.split(key)
+        dummy = jnp.zeros((1, obs_size), jnp.float32)
+        params = {"policy": self.policy.init(policy_key, dummy)}
+        if self.value is not None:
+            params["value"] = self.value.init(value_key, dummy)
+        return params
+
+
+def make_networks(config: PPOConfig, family: Family) -> Networks:
+    if config.network == "tabular":
+        fill = initial_fill(family, config)
+        policy: nn.Module = TabularPolicy(tuple((name, tuple(shape), fill[name])
+                                                for name, shape in family.param_shapes().items()))
+    else:
+        policy = MLPPolicy(family.param_shapes(), tuple(config.hidden_sizes), config.activation,
+                           isinstance(family, Gaussian), config.state_dependent_std, config.beta_bias_init)
+    value = ValueMLP(tuple(config.hidden_sizes), config.activation) if config.baseline == "value" else None
+    return Networks(policy, value)

@@ -1,0 +1,72 @@
+"""Figures that read like a paper's: mean over seeds with a 95% band, one line per configuration."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from ppo_jax.stats import mean_ci
+
+LABELS = {
+    "episode_return": "mean episode return",
+    "p_optimal": "p(optimal arm)",
+    "policy_mean": "policy mean",
+    "kl_old_new": "KL(old || new)",
+}
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")  # files only: no display needed
+    import matplotlib.pyplot as plt
+
+    plt.rcParams.update({"font.size": 10, "axes.spines.top": False, "axes.spines.right": False,
+                         "axes.grid": True, "grid.alpha": 0.3, "figure.dpi": 120})
+    return plt
+
+
+def band(values: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mean and t-interval over axis 0 ([seeds, iterations] -> three [iterations] arrays)."""
+    rows = [mean_ci(values[:, i]) for i in range(values.shape[1])]
+    return tuple(np.asarray(c) for c in zip(*rows))  # type: ignore[return-value]
+
+
+def plot_curves(runs: Sequence[tuple[str, Mapping[str, np.ndarray], int]], path: Path,
+                metrics: Sequence[str] = ("episode_return",), title: str | None = None) -> Path:
+    """One panel per metric; `runs` are (label, metrics [S, I], samples per iteration).
+
+    Writes PNG and SVG beside each other; returns the PNG's path."""
+    plt = _pyplot()
+    present = [m for m in metrics if any(m in r[1] for r in runs)]
+    fig, axes = plt.subplots(1, len(present), figsize=(5.0 * len(present), 3.6), squeeze=False)
+    for ax, metric in zip(axes[0], present):
+        for label, data, batch in runs:
+            if metric not in data:
+                continue
+            values = np.asarray(data[metric], dtype=np.float64)
+            steps = np.arange(1, values.shape[1] + 1) * batch
+            mean, low, high = band(values)
+            (line,) = ax.plot(steps, mean, label=f"{label} (n={values.shape[0]})", lw=1.6)
+            ax.fill_between(steps, low, high, color=line.get_color(), alpha=0.2, lw=0)
+        ax.set_xlabel("environment steps per seed")
+        ax.set_ylabel(LABELS.get(metric, metric))
+    axes[0][0].legend(frameon=False, fontsize=8)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    path = Path(path)
+    save_figure(fig, path)
+    plt.close(fig)
+    return path
+
+
+def save_figure(fig, path: Path) -> None:
+    """Writes `path` (PNG) and the same name with .svg, each atomically."""
+    from ppo_jax.results import atomic_write
+
+    path = Path(path)
+    atomic_write(path, lambda f: fig.savefig(f, format="png"), binary=True)
+    atomic_write(path.with_suffix(".svg"), lambda f: fig.savefig(f, format="svg"), binary=True)

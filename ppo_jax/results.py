@@ -1,0 +1,134 @@
+"""Writing a run's files (config, per-seed metrics as npz and CSV, summary) atomically, and loading them.
+
+Every file is written under a temporary name in the same folder and renamed into place, so a
+reader sees either the whole previous file or the whole new one, never a half-written one.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any, Callable, Mapping
+
+import numpy as np
+
+from ppo_jax.stats import mean_ci, wilson_ci
+
+CONVERGED_THRESHOLD = 0.95  # p(optimal arm) at the end of a run that counts as converged (the paper's)
+
+
+def atomic_write(path: Path, write: Callable[[Any], None], binary: bool = False) -> None:
+    """Calls `write(fileobj)` on a temporary file beside `path`, fsyncs it, then renames it to `path`."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb" if binary else "w") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def write_json(path: Path, data: Any) -> None:
+    atomic_write(path, lambda f: json.dump(_jsonable(data), f, indent=2, sort_keys=False))
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, Mapping):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, float) and not np.isfinite(x):
+        return None  # JSON has no NaN/Inf; null says "no value"
+    return x
+
+
+def scalar_metric_names(metrics: Mapping[str, np.ndarray]) -> list[str]:
+    """Metrics with one value per seed per iteration ([S, I]); the rest (policy tables) go to npz only."""
+    return [k for k, v in metrics.items() if np.ndim(v) == 2]
+
+
+def write_metrics(out_dir: Path, metrics: Mapping[str, np.ndarray], seeds: list[int], batch_size: int) -> None:
+    out_dir = Path(out_dir)
+    arrays = {k: np.asarray(v) for k, v in metrics.items()}
+    arrays["seed"] = np.asarray(seeds)
+    atomic_write(out_dir / "metrics.npz", lambda f: np.savez_compressed(f, **arrays), binary=True)
+
+    names = scalar_metric_names(metrics)
+    iterations = np.asarray(metrics[names[0]]).shape[1]
+
+    def write_csv(f):
+        writer = csv.writer(f)
+        writer.writerow(["seed", "iteration", "env_steps", *names])
+        columns = [np.asarray(metrics[n]) for n in names]
+        for s, seed in enumerate(seeds):
+            for i in range(iterations):
+                writer.writerow([seed, i + 1, (i + 1) * batch_size, *(_fmt(c[s, i]) for c in columns)])
+
+    atomic_write(out_dir / "metrics.csv", write_csv)
+
+
+def _fmt(v: Any) -> str:
+    v = v.item() if hasattr(v, "item") else v
+    return repr(v) if isinstance(v, float) else str(v)
+
+
+def summarize(env_name: str, config: Any, metrics: Mapping[str, np.ndarray], seeds: list[int],
+              timing: Mapping[str, Any]) -> dict[str, Any]:
+    """The run's `summary.json`: per-seed final values and their mean with a 95% interval."""
+    final_return = np.asarray(metrics["episode_return"])[:, -1]
+    summary: dict[str, Any] = {
+        "env": env_name,
+        "objective": config.objective,
+        "policy": config.policy,
+        "seeds": list(seeds),
+        "iterations": config.iterations,
+        "env_steps": config.env_steps,
+        "final_return": final_return.tolist(),
+        "final_return_mean_ci95": list(mean_ci(final_return)),
+        **timing,
+    }
+    if "p_optimal" in metrics:
+        p = np.asarray(metrics["p_optimal"])[:, -1]
+        converged = int(np.sum(p >= CONVERGED_THRESHOLD))
+        summary["p_optimal"] = p.tolist()
+        summary["converged_fraction"] = converged / len(p)
+        summary["converged_fraction_ci95"] = list(wilson_ci(converged, len(p)))
+        if "p_half" in metrics:
+            stuck = int(np.sum(np.asarray(metrics["p_half"])[:, -1] >= CONVERGED_THRESHOLD))
+            summary["stuck_fraction"] = stuck / len(p)
+    return summary
+
+
+def load_run(run_dir: Path) -> dict[str, Any]:
+    """{'config': ..., 'summary': ..., 'metrics': {name: [S, I, ...] array}} of a run folder."""
+    run_dir = Path(run_dir)
+    with np.load(run_dir / "metrics.npz") as data:
+        metrics = {k: data[k] for k in data.files}
+    return {
+        "config": json.loads((run_dir / "config.json").read_text()),
+        "summary": json.loads((run_dir / "summary.json").read_text()),
+        "metrics": metrics,
+    }
+
+
+def csv_text(rows: list[dict[str, Any]]) -> str:
+    buf = io.StringIO()
+    if rows:
+        writer = csv.DictWriter(buf, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    return buf.getvalue()

@@ -1,0 +1,69 @@
+"""One unroll of a seed's parallel environments under `lax.scan`, time-major ([T, N, ...]).
+
+The policy acts on observations normalised with the statistics in force at the start of the
+iteration; those same normalised observations are what the update trains on, so the stored
+log-probabilities and the recomputed ones agree exactly at the first minibatch step.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from envs.base import State
+from ppo_jax import distributions as D
+from ppo_jax.config import PPOConfig
+from ppo_jax.normalization import ReturnScaler, RunningStats, normalize_obs, scale_by_return_std
+
+
+class Transition(NamedTuple):
+    obs: jax.Array            # normalised observation acted on
+    raw_obs: jax.Array        # the same, before normalisation (for the running statistics)
+    sample: jax.Array         # what the family's log_prob takes (action, or index)
+    log_prob: jax.Array       # log pi_old(sample | obs)
+    dist_params: Any          # pi_old's parameters at obs (for the closed-form KLs)
+    reward: jax.Array         # reward used for learning (after any scaling)
+    raw_reward: jax.Array     # reward as the environment gave it
+    terminated: jax.Array
+    truncated: jax.Array
+    next_obs: jax.Array       # normalised observation the step reached (before auto-reset)
+    done: jax.Array
+    completed_return: jax.Array  # return of the episode that ended at this step (0 if none)
+
+
+def unroll(config: PPOConfig, env: Any, family: D.Family, policy_apply: Callable, policy_params: Any,
+           env_state: State, obs_stats: RunningStats, scaler: ReturnScaler, key: jax.Array,
+           ) -> tuple[State, ReturnScaler, Transition]:
+    """Runs `config.steps_per_env` steps of the vmapped envs; returns the new env state and the
+    batch of transitions [T, N, ...]."""
+
+    def normalise(obs: jax.Array) -> jax.Array:
+        return normalize_obs(obs_stats, obs, config.obs_clip) if config.normalize_observations else obs
+
+    def step(carry, step_key):
+        env_state, scaler = carry
+        obs = normalise(env_state.obs)
+        dist_params = policy_apply(policy_params, obs)
+        sample = D.sample(family, dist_params, step_key)
+        log_prob = family.log_prob(dist_params, sample)
+        next_state = jax.vmap(env.step)(env_state, family.env_action(sample))
+        raw_reward = next_state.reward
+        if config.reward_scaling == "return-std":
+            scaler, reward = scale_by_return_std(scaler, raw_reward, next_state.done, config.gamma,
+                                                 config.reward_clip)
+        elif config.reward_scaling == "constant":
+            reward = raw_reward * config.reward_scale
+        else:
+            reward = raw_reward
+        transition = Transition(
+            obs=obs, raw_obs=env_state.obs, sample=sample, log_prob=log_prob, dist_params=dist_params,
+            reward=reward, raw_reward=raw_reward, terminated=next_state.terminated,
+            truncated=next_state.truncated, next_obs=normalise(next_state.final_obs),
+            done=next_state.done, completed_return=next_state.completed_return)
+        return (next_state, scaler), transition
+
+    keys = jax.random.split(key, config.steps_per_env)
+    (env_state, scaler), batch = jax.lax.scan(step, (env_state, scaler), keys)
+    return env_state, scaler, batch

@@ -1,0 +1,48 @@
+"""Summaries over seeds: mean with a Student-t 95% interval, a bootstrap interval, and Wilson's for rates."""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import numpy as np
+from scipy import stats as _stats
+
+
+def mean_ci(values: Sequence[float], level: float = 0.95) -> tuple[float, float, float]:
+    """(mean, low, high): the t-interval of the mean over seeds; (x, x, x) for one seed."""
+    x = np.asarray(values, dtype=np.float64)
+    mean = float(np.mean(x))
+    if x.size < 2:
+        return mean, mean, mean
+    half = float(_stats.t.ppf(0.5 + level / 2, x.size - 1) * np.std(x, ddof=1) / math.sqrt(x.size))
+    return mean, mean - half, mean + half
+
+
+def bootstrap_ci(values: Sequence[float], level: float = 0.95, resamples: int = 10_000,
+                 seed: int = 0) -> tuple[float, float, float]:
+    """(mean, low, high): the percentile bootstrap interval of the mean (fixed seed: reproducible)."""
+    x = np.asarray(values, dtype=np.float64)
+    mean = float(np.mean(x))
+    if x.size < 2:
+        return mean, mean, mean
+    rng = np.random.default_rng(seed)
+    means = rng.choice(x, size=(resamples, x.size), replace=True).mean(axis=1)
+    low, high = np.quantile(means, [0.5 - level / 2, 0.5 + level / 2])
+    return mean, float(low), float(high)
+
+
+def wilson_ci(successes: int, trials: int, level: float = 0.95) -> tuple[float, float, float]:
+    """(rate, low, high): Wilson's score interval for a proportion."""
+    if trials == 0:
+        return float("nan"), float("nan"), float("nan")
+    z = float(_stats.norm.ppf(0.5 + level / 2))
+    p = successes / trials
+    denom = 1 + z * z / trials
+    centre = (p + z * z / (2 * trials)) / denom
+    half = z * math.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials)) / denom
+    return p, max(0.0, centre - half), min(1.0, centre + half)
+
+
+def format_ci(mean: float, low: float, high: float, digits: int = 3) -> str:
+    return f"{mean:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"

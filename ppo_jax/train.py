@@ -1,0 +1,245 @@
+"""`make_train(config, env) -> train(key)`: the whole PPO loop as scans over iterations, epochs, minibatches.
+
+Read top to bottom, one iteration is: unroll the seed's envs -> values -> advantages (GAE, or
+reward minus the batch mean) -> `epochs` passes of shuffled minibatch updates -> KL both ways
+between the old and the new policy -> update the observation statistics -> metrics.
+
+Everything is a pure function of explicit state (`TrainState`: params, optimiser state, env state,
+normaliser, keys), so `jax.vmap(train)(keys)` runs many seeds in one program, and the sweepable
+floats (`Hyperparams`) can be vmapped beside the keys. `Trainer.run(state, n)` advances a state
+by n iterations; the host calls it chunk by chunk to show progress without leaving compiled code
+inside a chunk, and the result does not depend on the chunk size.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from envs.base import AutoReset, State
+from ppo_jax import distributions as D
+from ppo_jax.advantages import batch_mean_advantages, gae, normalize
+from ppo_jax.config import PPOConfig
+from ppo_jax.networks import Networks, make_networks
+from ppo_jax.normalization import (ReturnScaler, RunningStats, init_return_scaler, init_stats,
+                                   update_stats)
+from ppo_jax.objectives import SurrogateInputs, clip_fraction, surrogate_loss, value_loss
+from ppo_jax.rollout import Transition, unroll
+
+
+class Hyperparams(NamedTuple):
+    """The floats a grid of runs may vary inside one program (vmap over a batch of these)."""
+
+    lr: jax.Array
+    clip_eps: jax.Array
+    kl_beta: jax.Array
+    entropy_coef: jax.Array
+
+    @classmethod
+    def from_config(cls, config: PPOConfig, **changes: Any) -> "Hyperparams":
+        values = {name: changes.get(name, getattr(config, name)) for name in cls._fields}
+        return cls(**{k: jnp.asarray(v, jnp.float32) for k, v in values.items()})
+
+
+@struct.dataclass
+class TrainState:
+    params: Any
+    opt_state: Any
+    env_state: State          # batched over the seed's envs: [N, ...]
+    obs_stats: RunningStats
+    return_scaler: ReturnScaler
+    hparams: Hyperparams
+    key: jax.Array
+    iteration: jax.Array      # iterations done so far (int32)
+    last_return: jax.Array    # latest mean episode return (carried while no episode ends)
+
+
+@dataclasses.dataclass(frozen=True)
+class Trainer:
+    """The pieces of one compiled PPO program; `init`, `run` and `train` are pure functions."""
+
+    config: PPOConfig
+    env: Any
+    family: D.Family
+    networks: Networks
+
+    # ---- optimiser ------------------------------------------------------------------------
+    def optimizer(self, hp: Hyperparams) -> optax.GradientTransformation:
+        config = self.config
+        total_updates = config.iterations * config.epochs * config.minibatches
+
+        def annealed(base):
+            if not config.anneal_lr:
+                return lambda count: base
+            return lambda count: base * jnp.maximum(1.0 - count / total_updates, 0.0)
+
+        policy_tx = optax.adam(annealed(hp.lr), eps=config.adam_eps)
+        if self.networks.value is None:
+            tx = policy_tx
+        else:
+            value_lr = hp.lr if config.value_lr is None else config.value_lr
+            tx = optax.multi_transform(
+                {"policy": policy_tx, "value": optax.adam(annealed(value_lr), eps=config.adam_eps)},
+                {"policy": "policy", "value": "value"})
+        if config.max_grad_norm is not None:
+            tx = optax.chain(optax.clip_by_global_norm(config.max_grad_norm), tx)
+        return tx
+
+    # ---- state ------------------------------------------------------------------------------
+    def init(self, key: jax.Array, hparams: Hyperparams | None = None) -> TrainState:
+        config, env = self.config, self.env
+        hp = Hyperparams.from_config(config) if hparams is None else hparams
+        key, net_key, task_key, env_key = jax.random.split(key, 4)
+        params = self.networks.init(net_key, env.observation_size)
+        task = env.sample_task(task_key)
+        env_keys = jax.random.split(env_key, config.envs_per_seed)
+        env_state = jax.vmap(lambda k: env.reset(k, task))(env_keys)
+        return TrainState(
+            params=params,
+            opt_state=self.optimizer(hp).init(params),
+            env_state=env_state,
+            obs_stats=init_stats((env.observation_size,)),
+            return_scaler=init_return_scaler(config.envs_per_seed),
+            hparams=hp,
+            key=key,
+            iteration=jnp.zeros((), jnp.int32),
+            last_return=jnp.zeros((), jnp.float32),
+        )
+
+    # ---- one iteration ----------------------------------------------------------------------
+    def _loss(self, params: Any, mb: dict[str, Any], hp: Hyperparams):
+        config, family = self.config, self.family
+        new = self.networks.policy.apply(params["policy"], mb["obs"])
+        log_ratio = family.log_prob(new, mb["sample"]) - mb["log_prob"]
+        advantages = normalize(mb["advantages"]) if config.normalize_advantages else mb["advantages"]
+        inputs = SurrogateInputs(
+            log_ratio=log_ratio,
+            advantages=advantages,
+            kl_old_new=D.kl(family, mb["dist_params"], new),
+            kl_new_old=D.kl(family, new, mb["dist_params"]),
+        )
+        policy_loss = surrogate_loss(config.objective, inputs, hp.clip_eps, hp.kl_beta)
+        entropy = jnp.mean(family.entropy(new))
+        loss = policy_loss - hp.entropy_coef * entropy
+        v_loss = jnp.zeros(())
+        if self.networks.value is not None:
+            values = self.networks.value.apply(params["value"], mb["obs"])
+            v_loss = value_loss(values, mb["values"], mb["returns"], config.clip_value, config.value_clip_eps)
+            loss = loss + config.value_coef * v_loss
+        aux = {"policy_loss": policy_loss, "value_loss": v_loss, "entropy": entropy,
+               "clip_fraction": clip_fraction(log_ratio, hp.clip_eps)}
+        return loss, aux
+
+    def _update(self, params, opt_state, batch: dict[str, Any], hp: Hyperparams, key: jax.Array):
+        config = self.config
+        tx = self.optimizer(hp)
+        size = config.batch_size
+
+        def minibatch_step(carry, mb):
+            params, opt_state = carry
+            (loss, aux), grads = jax.value_and_grad(self._loss, has_aux=True)(params, mb, hp)
+            updates, opt_state = tx.update(grads, opt_state, params)
+            params = optax.apply_updates(params, updates)
+            return (params, opt_state), dict(aux, loss=loss, grad_norm=optax.global_norm(grads))
+
+        def epoch(carry, epoch_key):
+            order = jax.random.permutation(epoch_key, size)
+            shuffled = jax.tree_util.tree_map(
+                lambda x: x[order].reshape((config.minibatches, config.minibatch_size) + x.shape[1:]), batch)
+            return jax.lax.scan(minibatch_step, carry, shuffled)
+
+        (params, opt_state), aux = jax.lax.scan(epoch, (params, opt_state), jax.random.split(key, config.epochs))
+        return params, opt_state, jax.tree_util.tree_map(jnp.mean, aux)
+
+    def _iteration(self, state: TrainState, _: Any) -> tuple[TrainState, dict[str, jax.Array]]:
+        config, env, family, nets = self.config, self.env, self.family, self.networks
+        key, unroll_key, update_key = jax.random.split(state.key, 3)
+        params, hp = state.params, state.hparams
+
+        env_state, scaler, tr = unroll(config, env, family, nets.policy.apply, params["policy"],
+                                       state.env_state, state.obs_stats, state.return_scaler, unroll_key)
+        tr: Transition
+
+        if nets.value is not None:
+            values = nets.value.apply(params["value"], tr.obs)
+            next_values = nets.value.apply(params["value"], tr.next_obs)
+            advantages, returns = gae(tr.reward, values, next_values, tr.terminated, tr.truncated,
+                                      config.gamma, config.gae_lambda)
+        else:
+            values = returns = jnp.zeros_like(tr.reward)
+            advantages = batch_mean_advantages(tr.reward, tr.terminated, tr.truncated, config.gamma)
+
+        flat = lambda x: x.reshape((config.batch_size,) + x.shape[2:])  # noqa: E731  [T, N, ...] -> [T*N, ...]
+        batch = jax.tree_util.tree_map(flat, {
+            "obs": tr.obs, "sample": tr.sample, "log_prob": tr.log_prob, "dist_params": tr.dist_params,
+            "advantages": advantages, "returns": returns, "values": values})
+        new_params, opt_state, losses = self._update(params, state.opt_state, batch, hp, update_key)
+
+        new_dist = nets.policy.apply(new_params["policy"], batch["obs"])
+        episodes = jnp.sum(tr.done)
+        mean_return = jnp.where(episodes > 0, jnp.sum(tr.completed_return) / jnp.maximum(episodes, 1),
+                                state.last_return)
+        metrics = {
+            "episode_return": mean_return,
+            "episodes": episodes.astype(jnp.int32),
+            "reward": jnp.mean(tr.raw_reward),
+            **losses,
+            "kl_old_new": jnp.mean(D.kl(family, batch["dist_params"], new_dist)),
+            "kl_new_old": jnp.mean(D.kl(family, new_dist, batch["dist_params"])),
+            "advantage_mean": jnp.mean(advantages),
+            "advantage_std": jnp.std(advantages),
+            "lr": hp.lr * (jnp.maximum(1.0 - (state.iteration + 1) / config.iterations, 0.0)
+                           if config.anneal_lr else 1.0),
+        }
+        if config.network == "tabular":
+            metrics.update(self.policy_diagnostics(new_params["policy"], env_state))
+
+        obs_stats = update_stats(state.obs_stats, tr.raw_obs) if config.normalize_observations else state.obs_stats
+        new_state = TrainState(
+            params=new_params, opt_state=opt_state, env_state=env_state, obs_stats=obs_stats,
+            return_scaler=scaler, hparams=hp, key=key, iteration=state.iteration + 1, last_return=mean_return)
+        return new_state, metrics
+
+    def policy_diagnostics(self, policy_params: Any, env_state: State) -> dict[str, jax.Array]:
+        """The tabular policy's own parameters (what the paper plots for bandits)."""
+        family = self.family
+        dist = self.networks.policy.apply(policy_params, env_state.obs[0])
+        out = {f"policy/{name}": value for name, value in dist.items()}
+        if isinstance(family, D.Gaussian):
+            out.update(policy_mean=dist["loc"][0], policy_std=jnp.exp(dist["log_scale"][0]))
+        elif isinstance(family, D.Beta):
+            alpha, beta = family.concentrations(dist)
+            out.update(policy_alpha=alpha[0], policy_beta=beta[0], policy_mean=family.deterministic(dist)[0])
+        elif isinstance(family, D.Softmax):
+            task = jax.tree_util.tree_map(lambda x: x[0], env_state.task)
+            out.update(self.env.policy_metrics(task, family.probs(dist)))
+        return out
+
+    # ---- the loop -----------------------------------------------------------------------------
+    def run(self, state: TrainState, num_iterations: int) -> tuple[TrainState, dict[str, jax.Array]]:
+        """Advances `state` by `num_iterations` (static) iterations; metrics are [num_iterations]."""
+        return jax.lax.scan(self._iteration, state, None, length=num_iterations)
+
+    def train(self, key: jax.Array, hparams: Hyperparams | None = None) -> tuple[TrainState, dict[str, jax.Array]]:
+        """The whole run: `config.iterations` iterations from `init(key, hparams)`."""
+        return self.run(self.init(key, hparams), self.config.iterations)
+
+
+def make_trainer(config: PPOConfig, env: Any) -> Trainer:
+    """Validates `config` against `env` (ConfigError before anything is traced) and builds a Trainer."""
+    config.validate()
+    family = D.make_family(config, env.action_space)
+    limit = config.max_episode_steps or getattr(env, "max_episode_steps", None)
+    env = env if isinstance(env, AutoReset) else AutoReset(env, limit)
+    return Trainer(config, env, family, make_networks(config, family))
+
+
+def make_train(config: PPOConfig, env: Any):
+    """`train(key, hparams=None) -> (final TrainState, metrics)`, pure and jit-able;
+    `jax.vmap(train)(keys)` runs one seed per key in one program."""
+    return make_trainer(config, env).train
