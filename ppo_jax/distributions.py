@@ -32,8 +32,22 @@ Params = dict[str, jax.Array]
 BETA_EPS = 1e-6
 
 
+class _OnDistrax:
+    """sample, log_prob and entropy straight from the family's distrax distribution (Beta adds its
+    affine map to [l, r] and so has its own)."""
+
+    def sample(self, params: Params, key: jax.Array) -> jax.Array:
+        return self.distribution(params).sample(seed=key)
+
+    def log_prob(self, params: Params, sample: jax.Array) -> jax.Array:
+        return self.distribution(params).log_prob(sample)
+
+    def entropy(self, params: Params) -> jax.Array:
+        return self.distribution(params).entropy()
+
+
 @dataclasses.dataclass(frozen=True)
-class Gaussian:
+class Gaussian(_OnDistrax):
     low: tuple[float, ...]
     high: tuple[float, ...]
     clip_actions: bool = True
@@ -53,12 +67,6 @@ class Gaussian:
 
     def deterministic(self, params: Params) -> jax.Array:
         return params["loc"]
-
-    def log_prob(self, params: Params, sample: jax.Array) -> jax.Array:
-        return self.distribution(params).log_prob(sample)
-
-    def entropy(self, params: Params) -> jax.Array:
-        return self.distribution(params).entropy()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -110,7 +118,7 @@ class Beta:
 
 
 @dataclasses.dataclass(frozen=True)
-class Softmax:
+class Softmax(_OnDistrax):
     n: int
     name = "softmax"
 
@@ -129,15 +137,9 @@ class Softmax:
     def probs(self, params: Params) -> jax.Array:
         return jax.nn.softmax(params["logits"], axis=-1)
 
-    def log_prob(self, params: Params, sample: jax.Array) -> jax.Array:
-        return self.distribution(params).log_prob(sample)
-
-    def entropy(self, params: Params) -> jax.Array:
-        return self.distribution(params).entropy()
-
 
 @dataclasses.dataclass(frozen=True)
-class Discretized:
+class Discretized(_OnDistrax):
     """A box turned into an independent categorical per dimension over `bins` uniform grid points."""
 
     low: tuple[float, ...]
@@ -168,20 +170,12 @@ class Discretized:
     def probs(self, params: Params) -> jax.Array:
         return jax.nn.softmax(params["logits"], axis=-1)
 
-    def log_prob(self, params: Params, sample: jax.Array) -> jax.Array:
-        return self.distribution(params).log_prob(sample)
-
-    def entropy(self, params: Params) -> jax.Array:
-        return self.distribution(params).entropy()
-
 
 Family = Gaussian | Beta | Softmax | Discretized
 
 
 def sample(family: Family, params: Params, key: jax.Array) -> jax.Array:
-    if isinstance(family, Beta):
-        return family.sample(params, key)
-    return family.distribution(params).sample(seed=key)
+    return family.sample(params, key)
 
 
 def kl(family: Family, p: Params, q: Params) -> jax.Array:

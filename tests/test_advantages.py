@@ -1,0 +1,119 @@
+"""GAE against a plain NumPy double loop, bootstrapping at truncation vs termination on hand-computed
+numbers, the batch-mean baseline and advantage normalisation."""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ppo_jax import advantages as adv
+
+T, N = 7, 3
+GAMMA, LAMBDA = 0.9, 0.8
+
+
+def _gae_reference(rewards, values, next_values, terminated, truncated, gamma, lam):
+    """The GAE definition, written out with Python loops over envs and (backwards) over time."""
+    t_len, n = rewards.shape
+    a = np.zeros((t_len, n))
+    for j in range(n):
+        following = 0.0                        # A_{t+1}; zero past the end of the rollout
+        for t in reversed(range(t_len)):
+            term = 1.0 if terminated[t, j] else 0.0
+            done = 1.0 if (terminated[t, j] or truncated[t, j]) else 0.0
+            delta = rewards[t, j] + gamma * (1.0 - term) * next_values[t, j] - values[t, j]
+            following = delta + gamma * lam * (1.0 - done) * following
+            a[t, j] = following
+    return a, a + values
+
+
+def _random_rollout():
+    rng = np.random.default_rng(0)
+    rewards = rng.normal(size=(T, N))
+    values = rng.normal(size=(T, N))
+    next_values = rng.normal(size=(T, N))
+    terminated = np.zeros((T, N), bool)
+    truncated = np.zeros((T, N), bool)
+    terminated[2, 0] = True
+    terminated[5, 1] = True
+    truncated[3, 2] = True
+    truncated[6, 0] = True
+    terminated[1, 2] = truncated[1, 2] = True   # both flags at once: no bootstrap, recursion stops
+    return rewards, values, next_values, terminated, truncated
+
+
+def test_gae_matches_numpy_loop():
+    rewards, values, next_values, terminated, truncated = _random_rollout()
+    got_a, got_ret = adv.gae(jnp.asarray(rewards, jnp.float32), jnp.asarray(values, jnp.float32),
+                             jnp.asarray(next_values, jnp.float32), jnp.asarray(terminated),
+                             jnp.asarray(truncated), GAMMA, LAMBDA)
+    ref_a, ref_ret = _gae_reference(rewards, values, next_values, terminated, truncated, GAMMA, LAMBDA)
+    assert got_a.shape == (T, N) and got_ret.shape == (T, N)
+    np.testing.assert_allclose(np.asarray(got_a), ref_a, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(got_ret), ref_ret, rtol=1e-5, atol=1e-5)
+
+
+def test_gae_reference_is_not_trivial():
+    """Guard for the test above: the episode ends change the answer (so ignoring them would fail)."""
+    rewards, values, next_values, terminated, truncated = _random_rollout()
+    none = np.zeros_like(terminated)
+    with_ends, _ = _gae_reference(rewards, values, next_values, terminated, truncated, GAMMA, LAMBDA)
+    trunc_as_term, _ = _gae_reference(rewards, values, next_values, terminated | truncated, none, GAMMA, LAMBDA)
+    no_ends, _ = _gae_reference(rewards, values, next_values, none, none, GAMMA, LAMBDA)
+    assert np.abs(with_ends - no_ends).max() > 0.1
+    assert np.abs(with_ends - trunc_as_term).max() > 0.1
+
+
+def test_truncation_bootstraps_termination_does_not():
+    # Two envs, two steps, gamma = 0.5, lambda = 0.5 (gamma * lambda = 0.25).
+    # env 0 is truncated at t=0, env 1 terminated at t=0; both run on at t=1 (not done).
+    rewards = np.array([[1.0, 1.0], [2.0, 2.0]])
+    values = np.array([[0.5, 0.5], [1.0, 1.0]])
+    next_values = np.array([[4.0, 4.0], [3.0, 3.0]])
+    terminated = np.array([[False, True], [False, False]])
+    truncated = np.array([[True, False], [False, False]])
+    a, ret = adv.gae(jnp.asarray(rewards), jnp.asarray(values), jnp.asarray(next_values),
+                     jnp.asarray(terminated), jnp.asarray(truncated), 0.5, 0.5)
+    a, ret = np.asarray(a), np.asarray(ret)
+    # t=1 (both): delta = 2 + 0.5 * 3 - 1 = 2.5, nothing after it -> A = 2.5
+    # t=0 env 0 (truncated): delta = 1 + 0.5 * 4 - 0.5 = 2.5; recursion stops -> A = 2.5
+    # t=0 env 1 (terminated): delta = 1 + 0 - 0.5 = 0.5; recursion stops -> A = 0.5
+    np.testing.assert_allclose(a, [[2.5, 0.5], [2.5, 2.5]], rtol=1e-6)
+    np.testing.assert_allclose(ret, [[3.0, 1.0], [3.5, 3.5]], rtol=1e-6)
+
+
+def test_gae_recursion_continues_within_an_episode():
+    # one env, no episode end: A_1 = 2 + 0.5*3 - 1 = 2.5; A_0 = (1 + 0.5*4 - 0.5) + 0.25 * 2.5 = 3.125
+    a, _ = adv.gae(jnp.asarray([[1.0], [2.0]]), jnp.asarray([[0.5], [1.0]]), jnp.asarray([[4.0], [3.0]]),
+                   jnp.zeros((2, 1), bool), jnp.zeros((2, 1), bool), 0.5, 0.5)
+    np.testing.assert_allclose(np.asarray(a)[:, 0], [3.125, 2.5], rtol=1e-6)
+
+
+@pytest.mark.parametrize("flag", ["terminated", "truncated"])
+def test_batch_mean_advantages_one_step_episodes(flag):
+    rng = np.random.default_rng(1)
+    rewards = rng.normal(loc=2.0, size=(4, 5))
+    done = jnp.ones((4, 5), bool)
+    not_done = jnp.zeros((4, 5), bool)
+    term, trunc = (done, not_done) if flag == "terminated" else (not_done, done)
+    got = np.asarray(adv.batch_mean_advantages(jnp.asarray(rewards, jnp.float32), term, trunc, 0.99))
+    np.testing.assert_allclose(got, rewards - rewards.mean(), rtol=1e-5, atol=1e-5)
+
+
+def test_batch_mean_advantages_multi_step_reward_to_go():
+    # one env, episode of 2 steps then one of 1 step; gamma = 0.5
+    rewards = np.array([[1.0], [2.0], [4.0]])
+    terminated = np.array([[False], [True], [True]])
+    got = np.asarray(adv.batch_mean_advantages(jnp.asarray(rewards), jnp.asarray(terminated),
+                                               jnp.zeros((3, 1), bool), 0.5))
+    to_go = np.array([[1.0 + 0.5 * 2.0], [2.0], [4.0]])
+    np.testing.assert_allclose(got, to_go - to_go.mean(), rtol=1e-6)
+
+
+def test_normalize_mean_zero_std_one():
+    x = np.random.default_rng(2).normal(loc=3.0, scale=5.0, size=(64,))
+    z = np.asarray(adv.normalize(jnp.asarray(x, jnp.float32)))
+    assert abs(z.mean()) < 1e-5
+    assert abs(z.std() - 1.0) < 1e-5
+    np.testing.assert_allclose(z, (x - x.mean()) / x.std(), rtol=1e-4, atol=1e-5)

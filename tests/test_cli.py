@@ -1,0 +1,270 @@
+"""The `ppo-jax` command: one-line errors with exit code 2 before any compile, `envs`, `--help`,
+and an end-to-end `train` with its output files."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ppo_jax import cli
+from ppo_jax.config import PPOConfig
+
+ENV = dict(os.environ, PPO_JAX_CACHE="0")
+
+
+@pytest.fixture(autouse=True)
+def no_persistent_cache(monkeypatch):
+    # The CLI turns on JAX's persistent compilation cache under ~/.cache unless told not to.
+    monkeypatch.setenv("PPO_JAX_CACHE", "0")
+
+
+def run_cli(capsys, argv):
+    rc = cli.main(list(argv))
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def assert_one_line_error(err: str, *names: str) -> None:
+    assert err.endswith("\n") and err.count("\n") == 1, repr(err)
+    assert err.startswith("ppo-jax: error: "), repr(err)
+    assert "Traceback" not in err
+    for name in names:
+        assert name in err, (name, err)
+
+
+# ---- input errors: exit 2, one line on stderr naming the bad value, nothing compiled ------------
+
+DB = ["train", "discrete-bandit"]
+SP = ["train", "single-peak"]
+
+ERRORS = {
+    "unknown env": (["train", "no-such-env"], ["'no-such-env'", "discrete-bandit"]),
+    "unknown objective": (DB + ["--objective", "clipp"], ["'clipp'"]),
+    "unknown objective in a list": (DB + ["--objective", "clip,kl-sideways"], ["'kl-sideways'"]),
+    "unknown policy": (DB + ["--policy", "laplace"], ["'laplace'"]),
+    "beta on discrete": (DB + ["--policy", "beta"], ["'beta'", "discrete"]),
+    "softmax on box": (SP + ["--policy", "softmax"], ["'softmax'", "continuous"]),
+    "unknown --set key": (DB + ["--set", "learning_rate=0.1"], ["'learning_rate'"]),
+    "unknown env key": (DB + ["--set", "env.arms=10"], ["'env.arms'"]),
+    "lr not a number": (DB + ["--set", "lr=abc"], ["lr=", "'abc'"]),
+    "num_actions not an integer": (DB + ["--set", "env.num_actions=1.5"], ["env.num_actions=", "'1.5'"]),
+    "num_actions too small": (DB + ["--set", "env.num_actions=1"], ["env.num_actions=1"]),
+    "lr zero": (DB + ["--set", "lr=0"], ["lr=0"]),
+    "lr negative": (DB + ["--set", "lr=-1"], ["lr=-1"]),
+    "lr nan": (DB + ["--set", "lr=nan"], ["lr=nan"]),
+    "seeds zero": (DB + ["--seeds", "0"], ["--seeds 0"]),
+    "seeds not an integer": (DB + ["--seeds", "two"], ["--seeds", "'two'"]),
+    "gamma above 1": (DB + ["--set", "gamma=2"], ["gamma=2"]),
+    "batch not divisible": (DB + ["--set", "minibatches=5"], ["batch_size=32", "minibatches=5"]),
+    "batch not divisible (both set)": (SP + ["--set", "batch_size=100", "--set", "minibatches=16"],
+                                       ["batch_size=100", "minibatches=16"]),
+    "set without =": (DB + ["--set", "lr"], ["'lr'", "KEY=VALUE"]),
+    "iterations and total-steps": (DB + ["--iterations", "4", "--total-steps", "100"],
+                                   ["--iterations", "--total-steps"]),
+    "iterations zero": (DB + ["--iterations", "0"], ["--iterations 0"]),
+    "total-steps below one batch": (DB + ["--total-steps", "10"], ["--total-steps 10"]),
+    "single-peak low >= high": (SP + ["--set", "env.low=2"], ["env.low=2"]),
+    "unknown flag": (DB + ["--bogus"], ["--bogus"]),
+    "missing env": (["train"], ["env"]),
+    "unknown command": (["fly"], ["'fly'"]),
+}
+
+
+@pytest.fixture
+def no_compile(monkeypatch):
+    """Training would fail the test: input errors must be found before anything is built or compiled."""
+    import ppo_jax.runner
+    import ppo_jax.train
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("training started for bad input")
+
+    monkeypatch.setattr(ppo_jax.runner, "run_seeds", refuse)
+    monkeypatch.setattr(ppo_jax.train, "make_trainer", refuse)
+
+
+@pytest.mark.parametrize("argv,names", list(ERRORS.values()), ids=list(ERRORS))
+def test_input_errors(capsys, tmp_path, no_compile, argv, names):
+    out_dir = tmp_path / "out"
+    rc, out, err = run_cli(capsys, argv + ["--out", str(out_dir), "--no-progress"])
+    assert rc == 2
+    assert_one_line_error(err, *names)
+    assert out == ""
+    assert not out_dir.exists()  # nothing written either
+
+
+def test_error_messages_quote_newlines_on_one_line(capsys, tmp_path, no_compile):
+    rc, _, err = run_cli(capsys, DB + ["--set", "env.num_actions=1\n2", "--out", str(tmp_path / "o")])
+    assert rc == 2
+    assert_one_line_error(err, "env.num_actions")
+
+
+def test_subprocess_error_is_one_line():
+    proc = subprocess.run([sys.executable, "-m", "ppo_jax.cli", "train", "discrete-bandit", "--set", "lr=abc"],
+                          capture_output=True, text=True, env=ENV, timeout=120)
+    assert proc.returncode == 2
+    assert_one_line_error(proc.stderr, "lr=", "'abc'")
+    assert proc.stdout == ""
+
+
+def test_console_script_error_is_one_line():
+    script = Path(sys.executable).parent / "ppo-jax"
+    if not script.exists():
+        pytest.skip(f"no console script at {script}")
+    proc = subprocess.run([str(script), "train", "single-peak", "--policy", "softmax", "--seeds", "2"],
+                          capture_output=True, text=True, env=ENV, timeout=120)
+    assert proc.returncode == 2
+    assert_one_line_error(proc.stderr, "'softmax'")
+
+
+# ---- planning without running ---------------------------------------------------------------
+
+def plan(argv):
+    return cli.plan_train(cli.build_parser().parse_args(argv))
+
+
+@pytest.mark.parametrize("total,iterations", [(100, 4), (96, 3), (97, 4), (32, 1)])
+def test_total_steps_rounds_up_to_whole_iterations(total, iterations):
+    p = plan(DB + ["--total-steps", str(total)])
+    assert p.configs[0].batch_size == 32
+    assert p.configs[0].iterations == iterations
+    assert p.configs[0].env_steps == 32 * iterations
+
+
+def test_plan_applies_sets_and_choices(tmp_path):
+    p = plan(DB + ["--objective", "all", "--seeds", "3", "--seed0", "5", "--set", "lr=0.001",
+                   "--set", "env.num_actions=7", "--out", str(tmp_path)])
+    assert [c.objective for c in p.configs] == ["clip", "kl-forward", "kl-reverse"]
+    assert all(c.lr == 0.001 and c.policy == "softmax" for c in p.configs)
+    assert p.env.num_actions == 7 and p.seeds == (5, 6, 7) and p.out == tmp_path
+
+
+# ---- envs and help ------------------------------------------------------------------------------
+
+def test_envs_lists_bandits_with_action_spaces(capsys):
+    rc, out, err = run_cli(capsys, ["envs"])
+    assert rc == 0 and "Traceback" not in err
+    rows = {line.split()[0]: line for line in out.splitlines()[2:] if line.strip()}
+    expected = {"single-peak": "Box([-1.5, 1.5]^1)", "double-peak": "Box([-5, 5]^1)",
+                "discrete-bandit": "Discrete(100)", "contextual-bandit": "Discrete(10)"}
+    for name, space in expected.items():
+        assert name in rows, out
+        assert space in rows[name], rows[name]
+
+
+def test_train_help_lists_every_key(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(["train", "--help"])
+    assert exit_info.value.code == 0
+    out = capsys.readouterr().out
+    for field in dataclasses.fields(PPOConfig):
+        assert field.name in out, field.name
+    for key in ("env.num_actions", "env.noise", "env.permute", "env.num_contexts", "env.peak_low",
+                "--set", "--total-steps", "--iterations", "--seeds", "kl-forward", "kl-reverse"):
+        assert key in out, key
+
+
+# ---- end to end -----------------------------------------------------------------------------------
+
+SUMMARY_KEYS = {"env", "objective", "policy", "seeds", "iterations", "env_steps", "final_return",
+                "steps_per_second", "compile_seconds", "device", "jax_version", "p_optimal",
+                "converged_fraction"}
+
+
+@pytest.fixture(scope="module")
+def two_config_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run") / "out"
+    proc_env = os.environ.get("PPO_JAX_CACHE")
+    os.environ["PPO_JAX_CACHE"] = "0"
+    try:
+        rc = cli.main(["train", "discrete-bandit", "--objective", "clip,kl-reverse", "--seeds", "3",
+                       "--iterations", "4", "--set", "env.num_actions=10", "--out", str(out), "--no-progress"])
+    finally:
+        if proc_env is None:
+            del os.environ["PPO_JAX_CACHE"]
+        else:
+            os.environ["PPO_JAX_CACHE"] = proc_env
+    return rc, out
+
+
+def test_train_end_to_end_files(two_config_run):
+    rc, out = two_config_run
+    assert rc == 0
+    assert (out / "curves.png").stat().st_size > 0
+    comparison = json.loads((out / "comparison.json").read_text())
+    assert [s["objective"] for s in comparison] == ["clip", "kl-reverse"]
+    for objective in ("clip", "kl-reverse"):
+        run_dir = out / f"{objective}_softmax"
+        for name in ("config.json", "metrics.npz", "metrics.csv", "summary.json"):
+            assert (run_dir / name).is_file(), run_dir / name
+        config = json.loads((run_dir / "config.json").read_text())
+        assert config["env"] == "discrete-bandit" and config["seeds"] == [0, 1, 2]
+        assert config["env_params"]["num_actions"] == 10
+        assert config["ppo"]["objective"] == objective and config["ppo"]["iterations"] == 4
+        assert PPOConfig.from_dict(config["ppo"]).validate().batch_size == 32
+
+
+@pytest.mark.parametrize("objective", ["clip", "kl-reverse"])
+def test_train_end_to_end_summary_and_metrics(two_config_run, objective):
+    _, out = two_config_run
+    run_dir = out / f"{objective}_softmax"
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert SUMMARY_KEYS <= set(summary), SUMMARY_KEYS - set(summary)
+    assert (summary["env"], summary["objective"], summary["policy"]) == ("discrete-bandit", objective, "softmax")
+    assert summary["seeds"] == [0, 1, 2] and summary["iterations"] == 4
+    assert summary["env_steps"] == 4 * 32
+    assert len(summary["final_return"]) == 3 and len(summary["p_optimal"]) == 3
+    assert summary["steps_per_second"] > 0 and summary["compile_seconds"] > 0
+    assert isinstance(summary["device"], str) and summary["device"]
+    import jax
+    assert summary["jax_version"] == jax.__version__
+    p = np.array(summary["p_optimal"])
+    assert np.all((p >= 0) & (p <= 1))
+    assert 0.0 <= summary["converged_fraction"] <= 1.0
+    assert summary["converged_fraction"] == pytest.approx(np.mean(p >= 0.95))
+
+    with np.load(run_dir / "metrics.npz") as data:
+        npz = {k: data[k] for k in data.files}
+    assert npz["episode_return"].shape == (3, 4)
+    np.testing.assert_array_equal(npz["seed"], [0, 1, 2])
+    np.testing.assert_allclose(summary["final_return"], npz["episode_return"][:, -1], rtol=1e-6)
+    np.testing.assert_allclose(summary["p_optimal"], npz["p_optimal"][:, -1], rtol=1e-6)
+
+    with open(run_dir / "metrics.csv", newline="") as f:
+        rows = list(csv.reader(f))
+    header, body = rows[0], rows[1:]
+    assert len(body) == 3 * 4
+    assert header[:3] == ["seed", "iteration", "env_steps"] and "episode_return" in header
+    col = {name: i for i, name in enumerate(header)}
+    seeds = [int(r[col["seed"]]) for r in body]
+    iterations = [int(r[col["iteration"]]) for r in body]
+    assert seeds == [0] * 4 + [1] * 4 + [2] * 4 and iterations == [1, 2, 3, 4] * 3
+    assert [int(r[col["env_steps"]]) for r in body] == [32, 64, 96, 128] * 3
+    csv_return = np.array([float(r[col["episode_return"]]) for r in body]).reshape(3, 4)
+    np.testing.assert_allclose(csv_return, npz["episode_return"], rtol=1e-6)
+    # Rewards on the 10-arm bandit lie in about [-0.5, 1]; a fresh uniform policy earns ~0.3.
+    assert np.all(np.abs(csv_return) < 1.5)
+
+
+def test_single_config_writes_into_out(tmp_path, capsys):
+    out = tmp_path / "single"
+    rc, stdout, err = run_cli(capsys, ["train", "discrete-bandit", "--objective", "kl-reverse", "--seeds", "2",
+                                       "--iterations", "2", "--set", "env.num_actions=10", "--out", str(out),
+                                       "--no-progress"])
+    assert rc == 0, err
+    for name in ("config.json", "metrics.npz", "metrics.csv", "summary.json", "curves.png"):
+        assert (out / name).is_file(), name
+    assert not (out / "comparison.json").exists()
+    assert not [p for p in out.iterdir() if p.is_dir() and (p / "summary.json").exists()]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["objective"] == "kl-reverse" and summary["seeds"] == [0, 1]
+    assert summary["env_steps"] == 2 * 32
+    assert "kl-reverse" in stdout  # the summary table

@@ -1,0 +1,244 @@
+"""The PPO loop: shapes, determinism, vmap/single and chunk equivalence, Hyperparams vmapping, learning.
+
+Compiles dominate the run time on the CPU, so every program is compiled once (module-scoped
+fixtures) with the runner's CPU compiler options, and the small programs share one config. Where a
+test does not need vmap, seeds run one after another through one compiled single-seed program:
+on the CPU a vmapped program takes about twice as long to compile.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import envs
+import ppo_jax
+from ppo_jax.runner import compiler_options, seed_keys
+
+OPTIONS = compiler_options()
+ITERATIONS = 6
+# 256 samples per iteration, not 32: with 32 samples of 10 arms some arms go unsampled, their
+# gradient is then pure rounding noise (-p_j * mean(normalised A) ~ 1e-9), and Adam (eps 1e-8)
+# turns that noise into lr-sized steps. Two programs that merely round differently (e.g. lr as a
+# vmapped input vs a constant) then differ by ~1e-3 in the logits after 6 iterations; with 256
+# samples every arm is sampled and they agree to ~1e-7.
+BATCH = 256
+
+
+def compile_(fn, *args):
+    """`jax.jit(fn)` compiled ahead of time for `args` (XLA's faster CPU options, as the runner uses)."""
+    return jax.jit(fn).lower(*args).compile(OPTIONS)
+
+
+def stack(items):
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *items)
+
+
+def take(tree, i):
+    return jax.tree_util.tree_map(lambda x: x[i], tree)
+
+
+def assert_trees_close(a, b, rtol=1e-5, atol=1e-6):
+    la, ta = jax.tree_util.tree_flatten(a)
+    lb, tb = jax.tree_util.tree_flatten(b)
+    assert ta == tb
+    for x, y in zip(la, lb):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=rtol, atol=atol)
+
+
+def bit_identical(a, b) -> bool:
+    la, lb = jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)
+    return len(la) == len(lb) and all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(la, lb))
+
+
+# ---- the small set-up: discrete bandit, 10 arms, 6 iterations, batch 256, 1 minibatch, 2 epochs ----
+
+@pytest.fixture(scope="module")
+def small():
+    env = envs.make("discrete-bandit", num_actions=10)
+    config = envs.get_spec("discrete-bandit").default_config().replace(iterations=ITERATIONS, epochs=2,
+                                                                         batch_size=BATCH)
+    assert (config.minibatches, config.lr) == (1, 0.1)
+    trainer = ppo_jax.make_trainer(config, env)
+    return env, config, trainer
+
+
+@pytest.fixture(scope="module")
+def vmapped(small):
+    _, _, trainer = small
+    keys = seed_keys([0, 1, 2])
+    state, metrics = compile_(jax.vmap(trainer.train), keys)(keys)
+    return jax.device_get(state), jax.device_get(metrics)
+
+
+@pytest.fixture(scope="module")
+def single_train(small):
+    _, _, trainer = small
+    return compile_(trainer.train, seed_keys([0])[0])
+
+
+def test_metrics_shapes_and_finite(vmapped):
+    state, metrics = vmapped
+    for name in ("episode_return", "reward", "loss", "policy_loss", "entropy", "kl_old_new", "kl_new_old",
+                 "clip_fraction", "grad_norm", "p_optimal", "p_half", "episodes", "lr"):
+        assert name in metrics, name
+    for name, value in metrics.items():
+        value = np.asarray(value)
+        assert value.shape[:2] == (3, ITERATIONS), (name, value.shape)
+        assert np.all(np.isfinite(value)), name
+    assert np.all(metrics["episodes"] == BATCH)  # one-step episodes: every sample ends one
+    np.testing.assert_array_equal(np.asarray(state.iteration), [ITERATIONS] * 3)
+    np.testing.assert_allclose(metrics["lr"], 0.1, rtol=1e-6)
+    assert np.all((metrics["p_optimal"] >= 0) & (metrics["p_optimal"] <= 1))
+    # The policy moved: the last iteration's entropy is below the uniform policy's log(10).
+    assert np.all(metrics["entropy"][:, -1] < np.log(10) - 1e-3)
+    assert np.asarray(state.params["policy"]["params"]["logits"]).shape == (3, 10)
+
+
+def test_vmapped_seed_equals_single_run(vmapped, single_train):
+    v_state, v_metrics = vmapped
+    for k in (0, 2):
+        state, metrics = jax.device_get(single_train(seed_keys([k])[0]))
+        assert_trees_close(metrics, take(v_metrics, k))
+        assert_trees_close(state.params, take(v_state.params, k))
+    # Observed on the CPU (jax 0.10, XLA backend optimisation level 1): NOT bit-identical; the
+    # metrics and final params agree to float32 rounding (logits within 2.4e-7, entropy within
+    # 1.4e-6 of 2.30, KLs within 2.6e-7 of ~0.02, hence atol 1e-6 beside rtol 1e-5). Over a long
+    # run such differences can grow: on single-peak (100 iterations, 8 seeds) seed 0 ends at
+    # return 1.002 vmapped and 0.953 alone, and seeds can flip between on and off the peak.
+
+
+def test_same_key_same_result_different_keys_differ(vmapped, single_train):
+    key = seed_keys([1])[0]
+    _, m1 = jax.device_get(single_train(key))
+    _, m2 = jax.device_get(single_train(key))
+    assert bit_identical(m1, m2)
+    _, metrics = vmapped
+    for a, b in ((0, 1), (0, 2), (1, 2)):
+        assert not np.allclose(metrics["episode_return"][a], metrics["episode_return"][b])
+        assert not np.allclose(metrics["p_optimal"][a], metrics["p_optimal"][b])
+
+
+def test_chunk_invariance(small, single_train):
+    _, _, trainer = small
+    key = seed_keys([4])[0]
+    state0 = compile_(trainer.init, key)(key)
+    # Trainer.run(state0, 6) is exactly what the compiled train(key) runs (train = run(init(key), 6)),
+    # so the 6-iteration side reuses that program instead of compiling run(., 6) once more.
+    whole, m_whole = jax.device_get(single_train(key))
+    run3 = compile_(lambda s: trainer.run(s, 3), state0)
+    half, m_a = run3(state0)
+    chained, m_b = jax.device_get(run3(half))
+    m_chained = jax.tree_util.tree_map(lambda a, b: np.concatenate([a, b]), jax.device_get(m_a), m_b)
+    assert m_whole["episode_return"].shape == (6,) and m_b["episode_return"].shape == (3,)
+    assert_trees_close(m_chained, m_whole)
+    assert_trees_close(chained.params, whole.params)
+    assert_trees_close(chained.opt_state, whole.opt_state)
+    assert int(chained.iteration) == 6 and int(jax.device_get(half).iteration) == 3
+    # The second chunk continues the first: it is not a restart from state0.
+    assert not np.allclose(m_b["p_optimal"], m_a["p_optimal"])
+
+
+def test_hyperparams_vmapped(small, single_train):
+    env, config, trainer = small
+    lrs = [0.01, 0.1]
+    hp = stack([ppo_jax.Hyperparams.from_config(config, lr=lr) for lr in lrs])
+    key = seed_keys([3])[0]
+    keys = jnp.stack([key, key])
+    state, metrics = jax.device_get(compile_(jax.vmap(trainer.train), keys, hp)(keys, hp))
+    np.testing.assert_allclose(metrics["lr"], np.array(lrs)[:, None] * np.ones(ITERATIONS), rtol=1e-6)
+
+    # lr = 0.1 is the small config's own lr; lr = 0.01 needs its own program.
+    separate = {0.1: jax.device_get(single_train(key))}
+    low = ppo_jax.make_trainer(config.replace(lr=0.01), env)
+    separate[0.01] = jax.device_get(compile_(low.train, key)(key))
+    for i, lr in enumerate(lrs):
+        s, m = separate[lr]
+        assert_trees_close(m, take(metrics, i))
+        assert_trees_close(s.params, take(state.params, i))
+    # The lr does change the run.
+    assert not np.allclose(metrics["p_optimal"][0], metrics["p_optimal"][1], atol=1e-3)
+    assert not np.allclose(state.params["policy"]["params"]["logits"][0],
+                           state.params["policy"]["params"]["logits"][1], atol=1e-3)
+
+
+# ---- learning (qualitative, with tolerance) -----------------------------------------------------
+
+def test_discrete_bandit_learns_with_paper_config():
+    """kl-reverse at the paper's lr 0.1 finds the optimal arm of 10; lr 1e-5 stays near uniform."""
+    env = envs.make("discrete-bandit", num_actions=10)
+    config = envs.get_spec("discrete-bandit").default_config().replace(objective="kl-reverse")
+    assert (config.iterations, config.epochs, config.lr) == (50, 10, 0.1)
+    trainer = ppo_jax.make_trainer(config, env)
+    seeds = 10
+    # One program for both: the lr enters as Hyperparams (which carry the config's lr, see
+    # test_hyperparams_vmapped), 0.1 (the paper's) or 1e-5, for seeds 0..9 each.
+    keys = seed_keys(range(seeds))
+    train = compile_(trainer.train, keys[0], ppo_jax.Hyperparams.from_config(config))
+    runs = {}
+    for lr in (0.1, 1e-5):
+        hp = ppo_jax.Hyperparams.from_config(config, lr=lr)
+        runs[lr] = [jax.device_get(train(keys[i], hp)[1]) for i in range(seeds)]
+    final = lambda lr, name: np.array([m[name][-1] for m in runs[lr]])  # noqa: E731
+    learned, frozen = final(0.1, "p_optimal"), final(1e-5, "p_optimal")
+    # Observed: learned mean ~0.999 (every seed >= 0.95); frozen mean ~0.1005.
+    assert learned.mean() > 0.8, learned
+    assert abs(frozen.mean() - 0.1) < 0.02, frozen
+    assert np.all(np.abs(frozen - 0.1) < 0.03), frozen
+    assert final(0.1, "episode_return").mean() > 0.9
+    assert final(1e-5, "episode_return").mean() < 0.6
+
+
+def test_mlp_policy_solves_contextual_bandit():
+    env = envs.make("contextual-bandit")
+    config = envs.get_spec("contextual-bandit").default_config().replace(iterations=40)
+    assert (config.network, env.num_contexts, env.num_actions) == ("mlp", 4, 10)
+    trainer = ppo_jax.make_trainer(config, env)
+    keys = seed_keys([0, 1, 2])
+    train = compile_(trainer.train, keys[0])
+    runs = [jax.device_get(train(k)) for k in keys]
+    metrics = {"episode_return": np.stack([m["episode_return"] for _, m in runs])}
+    final = metrics["episode_return"][:, -5:].mean(axis=1)  # last 5 iterations (noise 0.1 per reward)
+    best = np.stack([np.asarray(s.env_state.task["best"])[0] for s, _ in runs])  # [seeds, contexts]
+    # A context-blind policy gets at most, over arms, the fraction of contexts that arm is best for.
+    blind = np.array([np.bincount(b, minlength=env.num_actions).max() / env.num_contexts for b in best])
+    # Observed: final ~1.0 for every seed (from ~0.1 at the start).
+    assert np.all(final > 0.9), final
+    assert np.all(final > blind + 0.2), (final, blind)
+    assert np.all(metrics["episode_return"][:, 0] < 0.5)
+
+
+@pytest.fixture(scope="module")
+def single_peak_runs():
+    env = envs.make("single-peak")
+    base = envs.get_spec("single-peak").default_config()
+    assert (base.iterations, base.batch_size, base.minibatches, base.epochs, base.lr) == (100, 512, 16, 10, 0.1)
+    keys = seed_keys(range(8))
+    out = {}
+    for objective in ("clip", "kl-reverse"):
+        trainer = ppo_jax.make_trainer(base.replace(objective=objective), env)
+        train = compile_(trainer.train, keys[0])
+        runs = [jax.device_get(train(k)[1]) for k in keys]
+        out[objective] = {name: np.stack([m[name] for m in runs]) for name in ("episode_return",)}
+    return out
+
+
+def test_single_peak_failure_mode_1(single_peak_runs):
+    """The paper's failure mode 1 with its own set-up (100 iterations, 512 samples, 16 minibatches,
+    10 epochs, lr 0.1), 8 seeds (0..7), single-seed programs at the runner's CPU options.
+
+    Observed (CPU, jax 0.10): clip 0.000 (8/8 seeds off the peak), kl-reverse 0.869 (7/8 on the
+    peak). Over 40 seeds: clip 0.014, kl-reverse 0.92 (37/40), kl-forward 0.52; the paper's
+    reference code: 0.01, 0.995, 0.72 over 20 seeds. Which seeds fail is chaotic: the same seeds
+    vmapped, or compiled at another XLA optimisation level, flip one or two seeds between on and
+    off the peak (8-seed kl-reverse means seen: 0.625 to 0.875), so the test counts seeds on the
+    peak (final return > 0.5) with a margin of two flips: clip at most 1 of 8, kl-reverse at least 5.
+    """
+    clip = single_peak_runs["clip"]["episode_return"]
+    kl = single_peak_runs["kl-reverse"]["episode_return"]
+    assert np.sum(clip[:, -1] > 0.5) <= 1, clip[:, -1]
+    assert np.sum(kl[:, -1] > 0.5) >= 5, kl[:, -1]
+    # clip does climb onto the peak before it drifts away.
+    assert clip.max(axis=1).mean() > 0.3, clip.max(axis=1)
