@@ -6,7 +6,7 @@ import dataclasses
 import importlib
 from typing import Any, Mapping
 
-from ppo_jax.config import ConfigError, PPOConfig, apply_overrides
+from ppo_jax.config import PRESETS, ConfigError, PPOConfig, apply_overrides
 
 # The paper's set-up for the constructed environments (appendix "Experimental setups" and the
 # authors' code): tabular policies, advantage = reward - batch mean, normalised per minibatch.
@@ -20,6 +20,7 @@ class EnvSpec:
     target: str                   # "module:Class"; the class's dataclass fields are the env parameters
     description: str
     ppo_defaults: Mapping[str, Any]
+    presets: tuple[str, ...] = ()   # names in ppo_jax.config.PRESETS that apply (MJX tasks)
 
     def env_class(self) -> type:
         module, cls = self.target.split(":")
@@ -28,8 +29,13 @@ class EnvSpec:
     def default_params(self) -> Any:
         return self.env_class()()
 
-    def default_config(self) -> PPOConfig:
-        return PPOConfig(**self.ppo_defaults)
+    def default_config(self, preset: str | None = None) -> PPOConfig:
+        if preset is None:
+            return PPOConfig(**self.ppo_defaults)
+        if preset not in self.presets:
+            allowed = ", ".join(self.presets) if self.presets else "none (the defaults are the paper's set-up)"
+            raise ConfigError(f"--preset {preset!r} does not apply to {self.name}; allowed: {allowed}")
+        return PPOConfig(**dict(self.ppo_defaults, **PRESETS[preset]))
 
 
 ENVS: dict[str, EnvSpec] = {
@@ -50,6 +56,21 @@ ENVS: dict[str, EnvSpec] = {
                      minibatches=4, epochs=4, lr=3e-3, gamma=1.0, gae_lambda=1.0)),
     ]
 }
+
+# The paper's eight MuJoCo tasks (and ant) on MJX; defaults: the paper preset, Gaussian policy.
+for _name, _cls, _what in [
+    ("walker2d", "Walker2d", "Walker2d, MJX (brax)"),
+    ("humanoid", "Humanoid", "Humanoid, MJX (brax); actions [-0.4, 0.4]"),
+    ("swimmer", "MJXSwimmer", "Swimmer on brax's model, built here on MJX (brax's has no MJX backend)"),
+    ("hopper", "Hopper", "Hopper, MJX (brax)"),
+    ("halfcheetah", "HalfCheetah", "HalfCheetah, MJX (brax)"),
+    ("inverted-pendulum", "InvertedPendulum", "InvertedPendulum, MJX (brax); actions [-3, 3]"),
+    ("reacher", "Reacher", "Reacher, MJX (brax)"),
+    ("inverted-double-pendulum", "InvertedDoublePendulum", "InvertedDoublePendulum, MJX (brax)"),
+    ("ant", "Ant", "Ant, MJX (brax); not in the paper, Brax's speed benchmark"),
+]:
+    ENVS[_name] = EnvSpec(_name, f"envs.mjx:{_cls}", _what, dict(PRESETS["paper"], policy="gaussian"),
+                          presets=("paper", "brax"))
 
 
 def get_spec(name: str) -> EnvSpec:

@@ -3,6 +3,16 @@
     ppo-jax envs
     ppo-jax train ENV --objective O[,O...] --policy P[,P...] --seeds N
                   [--iterations K | --total-steps T] [--set KEY=VALUE ...] [--out DIR]
+                  [--checkpoint-every K [--keep-checkpoints N]]
+    ppo-jax train --resume DIR
+
+Long runs: `--checkpoint-every K` saves every seed's whole state and the metrics so far every K
+iterations into DIR/checkpoints/ (the chunk length divides K); SIGINT or SIGTERM finishes the
+chunk in flight, saves a checkpoint and the results so far (summary.json "completed": false) and
+exits 128+signal; `--resume DIR` continues from the newest complete checkpoint, bit for bit as
+the uninterrupted run would have gone. A NaN/Inf in a seed's losses, returns or parameters stops
+the run at the end of that chunk (exit 3), names the seeds, keeps the last good checkpoint and
+marks them in summary.json ("diverged_seeds").
 
 Several objectives or policies (comma-separated, or `all`) run one after another, each compiled
 once with all its seeds vmapped in one program, and are compared in one table and one figure.
@@ -11,8 +21,11 @@ once with all its seeds vmapped in one program, and are compared in one table an
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import datetime
+import json
+import signal
 import sys
 from pathlib import Path
 from typing import Any, Sequence
@@ -20,6 +33,9 @@ from typing import Any, Sequence
 from ppo_jax.config import OBJECTIVES, POLICIES, ConfigError, PPOConfig, apply_overrides, describe_fields
 
 EXIT_USAGE = 2
+EXIT_DIVERGED = 3
+MAX_ITERATIONS = 2**31 - 1   # the iteration counter in TrainState is int32
+MAX_SEEDS = 2**20
 ALL_OBJECTIVES = ("clip", "kl-forward", "kl-reverse")  # what `--objective all` means (the paper's three)
 
 
@@ -69,6 +85,9 @@ class TrainPlan:
     configs: tuple[PPOConfig, ...]
     seeds: tuple[int, ...]
     out: Path
+    checkpoint_every: int | None = None
+    keep_checkpoints: int = 3
+    resume: bool = False          # continue the run recorded in `out` from its newest checkpoint
 
 
 def plan_train(args: argparse.Namespace) -> TrainPlan:
@@ -76,13 +95,18 @@ def plan_train(args: argparse.Namespace) -> TrainPlan:
     from envs.registry import get_spec, make_from_text
     from ppo_jax.distributions import make_family
 
+    if args.env is None:
+        raise ConfigError("the environment is missing; allowed: ppo-jax train ENV ... (see `ppo-jax envs`), "
+                          "or ppo-jax train --resume DIR")
+    seeds = 10 if args.seeds is None else args.seeds
+    seed0 = 0 if args.seed0 is None else args.seed0
     spec = get_spec(args.env)
     config_sets, env_sets = _split_sets(args.set or [])
     env = make_from_text(args.env, env_sets)
     for flag_key in ("objective", "policy"):
         if flag_key in config_sets and getattr(args, flag_key) is not None:
             raise ConfigError(f"{flag_key} given both as --{flag_key} and --set {flag_key}=...; allowed: one of them")
-    base = apply_overrides(spec.default_config(), config_sets)
+    base = apply_overrides(spec.default_config(args.preset), config_sets)
     if args.iterations is not None and args.total_steps is not None:
         raise ConfigError("--iterations and --total-steps were both given; allowed: one of them")
     if args.iterations is not None:
@@ -94,10 +118,18 @@ def plan_train(args: argparse.Namespace) -> TrainPlan:
             raise ConfigError(f"--total-steps {args.total_steps} is less than one iteration; "
                               f"allowed: an integer >= batch_size ({base.batch_size})")
         base = base.replace(iterations=-(-args.total_steps // base.batch_size))
-    if args.seeds < 1:
-        raise ConfigError(f"--seeds {args.seeds} is invalid; allowed: an integer >= 1")
-    if args.seed0 < 0 or args.seed0 + args.seeds > 2**32:
-        raise ConfigError(f"--seed0 {args.seed0} is invalid; allowed: an integer in [0, 2^32 - seeds]")
+    if base.iterations > MAX_ITERATIONS:
+        raise ConfigError(f"iterations={base.iterations} is invalid; allowed: an integer in [1, 2^31 - 1]")
+    if seeds < 1 or seeds > MAX_SEEDS:
+        raise ConfigError(f"--seeds {seeds} is invalid; allowed: an integer in [1, {MAX_SEEDS}]")
+    if seed0 < 0 or seed0 + seeds > 2**32:
+        raise ConfigError(f"--seed0 {seed0} is invalid; allowed: an integer in [0, 2^32 - seeds]")
+    every = getattr(args, "checkpoint_every", None)
+    keep = getattr(args, "keep_checkpoints", None)
+    if every is not None and not 1 <= every <= base.iterations:
+        raise ConfigError(f"--checkpoint-every {every} is invalid; allowed: an integer in [1, iterations={base.iterations}]")
+    if keep is not None and keep < 1:
+        raise ConfigError(f"--keep-checkpoints {keep} is invalid; allowed: an integer >= 1")
 
     objectives = _choices(args.objective, base.objective, OBJECTIVES, "--objective", ALL_OBJECTIVES)
     policies = _choices(args.policy, base.policy, POLICIES, "--policy", _policies_for(env))
@@ -108,9 +140,95 @@ def plan_train(args: argparse.Namespace) -> TrainPlan:
             make_family(config, env.action_space)
             configs.append(config)
     out = Path(args.out) if args.out else Path("runs") / f"{args.env}-{datetime.datetime.now():%Y%m%d-%H%M%S}"
-    if out.exists() and not out.is_dir():
+    try:
+        not_a_folder = out.exists() and not out.is_dir()
+        run_dirs = [out] + ([out / f"{c.objective}_{c.policy}" for c in configs] if len(configs) > 1 else [])
+        holds_checkpoints = any((d / "checkpoints").exists() for d in run_dirs)
+    except (OSError, ValueError) as err:  # e.g. a NUL byte or an unreadable parent
+        raise ConfigError(f"--out {str(out)!r} is not a usable path ({err}); allowed: a folder path") from None
+    if not_a_folder:
         raise ConfigError(f"--out {str(out)!r} exists and is not a folder; allowed: a folder path")
-    return TrainPlan(args.env, env, tuple(configs), tuple(range(args.seed0, args.seed0 + args.seeds)), out)
+    if holds_checkpoints:
+        # A new run's checkpoints mixed with an old run's would make a later --resume ambiguous.
+        raise ConfigError(f"--out {str(out)!r} already holds a run's checkpoints; allowed: a new folder, "
+                          f"or ppo-jax train --resume {out} to continue that run")
+    return TrainPlan(args.env, env, tuple(configs), tuple(range(seed0, seed0 + seeds)), out,
+                     checkpoint_every=every, keep_checkpoints=3 if keep is None else keep)
+
+
+def plan_resume(args: argparse.Namespace) -> TrainPlan:
+    """The run recorded in `--resume DIR`, checked without JAX: its config.json (version, env,
+    config, seeds) and its newest complete checkpoint (manifest and file checksums)."""
+    from envs.registry import get_spec, make
+    from ppo_jax import checkpoint as ckpt
+    from ppo_jax.distributions import make_family
+
+    for flag, name in (("ENV", "env"), ("--objective", "objective"), ("--policy", "policy"),
+                       ("--preset", "preset"), ("--seeds", "seeds"), ("--seed0", "seed0"),
+                       ("--iterations", "iterations"), ("--total-steps", "total_steps"), ("--set", "set"),
+                       ("--out", "out"), ("--checkpoint-every", "checkpoint_every"),
+                       ("--keep-checkpoints", "keep_checkpoints")):
+        if getattr(args, name, None) is not None:
+            raise ConfigError(f"{flag} was given with --resume, which takes every setting from DIR/config.json; "
+                              "allowed: ppo-jax train --resume DIR [--no-progress]")
+    run_dir = Path(args.resume)
+    where = f"--resume {str(run_dir)!r}"
+    refuse = ckpt.CheckpointError
+    try:
+        is_dir, has_config = run_dir.is_dir(), (run_dir / "config.json").is_file()
+    except (OSError, ValueError) as err:
+        raise refuse(f"{where} is not a usable path ({err}); allowed: a run folder written by ppo-jax train") from None
+    if not is_dir:
+        what = "a file" if run_dir.exists() else "no such folder"
+        raise refuse(f"{where} is not a run folder ({what}); allowed: a folder written by ppo-jax train")
+    if not has_config:
+        runs = sorted(p.parent.name for p in run_dir.glob("*/config.json"))
+        hint = f" (it holds several runs: resume each one, e.g. {run_dir / runs[0]})" if runs else ""
+        raise refuse(f"{where} is not a run folder (no config.json){hint}; allowed: a folder written by ppo-jax train")
+    try:
+        recorded = json.loads((run_dir / "config.json").read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as err:
+        raise refuse(f"{where}: config.json is unreadable ({type(err).__name__}); allowed: a run folder "
+                     "written by ppo-jax train") from None
+    version = recorded.get("version") if isinstance(recorded, dict) else None
+    if version != ckpt.CONFIG_VERSION:
+        raise refuse(f"{where}: config.json has version {version!r}; allowed: version {ckpt.CONFIG_VERSION} "
+                     "(a run written by this ppo-jax)")
+    try:
+        env_name = recorded["env"]
+        get_spec(env_name)
+        env = make(env_name, **recorded["env_params"])
+        config = PPOConfig.from_dict(recorded["ppo"]).validate()
+        make_family(config, env.action_space)
+        seeds = recorded["seeds"]
+        if not (isinstance(seeds, list) and seeds and all(type(s) is int and 0 <= s < 2**32 for s in seeds)):
+            raise ConfigError(f"seeds={seeds!r} is invalid; allowed: a list of integers in [0, 2^32)")
+        every, keep = recorded.get("checkpoint_every"), recorded.get("keep_checkpoints", 3)
+        if not (every is None or (type(every) is int and every >= 1)) or not (type(keep) is int and keep >= 1):
+            raise ConfigError(f"checkpoint_every={every!r}, keep_checkpoints={keep!r} are invalid; "
+                              "allowed: an integer >= 1 (or null) and an integer >= 1")
+    except ConfigError as err:
+        raise refuse(f"{where}: config.json: {err}") from None
+    except (KeyError, TypeError, AttributeError, ValueError) as err:
+        raise refuse(f"{where}: config.json is not a ppo-jax run config ({type(err).__name__}: {err}); "
+                     "allowed: a run folder written by ppo-jax train") from None
+    summary = run_dir / "summary.json"
+    try:
+        completed = summary.is_file() and json.loads(summary.read_text()).get("completed") is True
+    except (OSError, UnicodeDecodeError, ValueError, AttributeError):
+        completed = False
+    if completed:
+        raise refuse(f"{where}: the run is already complete (summary.json); allowed: a run that stopped early")
+    found = ckpt.latest(run_dir / "checkpoints")
+    if found is None:
+        raise refuse(f"{where} has no complete checkpoint in checkpoints/; allowed: a run started with "
+                     "--checkpoint-every K, or stopped by SIGINT/SIGTERM after its first chunk")
+    folder, manifest = found
+    if manifest.get("run_config") != recorded:
+        raise refuse(f"{where}: checkpoint {folder.name} was written by another run (its config differs from "
+                     "config.json); allowed: the run folder the checkpoint belongs to")
+    return TrainPlan(env_name, env, (config,), tuple(seeds), run_dir, checkpoint_every=every,
+                     keep_checkpoints=keep, resume=True)
 
 
 def _policies_for(env: Any) -> tuple[str, ...]:
@@ -129,33 +247,55 @@ def cmd_envs(args: argparse.Namespace) -> int:
         env = spec.default_params()
         defaults = spec.ppo_defaults
         params = ", ".join(f"{f.name}={getattr(env, f.name)}" for f in dataclasses.fields(env))
-        rows.append((name, str(env.action_space), str(env.observation_size), defaults.get("policy", ""),
-                     params, spec.description))
+        # An MJX task's observation size needs its brax env built (seconds each): listed as "-".
+        obs = "-" if spec.presets else str(env.observation_size)
+        rows.append((name, str(env.action_space), obs, defaults.get("policy", ""), params, spec.description))
     _print_table(("env", "action space", "obs", "default policy", "parameters (--set env.KEY=...)", "what"), rows)
     return 0
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    plan = plan_train(args)  # every input error surfaces here, before JAX is imported
+    # Every input error surfaces here, before JAX is imported.
+    plan = plan_resume(args) if getattr(args, "resume", None) is not None else plan_train(args)
 
     from ppo_jax import results, runner
     from ppo_jax.plotting import plot_curves
 
     runner.enable_compilation_cache()
-    plan.out.mkdir(parents=True, exist_ok=True)
+    try:
+        plan.out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ConfigError(f"--out {str(plan.out)!r} cannot be created ({err.strerror or err}); "
+                          "allowed: a writable folder path") from None
     multi = len(plan.configs) > 1
     rows, curves, summaries = [], [], []
-    for config in plan.configs:
-        label = f"{config.objective} / {config.policy}"
-        run_dir = plan.out / f"{config.objective}_{config.policy}" if multi else plan.out
-        result = runner.run_seeds(config, plan.env, plan.seeds,
-                                  progress=_progress_bar(label, config, len(plan.seeds), args.no_progress))
-        summary = results.summarize(plan.env_name, config, result.metrics, list(plan.seeds), result.timing())
-        summary["completed"] = True
-        write_run_files(run_dir, plan, config, result, summary)
-        summaries.append(summary)
-        curves.append((label, result.metrics, config.batch_size))
-        rows.append(_summary_row(summary))
+    with _stop_on_signals() as received:
+        for config in plan.configs:
+            label = f"{config.objective} / {config.policy}"
+            run_dir = plan.out / f"{config.objective}_{config.policy}" if multi else plan.out
+            recorded = run_config(plan, config)
+            if not plan.resume:  # first of all, so that a run killed at any moment can be resumed
+                results.write_json(run_dir / "config.json", recorded)
+            checkpoints = runner.CheckpointPlan(run_dir / "checkpoints", recorded, plan.checkpoint_every,
+                                                plan.keep_checkpoints, plan.resume)
+            if plan.resume:
+                print(f"resuming {run_dir} from its newest checkpoint")
+            result = runner.run_seeds(config, plan.env, plan.seeds,
+                                      progress=_progress_bar(label, config, len(plan.seeds), args.no_progress),
+                                      checkpoints=checkpoints, should_stop=lambda: bool(received))
+            if not result.completed:
+                return _stopped(run_dir, plan, config, result, received)
+            summary = results.summarize(plan.env_name, config, result.metrics, list(plan.seeds), result.timing())
+            summary["completed"] = True
+            summary["resumed_from_iteration"] = result.resumed_from
+            write_run_files(run_dir, plan, config, result, summary)
+            summaries.append(summary)
+            curves.append((label, result.metrics, config.batch_size))
+            rows.append(_summary_row(summary))
+            if received and config is not plan.configs[-1]:
+                later = ", ".join(f"{c.objective}/{c.policy}" for c in plan.configs[plan.configs.index(config) + 1:])
+                print(f"ppo-jax: interrupted after {run_dir} completed; not started: {later}", file=sys.stderr)
+                return 128 + received[0]
 
     metrics = ["episode_return"] + (["p_optimal"] if "p_optimal" in curves[0][1] else [])
     figure = plot_curves(curves, plan.out / "curves.png", metrics,
@@ -170,17 +310,82 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
-def write_run_files(run_dir: Path, plan: TrainPlan, config: PPOConfig, result: Any, summary: dict) -> None:
-    from ppo_jax import results
+def run_config(plan: TrainPlan, config: PPOConfig) -> dict[str, Any]:
+    """The run's config.json: everything `--resume` needs to rebuild the same program."""
+    from ppo_jax.checkpoint import CONFIG_VERSION
+    from ppo_jax.results import _jsonable
 
-    results.write_json(run_dir / "config.json", {
+    # Through _jsonable, as write_json stores it, so that the copy in each checkpoint compares equal.
+    return _jsonable({
+        "version": CONFIG_VERSION,
         "env": plan.env_name,
         "env_params": dataclasses.asdict(plan.env),
         "seeds": list(plan.seeds),
         "ppo": config.to_dict(),
+        "checkpoint_every": plan.checkpoint_every,
+        "keep_checkpoints": plan.keep_checkpoints,
     })
+
+
+def write_run_files(run_dir: Path, plan: TrainPlan, config: PPOConfig, result: Any, summary: dict) -> None:
+    from ppo_jax import results
+
+    results.write_json(run_dir / "config.json", run_config(plan, config))
     results.write_metrics(run_dir, result.metrics, list(plan.seeds), config.batch_size)
     results.write_json(run_dir / "summary.json", summary)
+
+
+def _stopped(run_dir: Path, plan: TrainPlan, config: PPOConfig, result: Any, received: list[int]) -> int:
+    """Writes the results of a run that stopped early and says, in one line, why and what next."""
+    from ppo_jax import results
+
+    done = result.iterations_done
+    where = f"stopped at iteration {done} of {config.iterations}"
+    if done > 0:
+        summary = results.summarize(plan.env_name, config, result.metrics, list(plan.seeds), result.timing(),
+                                    diverged=result.diverged)
+        summary.update(completed=False, stopped=result.stop_reason, resumed_from_iteration=result.resumed_from,
+                       checkpoint=str(result.checkpoint) if result.checkpoint else None)
+        write_run_files(run_dir, plan, config, result, summary)
+    if result.stop_reason == "diverged":
+        sick = ", ".join(f"{seed} (iteration {it})" for seed, it in sorted(result.diverged.items()))
+        good = f"last good checkpoint: {result.checkpoint}" if result.checkpoint else "no checkpoint was written"
+        print(f"ppo-jax: diverged: NaN/Inf in the losses, returns or parameters of seed(s) {sick}; {where}; "
+              f"results so far in {run_dir} (summary.json: diverged_seeds); {good}", file=sys.stderr)
+        return EXIT_DIVERGED
+    name = signal.Signals(received[0]).name if received else "a stop request"
+    if done == 0 or result.checkpoint is None:
+        print(f"ppo-jax: interrupted by {name} before the first chunk ended; nothing to resume, "
+              "run it again", file=sys.stderr)
+    else:
+        print(f"ppo-jax: interrupted by {name}, {where}; checkpoint and results so far in {run_dir}; "
+              f"resume with: ppo-jax train --resume {run_dir}", file=sys.stderr)
+    return 128 + (received[0] if received else signal.SIGINT)
+
+
+@contextlib.contextmanager
+def _stop_on_signals():
+    """While training, SIGINT and SIGTERM ask the run to stop after the chunk in flight (yields the
+    list of signals received); a second one stops at once."""
+    received: list[int] = []
+
+    def handler(signum, frame):
+        if received:
+            raise KeyboardInterrupt
+        received.append(signum)
+
+    previous = {}
+    try:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            if signal.getsignal(sig) is not signal.SIG_IGN:  # e.g. SIGINT of a background job stays ignored
+                previous[sig] = signal.signal(sig, handler)
+    except ValueError:  # not the main thread: signals keep their default behaviour
+        pass
+    try:
+        yield received
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
 
 
 _SUMMARY_HEADER = ("objective", "policy", "seeds", "final return (mean [95% CI])", "converged", "steps/s", "compile s")
@@ -207,15 +412,15 @@ def _progress_bar(label: str, config: PPOConfig, seeds: int, disabled: bool):
     state: dict[str, Any] = {}
 
     def update(done: int, metrics: dict | None) -> None:
-        if metrics is None:
-            state["bar"] = tqdm(total=config.iterations, desc=label, unit="it", leave=True, file=sys.stderr,
-                                disable=True if disabled else None, dynamic_ncols=True)
-            state["start"], state["done"] = time.perf_counter(), 0
+        if metrics is None:  # the run starts at `done` (0, or a checkpoint's iteration)
+            state["bar"] = tqdm(total=config.iterations, initial=done, desc=label, unit="it", leave=True,
+                                file=sys.stderr, disable=True if disabled else None, dynamic_ncols=True)
+            state["start"], state["done"], state["first"] = time.perf_counter(), done, done
             return
         bar = state["bar"]
         bar.update(done - state["done"])
         state["done"] = done
-        steps = done * config.batch_size * seeds
+        steps = (done - state["first"]) * config.batch_size * seeds
         bar.set_postfix(steps_s=f"{steps / max(time.perf_counter() - state['start'], 1e-9):,.0f}",
                         ret=f"{float(metrics['episode_return'][:, -1].mean()):.3f}")
         if done >= config.iterations:
@@ -271,17 +476,26 @@ def build_parser() -> argparse.ArgumentParser:
                            formatter_class=argparse.RawDescriptionHelpFormatter,
                            description="Train all seeds of each configuration vmapped in one compiled program.")
     train.add_argument("-h", "--help", action=_KeysHelp, nargs=0, help="show this help and every --set key")
-    train.add_argument("env", help="environment name (see `ppo-jax envs`)")
+    train.add_argument("env", nargs="?", help="environment name (see `ppo-jax envs`); not with --resume")
     train.add_argument("--objective", help=f"{', '.join(OBJECTIVES)}; a comma list or 'all' runs each")
     train.add_argument("--policy", help=f"{', '.join(POLICIES)}; a comma list or 'all' runs each")
-    train.add_argument("--seeds", type=int, default=10, help="number of seeds, vmapped in one program (default 10)")
-    train.add_argument("--seed0", type=int, default=0, help="first seed (seeds are seed0 .. seed0+N-1)")
+    train.add_argument("--preset", help="MJX tasks: 'paper' (the default: the paper's MuJoCo set-up) "
+                       "or 'brax' (Brax's PPO defaults)")
+    train.add_argument("--seeds", type=int, help="number of seeds, vmapped in one program (default 10)")
+    train.add_argument("--seed0", type=int, help="first seed (seeds are seed0 .. seed0+N-1; default 0)")
     length = train.add_argument_group("run length (default: the environment's)")
     length.add_argument("--iterations", type=int, help="PPO iterations")
     length.add_argument("--total-steps", type=int, help="environment steps per seed (rounded up to whole iterations)")
     train.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config or env.* key (repeatable)")
     train.add_argument("--out", help="output folder (default runs/ENV-TIMESTAMP)")
     train.add_argument("--no-progress", action="store_true", help="no progress bar")
+    long_runs = train.add_argument_group("long runs")
+    long_runs.add_argument("--checkpoint-every", type=int, metavar="K",
+                           help="save every seed's state and the metrics so far to OUT/checkpoints/ every K "
+                                "iterations and at the end (the chunk length is made to divide K)")
+    long_runs.add_argument("--keep-checkpoints", type=int, metavar="N", help="complete checkpoints kept (default 3)")
+    long_runs.add_argument("--resume", metavar="DIR",
+                           help="continue the run in DIR from its newest checkpoint (every setting from DIR/config.json)")
     train.set_defaults(func=cmd_train)
     return parser
 
@@ -292,7 +506,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = parser.parse_args(argv)
         return args.func(args)
     except ConfigError as err:
-        print(f"ppo-jax: error: {err}", file=sys.stderr)
+        # One line whatever the message quotes (argparse echoes raw arguments, newlines included).
+        message = " ".join(str(err).splitlines())
+        print(f"ppo-jax: error: {message}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
         print("ppo-jax: interrupted", file=sys.stderr)

@@ -29,6 +29,27 @@ ACTIVATIONS = ("tanh", "relu", "swish")
 SWEEPABLE = ("lr", "clip_eps", "kl_beta", "entropy_coef")
 
 
+# PPO settings for the MJX tasks (see ../shared/spec/experiments.md). `paper`: the paper's MuJoCo
+# table; its 2000 samples per iteration and minibatches of 64 become 2048 = 32 envs x 64 steps in
+# 32 minibatches (2000 does not divide into 64s), 489 iterations ~ 1M steps. `brax`: Brax's PPO
+# defaults, for side-by-side speed: 4096 envs x 80 steps (Brax's 16 unrolls of 5) = 327,680
+# samples in 32 minibatches, 4 epochs, its network sizes and swish activations.
+PRESETS: dict[str, dict[str, Any]] = {
+    "paper": dict(
+        network="mlp", baseline="value", iterations=489, batch_size=2048, num_envs=32, minibatches=32,
+        epochs=10, gamma=0.99, gae_lambda=0.95, lr=3e-4, value_lr=2e-5, adam_eps=1e-5, anneal_lr=True,
+        clip_eps=0.2, kl_beta=3.0, hidden_sizes=(64, 64), activation="tanh", normalize_observations=True,
+        obs_clip=10.0, reward_scaling="return-std", reward_clip=10.0, normalize_advantages=True,
+        beta_bias_init=0.0),
+    "brax": dict(
+        network="mlp", baseline="value", iterations=31, batch_size=4096 * 80, num_envs=4096, minibatches=32,
+        epochs=4, gamma=0.97, gae_lambda=0.95, lr=3e-4, adam_eps=1e-8, anneal_lr=False, clip_eps=0.3,
+        entropy_coef=1e-2, hidden_sizes=(32, 32, 32, 32), value_hidden_sizes=(256, 256, 256, 256, 256),
+        activation="swish", normalize_observations=True, reward_scaling="constant", reward_scale=10.0,
+        normalize_advantages=True, beta_bias_init=0.0),
+}
+
+
 class ConfigError(ValueError):
     """A bad value in a configuration; the message is one line that names it and what is allowed."""
 
@@ -77,6 +98,7 @@ class PPOConfig:
     # Networks and policy parameterisation.
     network: str = "mlp"
     hidden_sizes: tuple[int, ...] = (64, 64)
+    value_hidden_sizes: tuple[int, ...] | None = None  # None: the same as hidden_sizes
     activation: str = "tanh"
     state_dependent_std: bool = False
     beta_bias_init: float = 0.0
@@ -108,7 +130,9 @@ class PPOConfig:
 
     def to_dict(self) -> dict[str, Any]:
         out = dataclasses.asdict(self)
-        out["hidden_sizes"] = list(self.hidden_sizes)
+        for name in ("hidden_sizes", "value_hidden_sizes"):
+            if out[name] is not None:
+                out[name] = list(out[name])
         return out
 
     @classmethod
@@ -118,8 +142,9 @@ class PPOConfig:
         if unknown:
             raise ConfigError(f"unknown config key {unknown[0]!r}; allowed: {', '.join(sorted(known))}")
         values = dict(data)
-        if "hidden_sizes" in values:
-            values["hidden_sizes"] = tuple(values["hidden_sizes"])
+        for name in ("hidden_sizes", "value_hidden_sizes"):
+            if values.get(name) is not None:
+                values[name] = tuple(values[name])
         return cls(**values)
 
     def to_json(self) -> str:
@@ -166,8 +191,10 @@ class PPOConfig:
                 raise ConfigError(f"{name}={value} is invalid; allowed: a number in [0, 1]")
         if not math.isfinite(self.beta_bias_init):
             raise ConfigError(f"beta_bias_init={self.beta_bias_init} is invalid; allowed: a finite number")
-        if not self.hidden_sizes or any(h < 1 for h in self.hidden_sizes):
-            raise ConfigError(f"hidden_sizes={list(self.hidden_sizes)} is invalid; allowed: positive integers, e.g. 64,64")
+        for name in ("hidden_sizes", "value_hidden_sizes"):
+            sizes = getattr(self, name)
+            if sizes is not None and (not sizes or any(h < 1 for h in sizes)):
+                raise ConfigError(f"{name}={list(sizes)} is invalid; allowed: positive integers, e.g. 64,64")
         if self.network == "tabular" and self.baseline == "value":
             raise ConfigError("baseline='value' needs network='mlp' (a tabular policy has no value network); "
                               "allowed with network='tabular': baseline='batch-mean'")

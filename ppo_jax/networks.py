@@ -114,5 +114,6 @@ def make_networks(config: PPOConfig, family: Family) -> Networks:
     else:
         policy = MLPPolicy(family.param_shapes(), tuple(config.hidden_sizes), config.activation,
                            isinstance(family, Gaussian), config.state_dependent_std, config.beta_bias_init)
-    value = ValueMLP(tuple(config.hidden_sizes), config.activation) if config.baseline == "value" else None
+    value_sizes = config.hidden_sizes if config.value_hidden_sizes is None else config.value_hidden_sizes
+    value = ValueMLP(tuple(value_sizes), config.activation) if config.baseline == "value" else None
     return Networks(policy, value)

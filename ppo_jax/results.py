@@ -18,6 +18,8 @@ import numpy as np
 
 from ppo_jax.stats import mean_ci, wilson_ci
 
+_UMASK = os.umask(0)
+os.umask(_UMASK)
 CONVERGED_THRESHOLD = 0.95  # p(optimal arm) at the end of a run that counts as converged (the paper's)
 
 
@@ -26,6 +28,7 @@ def atomic_write(path: Path, write: Callable[[Any], None], binary: bool = False)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600 files; results are for everyone to read
     try:
         with os.fdopen(fd, "wb" if binary else "w") as f:
             write(f)
@@ -87,8 +90,15 @@ def _fmt(v: Any) -> str:
 
 
 def summarize(env_name: str, config: Any, metrics: Mapping[str, np.ndarray], seeds: list[int],
-              timing: Mapping[str, Any]) -> dict[str, Any]:
-    """The run's `summary.json`: per-seed final values and their mean with a 95% interval."""
+              timing: Mapping[str, Any], diverged: Mapping[int, int] | None = None) -> dict[str, Any]:
+    """The run's `summary.json`: per-seed final values and their mean with a 95% interval.
+
+    `diverged` ({seed: first iteration with a NaN/Inf}) leaves those seeds out of the means and
+    rates (their per-seed values stay listed, non-finite ones as null) and lists them. The
+    values are those of the last iteration in `metrics`, which is short of `config.iterations`
+    for a run that stopped early (`iterations_done` says how far it got)."""
+    diverged = dict(diverged or {})
+    healthy = np.array([s not in diverged for s in seeds], bool)
     final_return = np.asarray(metrics["episode_return"])[:, -1]
     summary: dict[str, Any] = {
         "env": env_name,
@@ -96,20 +106,26 @@ def summarize(env_name: str, config: Any, metrics: Mapping[str, np.ndarray], see
         "policy": config.policy,
         "seeds": list(seeds),
         "iterations": config.iterations,
+        "iterations_done": int(np.asarray(metrics["episode_return"]).shape[1]),
         "env_steps": config.env_steps,
         "final_return": final_return.tolist(),
-        "final_return_mean_ci95": list(mean_ci(final_return)),
+        "final_return_mean_ci95": list(mean_ci(final_return[healthy])) if healthy.any() else [None] * 3,
         **timing,
     }
+    if diverged:
+        summary["diverged_seeds"] = sorted(diverged)
+        summary["diverged_at_iteration"] = {str(seed): int(diverged[seed]) for seed in sorted(diverged)}
     if "p_optimal" in metrics:
         p = np.asarray(metrics["p_optimal"])[:, -1]
-        converged = int(np.sum(p >= CONVERGED_THRESHOLD))
         summary["p_optimal"] = p.tolist()
-        summary["converged_fraction"] = converged / len(p)
-        summary["converged_fraction_ci95"] = list(wilson_ci(converged, len(p)))
-        if "p_half" in metrics:
-            stuck = int(np.sum(np.asarray(metrics["p_half"])[:, -1] >= CONVERGED_THRESHOLD))
-            summary["stuck_fraction"] = stuck / len(p)
+        if healthy.any():
+            p = p[healthy]
+            converged = int(np.sum(p >= CONVERGED_THRESHOLD))
+            summary["converged_fraction"] = converged / len(p)
+            summary["converged_fraction_ci95"] = list(wilson_ci(converged, len(p)))
+            if "p_half" in metrics:
+                half = np.asarray(metrics["p_half"])[:, -1][healthy]
+                summary["stuck_fraction"] = int(np.sum(half >= CONVERGED_THRESHOLD)) / len(p)
     return summary
 
 

@@ -5,11 +5,21 @@ one program, compiles `init` and one chunk ahead of time (so compile time is mea
 run time), then calls the compiled chunk until the run is done, pulling metrics to the host
 between chunks for the progress bar. A chunk's length divides the number of iterations, so one
 program serves every chunk.
+
+Between chunks the host also guards the run: a NaN or Inf in a seed's losses, returns or
+parameters stops every seed at the end of that chunk (the healthy seeds' results so far are kept,
+the sick seeds are named in `RunResult.diverged`); `should_stop()` (set by a signal handler) stops
+it cleanly; and with a `CheckpointPlan` the whole vmapped state is saved every `every` iterations
+(the chunk length then divides `every`) and when the run stops early, and a run may start from its
+newest checkpoint. Since a chunk's program is the same whatever came before, a resumed run computes
+bit for bit what the uninterrupted run would have (given the same chunk length, which the
+checkpoint records).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import time
 from pathlib import Path
@@ -31,11 +41,26 @@ class RunResult:
     state: TrainState                # final state of every seed (leading axis: seeds)
     compile_seconds: float
     run_seconds: float
+    # How the run ended; the defaults describe a run that went from iteration 0 to the end.
+    iterations_done: int | None = None            # None: config.iterations
+    resumed_from: int = 0                          # iteration the run started from (a checkpoint's)
+    stop_reason: str | None = None                 # None, "interrupted" or "diverged"
+    diverged: dict[int, int] = dataclasses.field(default_factory=dict)  # seed -> first bad iteration (1-based)
+    checkpoint: Path | None = None                 # newest complete checkpoint written or resumed from
+
+    @property
+    def done(self) -> int:
+        return self.config.iterations if self.iterations_done is None else self.iterations_done
+
+    @property
+    def completed(self) -> bool:
+        return self.stop_reason is None and self.done >= self.config.iterations
 
     @property
     def steps_per_second(self) -> float:
-        """Environment steps of all seeds together per second of compiled run time (compile excluded)."""
-        return len(self.seeds) * self.config.env_steps / max(self.run_seconds, 1e-9)
+        """Environment steps of all seeds together per second of compiled run time (compile excluded);
+        of this process's part only, for a resumed run."""
+        return len(self.seeds) * (self.done - self.resumed_from) * self.config.batch_size / max(self.run_seconds, 1e-9)
 
     def timing(self) -> dict[str, Any]:
         return {
@@ -70,10 +95,54 @@ def compiler_options() -> dict[str, Any] | None:
     return {"xla_backend_optimization_level": 1} if jax.default_backend() == "cpu" else None
 
 
-def chunk_length(iterations: int, chunks: int = 20) -> int:
-    """The largest divisor of `iterations` that is at most ceil(iterations / chunks)."""
+def chunk_length(iterations: int, chunks: int = 20, dividing: int | None = None) -> int:
+    """The largest divisor of `iterations` (and of `dividing`, when given: a checkpoint interval)
+    that is at most ceil(iterations / chunks)."""
+    n = iterations if dividing is None else math.gcd(iterations, dividing)
     target = max(1, -(-iterations // chunks))
-    return max(d for d in range(1, target + 1) if iterations % d == 0)
+    # Divisors in pairs up to sqrt(n): a hostile --iterations 10**12 must not hang the loop.
+    divisors = {d for i in range(1, math.isqrt(n) + 1) if n % i == 0 for d in (i, n // i)}
+    return max(d for d in divisors if d <= target)
+
+
+@dataclasses.dataclass(frozen=True)
+class CheckpointPlan:
+    """Where and when `run_seeds` checkpoints (see ppo_jax.checkpoint for the format)."""
+
+    directory: Path                  # RUN/checkpoints
+    run_config: dict[str, Any]       # the run's config.json, recorded in every checkpoint
+    every: int | None = None         # save every `every` iterations and at the end; None: only on an early stop
+    keep: int = 3                    # complete checkpoints kept (the newest)
+    resume: bool = False             # start from the newest complete checkpoint in `directory`
+
+
+# What the divergence guard watches besides the parameters: the losses and the returns.
+GUARDED_METRICS = ("loss", "policy_loss", "value_loss", "episode_return", "reward")
+
+
+def _all_finite(tree: Any) -> jax.Array:
+    leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves(tree)
+              if jnp.issubdtype(x.dtype, jnp.inexact)]
+    return jnp.all(jnp.stack(leaves)) if leaves else jnp.ones((), bool)
+
+
+def diverged_seeds(metrics: dict[str, np.ndarray], params_finite: np.ndarray, first_iteration: int,
+                   seeds: Sequence[int]) -> dict[int, int]:
+    """{seed: first iteration (1-based) with a NaN/Inf} over one chunk's host metrics
+    ([seeds, chunk, ...]) and the per-seed finiteness of the parameters at the chunk's end."""
+    length = next(iter(metrics.values())).shape[1]
+    bad = np.zeros((len(seeds), length), bool)
+    for name in GUARDED_METRICS:
+        if name in metrics:
+            value = np.asarray(metrics[name])
+            bad |= ~np.isfinite(value).reshape(value.shape[:2] + (-1,)).all(axis=-1)
+    out = {}
+    for s, seed in enumerate(seeds):
+        if bad[s].any():
+            out[seed] = first_iteration + int(np.argmax(bad[s])) + 1
+        elif not params_finite[s]:
+            out[seed] = first_iteration + length
+    return out
 
 
 def seed_keys(seeds: Sequence[int]) -> jax.Array:
@@ -83,47 +152,100 @@ def seed_keys(seeds: Sequence[int]) -> jax.Array:
 
 def run_seeds(config: PPOConfig, env: Any, seeds: Sequence[int], hparams: Hyperparams | None = None,
               progress: Callable[[int, dict[str, np.ndarray]], None] | None = None,
-              chunk: int | None = None) -> RunResult:
+              chunk: int | None = None, *, checkpoints: CheckpointPlan | None = None,
+              should_stop: Callable[[], bool] | None = None) -> RunResult:
     """Trains every seed in one vmapped program; `hparams` (optional) has a leading seeds axis.
 
     `progress(iterations_done, metrics_of_chunk)` is called on the host after each chunk, and
-    once with (0, None) when compilation is done and the run starts."""
+    once with (iterations already done, None) when compilation is done and the run starts.
+    `should_stop()` is asked before each chunk is dispatched; once it says True the chunk in
+    flight is finished, checkpointed (with `checkpoints`) and the run returns early."""
     trainer = make_trainer(config, env)
     seeds = [int(s) for s in seeds]
     keys = seed_keys(seeds)
-    chunk = chunk or chunk_length(config.iterations)
     options = compiler_options()
+    every = checkpoints.every if checkpoints is not None else None
 
     start = time.perf_counter()
     hp_axis = None if hparams is None else 0
-    init = jax.jit(jax.vmap(trainer.init, in_axes=(0, hp_axis))).lower(keys, hparams).compile(options)
-    state = init(keys, hparams)
-    step = jax.jit(jax.vmap(lambda s: trainer.run(s, chunk))).lower(state).compile(options)
+    vinit = jax.vmap(trainer.init, in_axes=(0, hp_axis))
+    template = jax.eval_shape(vinit, keys, hparams)
+    done0, pieces, checkpoint = 0, [], None
+    if checkpoints is not None and checkpoints.resume:
+        from ppo_jax import checkpoint as ckpt
+
+        found = ckpt.latest(checkpoints.directory)
+        if found is None:
+            raise ckpt.CheckpointError(f"no complete checkpoint in {str(checkpoints.directory)!r}; "
+                                       "allowed: a run folder with one")
+        checkpoint, manifest = found
+        state, metrics0, done0 = ckpt.restore(checkpoint, manifest, template)
+        chunk = int(manifest["chunk"])  # the original run's: the resumed run replays its programs
+        if done0 % chunk or config.iterations % chunk:
+            raise ckpt.CheckpointError(f"checkpoint {str(checkpoint)!r} records chunk {chunk}, which does not "
+                                       f"divide iteration {done0} of {config.iterations}; allowed: a checkpoint of this run")
+        pieces.append(metrics0)
+    else:
+        chunk = chunk or chunk_length(config.iterations, dividing=every)
+        init = jax.jit(vinit).lower(keys, hparams).compile(options)
+        state = init(keys, hparams)
+    # Lowered from the abstract state, so a fresh and a restored run use the same program.
+    step = jax.jit(jax.vmap(lambda s: trainer.run(s, chunk))).lower(template).compile(options)
+    # A program of its own (rather than another output of `step`), so that the guard cannot
+    # change how XLA fuses the training computation.
+    finite = jax.jit(jax.vmap(_all_finite)).lower(template.params).compile(options)
     jax.block_until_ready(state)
     compile_seconds = time.perf_counter() - start
 
-    pieces: list[dict[str, np.ndarray]] = []
+    def save(state: TrainState, done: int) -> Path:
+        from ppo_jax import checkpoint as ckpt
 
-    def collect(done: int, metrics: Any) -> None:
-        host = jax.device_get(metrics)
-        pieces.append(host)
-        if progress is not None:
-            progress(done, host)
+        so_far = {k: np.concatenate([p[k] for p in pieces], axis=1) for k in pieces[0]}
+        return ckpt.save(checkpoints.directory, state, so_far, iteration=done, chunk=chunk,
+                         run_config=checkpoints.run_config, keep=checkpoints.keep)
 
-    # The next chunk is dispatched before the previous chunk's metrics are pulled to the host, so
-    # the device never waits on the progress bar.
     if progress is not None:
-        progress(0, None)
+        progress(done0, None)
     start = time.perf_counter()
+    done, saved = done0, done0
+    final, final_done = state, done0    # the newest state whose metrics are all on the host
+    stop_reason, diverged = None, {}
+    # The next chunk is dispatched before the previous chunk's metrics are pulled to the host (and
+    # checked, and checkpointed), so the device does not wait on the host.
     pending = None
-    for done in range(chunk, config.iterations + 1, chunk):
-        state, metrics = step(state)
+    while True:
+        dispatched = None
+        if done < config.iterations:
+            if should_stop is not None and should_stop():
+                stop_reason = "interrupted"
+            else:
+                state, metrics = step(state)
+                done += chunk
+                dispatched = (done, state, metrics, finite(state.params))
         if pending is not None:
-            collect(*pending)
-        pending = (done, metrics)
-    collect(*pending)
-    jax.block_until_ready(state)
+            p_done, p_state, p_metrics, p_finite = pending
+            host = jax.device_get(p_metrics)
+            pieces.append(host)
+            final, final_done = p_state, p_done
+            bad = diverged_seeds(host, np.asarray(p_finite), p_done - chunk, seeds)
+            if bad:
+                # The state in flight descends from a bad one: drop it, and keep the last good
+                # checkpoint as it is.
+                stop_reason, diverged = "diverged", bad
+                break
+            if progress is not None:
+                progress(p_done, host)
+            if every is not None and (p_done % every == 0 or p_done == config.iterations):
+                checkpoint, saved = save(p_state, p_done), p_done
+        if dispatched is None:
+            break
+        pending = dispatched
+    done = final_done
+    if stop_reason == "interrupted" and checkpoints is not None and done > saved:
+        checkpoint = save(final, done)
+    jax.block_until_ready(final)
     run_seconds = time.perf_counter() - start
 
-    metrics = {k: np.concatenate([p[k] for p in pieces], axis=1) for k in pieces[0]}
-    return RunResult(config, seeds, metrics, state, compile_seconds, run_seconds)
+    metrics = {k: np.concatenate([p[k] for p in pieces], axis=1) for k in pieces[0]} if pieces else {}
+    return RunResult(config, seeds, metrics, final, compile_seconds, run_seconds, iterations_done=done,
+                     resumed_from=done0, stop_reason=stop_reason, diverged=diverged, checkpoint=checkpoint)

@@ -1,0 +1,75 @@
+"""Beta vs Gaussian on an MJX task with the paper's preset: all seeds of a policy vmapped in one program.
+
+    python -m experiments.mjx_paper_preset humanoid --seeds 10 [--iterations K] [--out DIR]
+
+Prints, per policy, the final return (mean of the last 10 iterations' episode returns, per seed)
+with a 95% interval, wall, compile and run time and steps/s, and writes `mjx_paper_preset.json`
+and the per-seed curves `curves_<policy>.npz` to DIR. Needs only jax, flax, optax, distrax and brax
+(no matplotlib or tqdm, so that it runs on a bare GPU image).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("env")
+    parser.add_argument("--seeds", type=int, default=10)
+    parser.add_argument("--iterations", type=int)
+    parser.add_argument("--policies", default="beta,gaussian")
+    parser.add_argument("--objective", default="clip")
+    parser.add_argument("--out", default=".")
+    args = parser.parse_args(argv)
+
+    import jax
+
+    import envs
+    from ppo_jax.results import write_json
+    from ppo_jax.runner import enable_compilation_cache, run_seeds
+    from ppo_jax.stats import mean_ci
+
+    enable_compilation_cache()
+    spec = envs.get_spec(args.env)
+    env = envs.make(args.env)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    report = {"env": args.env, "device": str(jax.devices()[0].device_kind), "jax_version": jax.__version__,
+              "seeds": args.seeds, "runs": []}
+    for policy in args.policies.split(","):
+        config = spec.default_config("paper").replace(policy=policy, objective=args.objective)
+        if args.iterations:
+            config = config.replace(iterations=args.iterations)
+        start = time.perf_counter()
+
+        def progress(done, metrics, policy=policy, start=start):
+            if metrics is not None and (done % 50 == 0 or done == config.iterations):
+                ret = metrics["episode_return"][:, -1]
+                print(f"  {policy} it {done}/{config.iterations} return {ret.mean():.1f} "
+                      f"(t={time.perf_counter() - start:.0f}s)", flush=True)
+
+        result = run_seeds(config, env, range(args.seeds), progress=progress)
+        wall = time.perf_counter() - start
+        returns = result.metrics["episode_return"]
+        final = returns[:, -10:].mean(axis=1)
+        row = {"policy": policy, "objective": args.objective, "iterations": config.iterations,
+               "env_steps_per_seed": config.env_steps, "final_return": final.tolist(),
+               "final_return_mean_ci95": list(mean_ci(final)), "wall_seconds": wall, **result.timing()}
+        report["runs"].append(row)
+        np.savez_compressed(out / f"curves_{policy}.npz", **result.metrics)
+        m, lo, hi = row["final_return_mean_ci95"]
+        print(f"{args.env} {policy}/{args.objective}: final return {m:.1f} [{lo:.1f}, {hi:.1f}] over "
+              f"{args.seeds} seeds; wall {wall:.0f}s, compile {result.compile_seconds:.0f}s, "
+              f"{result.steps_per_second:,.0f} steps/s", flush=True)
+    write_json(out / "mjx_paper_preset.json", report)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
