@@ -1,4 +1,4 @@
-"""Wall time of a whole `ppo-jax train` command, cold (no compilation cache) and warm (cache filled).
+"""Wall time of a whole `ppo-jax train` command: cold (no compilation cache), first (cache empty), warm (cache filled).
 
     python -m experiments.bench_cli [--repeats 3] [-- ARGS for ppo-jax train]
 
@@ -45,11 +45,15 @@ def main(argv=None) -> int:
         out, cache = Path(tmp) / "run", str(Path(tmp) / "cache")
         cold = [timed_run(extra, "0", out) for _ in range(opts.repeats)]
         reported_cold = read_summaries(out)
+        # A user's very first run: the cache is on but empty (identical programs, such as one
+        # init shared by several objectives, are then compiled once).
+        first = [timed_run(extra, str(Path(tmp) / f"empty{i}"), out) for i in range(opts.repeats)]
         timed_run(extra, cache, out)  # fills the cache
         warm = [timed_run(extra, cache, out) for _ in range(opts.repeats)]
         reported_warm = read_summaries(out)
     print(f"ppo-jax train {' '.join(extra)}")
     print(f"  cold (no cache): median {statistics.median(cold):.1f} s  runs {[round(t, 1) for t in cold]}")
+    print(f"  first (empty cache): median {statistics.median(first):.1f} s  runs {[round(t, 1) for t in first]}")
     print(f"  warm (cache):    median {statistics.median(warm):.1f} s  runs {[round(t, 1) for t in warm]}")
     for c, w in zip(reported_cold, reported_warm):
         print(f"  {c['objective']}/{c['policy']}: {c['steps_per_second']:,.0f} steps/s, compile {c['compile_seconds']:.1f} s"

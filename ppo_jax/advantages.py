@@ -10,6 +10,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from ppo_jax.scan import scan
+
 
 def gae(rewards: jax.Array, values: jax.Array, next_values: jax.Array, terminated: jax.Array,
         truncated: jax.Array, gamma: float, gae_lambda: float) -> tuple[jax.Array, jax.Array]:
@@ -23,7 +25,7 @@ def gae(rewards: jax.Array, values: jax.Array, next_values: jax.Array, terminate
         advantage = delta + gamma * gae_lambda * cont * carry
         return advantage, advantage
 
-    _, advantages = jax.lax.scan(backward, jnp.zeros_like(deltas[0]), (deltas, continues), reverse=True)
+    _, advantages = scan(backward, jnp.zeros_like(deltas[0]), (deltas, continues), reverse=True)
     return advantages, advantages + values
 
 

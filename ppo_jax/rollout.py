@@ -16,6 +16,7 @@ from envs.base import State
 from ppo_jax import distributions as D
 from ppo_jax.config import PPOConfig
 from ppo_jax.normalization import ReturnScaler, RunningStats, normalize_obs, scale_by_return_std
+from ppo_jax.scan import scan
 
 
 class Transition(NamedTuple):
@@ -65,5 +66,5 @@ def unroll(config: PPOConfig, env: Any, family: D.Family, policy_apply: Callable
         return (next_state, scaler), transition
 
     keys = jax.random.split(key, config.steps_per_env)
-    (env_state, scaler), batch = jax.lax.scan(step, (env_state, scaler), keys)
+    (env_state, scaler), batch = scan(step, (env_state, scaler), keys)
     return env_state, scaler, batch

@@ -30,6 +30,7 @@ from ppo_jax.normalization import (ReturnScaler, RunningStats, init_return_scale
                                    update_stats)
 from ppo_jax.objectives import SurrogateInputs, clip_fraction, surrogate_loss, value_loss
 from ppo_jax.rollout import Transition, unroll
+from ppo_jax.scan import scan
 
 
 class Hyperparams(NamedTuple):
@@ -151,9 +152,9 @@ class Trainer:
             order = jax.random.permutation(epoch_key, size)
             shuffled = jax.tree_util.tree_map(
                 lambda x: x[order].reshape((config.minibatches, config.minibatch_size) + x.shape[1:]), batch)
-            return jax.lax.scan(minibatch_step, carry, shuffled)
+            return scan(minibatch_step, carry, shuffled)
 
-        (params, opt_state), aux = jax.lax.scan(epoch, (params, opt_state), jax.random.split(key, config.epochs))
+        (params, opt_state), aux = scan(epoch, (params, opt_state), jax.random.split(key, config.epochs))
         return params, opt_state, jax.tree_util.tree_map(jnp.mean, aux)
 
     def _iteration(self, state: TrainState, _: Any) -> tuple[TrainState, dict[str, jax.Array]]:
@@ -223,6 +224,8 @@ class Trainer:
     # ---- the loop -----------------------------------------------------------------------------
     def run(self, state: TrainState, num_iterations: int) -> tuple[TrainState, dict[str, jax.Array]]:
         """Advances `state` by `num_iterations` (static) iterations; metrics are [num_iterations]."""
+        # Always a real loop (even of one step), so that every chunk length runs the same compiled
+        # iteration body and results stay bit-identical whatever the chunking.
         return jax.lax.scan(self._iteration, state, None, length=num_iterations)
 
     def train(self, key: jax.Array, hparams: Hyperparams | None = None) -> tuple[TrainState, dict[str, jax.Array]]:

@@ -1,0 +1,21 @@
+"""`lax.scan` that calls the body directly when the loop has one step.
+
+The bandit set-ups have loops of length one (one step per episode, one minibatch); as `while`
+loops they still cost XLA compile time on the CPU (about 14% of a discrete-bandit chunk's compile,
+measured here), and a direct call computes the same values.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import jax
+
+
+def scan(f: Callable[[Any, Any], tuple[Any, Any]], init: Any, xs: Any = None, length: int | None = None,
+         reverse: bool = False) -> tuple[Any, Any]:
+    steps = length if length is not None else jax.tree_util.tree_leaves(xs)[0].shape[0]
+    if steps != 1:
+        return jax.lax.scan(f, init, xs, length=length, reverse=reverse)
+    carry, y = f(init, None if xs is None else jax.tree_util.tree_map(lambda a: a[0], xs))
+    return carry, jax.tree_util.tree_map(lambda a: a[None], y)
