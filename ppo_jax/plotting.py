@@ -7,7 +7,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from ppo_jax.stats import mean_ci
+from ppo_jax.stats import mean_ci_along
 
 LABELS = {
     "episode_return": "mean episode return",
@@ -28,12 +28,6 @@ def _pyplot():
     return plt
 
 
-def band(values: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Mean and t-interval over axis 0 ([seeds, iterations] -> three [iterations] arrays)."""
-    rows = [mean_ci(values[:, i]) for i in range(values.shape[1])]
-    return tuple(np.asarray(c) for c in zip(*rows))  # type: ignore[return-value]
-
-
 def plot_curves(runs: Sequence[tuple[str, Mapping[str, np.ndarray], int]], path: Path,
                 metrics: Sequence[str] = ("episode_return",), title: str | None = None) -> Path:
     """One panel per metric; `runs` are (label, metrics [S, I], samples per iteration).
@@ -48,7 +42,7 @@ def plot_curves(runs: Sequence[tuple[str, Mapping[str, np.ndarray], int]], path:
                 continue
             values = np.asarray(data[metric], dtype=np.float64)
             steps = np.arange(1, values.shape[1] + 1) * batch
-            mean, low, high = band(values)
+            mean, low, high = mean_ci_along(values)
             (line,) = ax.plot(steps, mean, label=f"{label} (n={values.shape[0]})", lw=1.6)
             ax.fill_between(steps, low, high, color=line.get_color(), alpha=0.2, lw=0)
         ax.set_xlabel("environment steps per seed")

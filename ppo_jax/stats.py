@@ -9,14 +9,22 @@ import numpy as np
 from scipy import stats as _stats
 
 
+def mean_ci_along(values: np.ndarray, level: float = 0.95) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(mean, low, high) over axis 0 (seeds): the Student-t interval of the mean, for every column
+    at once; the interval is the mean itself for one seed."""
+    x = np.asarray(values, dtype=np.float64)
+    mean = np.mean(x, axis=0)
+    n = x.shape[0]
+    if n < 2:
+        return mean, mean.copy(), mean.copy()
+    half = _stats.t.ppf(0.5 + level / 2, n - 1) * np.std(x, axis=0, ddof=1) / math.sqrt(n)
+    return mean, mean - half, mean + half
+
+
 def mean_ci(values: Sequence[float], level: float = 0.95) -> tuple[float, float, float]:
     """(mean, low, high): the t-interval of the mean over seeds; (x, x, x) for one seed."""
-    x = np.asarray(values, dtype=np.float64)
-    mean = float(np.mean(x))
-    if x.size < 2:
-        return mean, mean, mean
-    half = float(_stats.t.ppf(0.5 + level / 2, x.size - 1) * np.std(x, ddof=1) / math.sqrt(x.size))
-    return mean, mean - half, mean + half
+    mean, low, high = mean_ci_along(np.asarray(values, dtype=np.float64).reshape(-1), level)
+    return float(mean), float(low), float(high)
 
 
 def bootstrap_ci(values: Sequence[float], level: float = 0.95, resamples: int = 10_000,
