@@ -145,6 +145,11 @@ def diverged_seeds(metrics: dict[str, np.ndarray], params_finite: np.ndarray, fi
     return out
 
 
+def _joined(pieces: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """Per-chunk host metrics ([seeds, chunk, ...] each) joined along the iteration axis."""
+    return {k: np.concatenate([p[k] for p in pieces], axis=1) for k in pieces[0]} if pieces else {}
+
+
 def seed_keys(seeds: Sequence[int]) -> jax.Array:
     """One key per seed: seed k gets `jax.random.key(k)`, alone or in a batch."""
     return jax.vmap(jax.random.key)(jnp.asarray(list(seeds), dtype=jnp.uint32))
@@ -200,8 +205,7 @@ def run_seeds(config: PPOConfig, env: Any, seeds: Sequence[int], hparams: Hyperp
     def save(state: TrainState, done: int) -> Path:
         from ppo_jax import checkpoint as ckpt
 
-        so_far = {k: np.concatenate([p[k] for p in pieces], axis=1) for k in pieces[0]}
-        return ckpt.save(checkpoints.directory, state, so_far, iteration=done, chunk=chunk,
+        return ckpt.save(checkpoints.directory, state, _joined(pieces), iteration=done, chunk=chunk,
                          run_config=checkpoints.run_config, keep=checkpoints.keep)
 
     if progress is not None:
@@ -246,6 +250,5 @@ def run_seeds(config: PPOConfig, env: Any, seeds: Sequence[int], hparams: Hyperp
     jax.block_until_ready(final)
     run_seconds = time.perf_counter() - start
 
-    metrics = {k: np.concatenate([p[k] for p in pieces], axis=1) for k in pieces[0]} if pieces else {}
-    return RunResult(config, seeds, metrics, final, compile_seconds, run_seconds, iterations_done=done,
+    return RunResult(config, seeds, _joined(pieces), final, compile_seconds, run_seconds, iterations_done=done,
                      resumed_from=done0, stop_reason=stop_reason, diverged=diverged, checkpoint=checkpoint)
