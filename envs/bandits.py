@@ -41,9 +41,7 @@ class _ConstantObservationBandit(Env):
     observation_size = 1
 
     def reset(self, key: jax.Array, task: Any = None) -> State:
-        if task is None:
-            key, task_key = jax.random.split(key)
-            task = self.sample_task(task_key)
+        key, task = self.task_or_draw(key, task)
         return initial_state(jnp.zeros((1,), jnp.float32), key, task)
 
     def mean_reward(self, action: jax.Array, task: Any) -> jax.Array:
@@ -170,9 +168,7 @@ class ContextualBandit(Env):
         return {"best": best}
 
     def reset(self, key: jax.Array, task: Any = None) -> State:
-        if task is None:
-            key, task_key = jax.random.split(key)
-            task = self.sample_task(task_key)
+        key, task = self.task_or_draw(key, task)
         key, context_key = jax.random.split(key)
         context = jax.random.randint(context_key, (), 0, self.num_contexts)
         return initial_state(jax.nn.one_hot(context, self.num_contexts, dtype=jnp.float32), key, task)

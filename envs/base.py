@@ -57,6 +57,13 @@ class Env:
         del key
         return ()
 
+    def task_or_draw(self, key: jax.Array, task: Any) -> tuple[jax.Array, Any]:
+        """`(key, task)` as given, or, for `task=None` (a standalone episode), a task drawn from `key`."""
+        if task is not None:
+            return key, task
+        key, task_key = jax.random.split(key)
+        return key, self.sample_task(task_key)
+
     def reset(self, key: jax.Array, task: Any = None) -> State:
         raise NotImplementedError
 

@@ -328,9 +328,9 @@ def run_config(plan: TrainPlan, config: PPOConfig) -> dict[str, Any]:
 
 
 def write_run_files(run_dir: Path, plan: TrainPlan, config: PPOConfig, result: Any, summary: dict) -> None:
+    """The metrics and summary; config.json was written when the run started (or is the resumed run's)."""
     from ppo_jax import results
 
-    results.write_json(run_dir / "config.json", run_config(plan, config))
     results.write_metrics(run_dir, result.metrics, list(plan.seeds), config.batch_size)
     results.write_json(run_dir / "summary.json", summary)
 
