@@ -3,7 +3,10 @@
 - `SinglePeak`: reward 1 on (peak_low, peak_high), 0 elsewhere, plus N(0, noise^2).
 - `DoublePeak`: r(a) = 1.1 exp(-1.2 (a+2)^2) + 0.9 exp(-0.9 (a-1)^2), plus N(0, noise^2).
 - `DiscreteBandit`: n arms whose means are drawn once per run (the authors' recipe), permuted so
-  that the optimal arm's index carries no information, plus N(0, noise^2) per sample.
+  that the optimal arm's index carries no information, plus N(0, noise^2) per sample. A run may
+  use only its first k of the n arms (`sample_task(key, num_active=k)`, k traceable): the rest are
+  absent and a policy gives them no mass (`mask_absent_logits`), so runs with different arm counts
+  share one compiled program.
 - `ContextualBandit`: the observation is a one-hot context drawn per episode and the optimal arm
   depends on it, so only an observation-dependent (MLP) policy can solve it.
 """
@@ -98,6 +101,10 @@ class DoublePeak(_ConstantObservationBandit):
 
 
 ARM_ZERO, ARM_HALF, ARM_OPTIMAL = 0, 1, 2
+ARM_ABSENT = -1     # a padding arm, not part of this run's bandit
+# Finite rather than -inf: exp() still underflows to exactly 0 (the arm is never sampled and gets
+# zero gradient, so Adam never moves it), while p log p and the KLs stay 0 instead of NaN.
+ABSENT_LOGIT = -1e9
 
 
 @dataclasses.dataclass(frozen=True)
@@ -115,16 +122,22 @@ class DiscreteBandit(_ConstantObservationBandit):
     def action_space(self) -> Discrete:
         return Discrete(self.num_actions)
 
-    def sample_task(self, key: jax.Array) -> dict[str, jax.Array]:
-        """Arm means as in the authors' code: all 0.1 N(0,1); the first floor(n/2) redrawn as
-        0.5 + 0.1 N(0,1); arm 0 set to 1.0. Then a random permutation hides the optimal arm."""
+    def sample_task(self, key: jax.Array, num_active: int | jax.Array | None = None) -> dict[str, jax.Array]:
+        """Arm means as in the authors' code: all 0.1 N(0,1); the first floor(k/2) redrawn as
+        0.5 + 0.1 N(0,1); arm 0 set to 1.0. Then a random permutation hides the optimal arm.
+
+        k is `num_active` (default: all n arms; it may be a traced integer in [2, n]); arms k..n-1
+        are absent (group ARM_ABSENT, mean 0). With k = n the draw is exactly the default one."""
         n = self.num_actions
+        k = n if num_active is None else num_active
         k_means, k_perm = jax.random.split(key)
         z_zero, z_half = 0.1 * jax.random.normal(k_means, (2, n))
-        half = jnp.arange(n) < n // 2
+        index = jnp.arange(n)
+        half = index < k // 2
+        absent = index >= k
         means = jnp.where(half, 0.5 + z_half, z_zero)
-        means = means.at[0].set(1.0)
-        group = jnp.where(half, ARM_HALF, ARM_ZERO).at[0].set(ARM_OPTIMAL)
+        means = jnp.where(absent, 0.0, means.at[0].set(1.0))
+        group = jnp.where(absent, ARM_ABSENT, jnp.where(half, ARM_HALF, ARM_ZERO).at[0].set(ARM_OPTIMAL))
         if self.permute:
             order = jax.random.permutation(k_perm, n)
             means, group = means[order], group[order]
@@ -132,6 +145,11 @@ class DiscreteBandit(_ConstantObservationBandit):
 
     def mean_reward(self, action: jax.Array, task: Any) -> jax.Array:
         return task["means"][action]
+
+    @staticmethod
+    def mask_absent_logits(logits: jax.Array, task: Any) -> jax.Array:
+        """Softmax logits [..., n] with the task's absent arms set to ABSENT_LOGIT (probability 0)."""
+        return jnp.where(task["group"] == ARM_ABSENT, ABSENT_LOGIT, logits)
 
     def policy_metrics(self, task: Any, probs: jax.Array) -> dict[str, jax.Array]:
         """p_optimal: mass on the optimal arm; p_half: mass on the ~0.5 arms (the 'stuck' arms)."""

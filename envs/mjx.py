@@ -83,10 +83,13 @@ class MJXTask(Env):
         if self.rescales_actions:
             low, high = (jnp.asarray(x) for x in self._ctrl_range)
             action = 2.0 * (action - low) / (high - low) - 1.0
-        inner = self.brax_env.step(state.inner, action)
+        # brax's steps update `state.metrics` in place (Ant and Humanoid write Python floats into
+        # it): hand them a copy, so that our own state is never changed under us.
+        before = state.inner
+        inner = self.brax_env.step(before.replace(metrics=dict(before.metrics), info=dict(before.info)), action)
         # A step can return other (weak) dtypes than reset; keep the carry's types so scans and
         # jit caches see one signature.
-        inner = jax.tree_util.tree_map(lambda new, old: jnp.asarray(new, old.dtype), inner, state.inner)
+        inner = jax.tree_util.tree_map(lambda new, old: jnp.asarray(new, old.dtype), inner, before)
         return state.replace(
             obs=inner.obs,
             reward=inner.reward.astype(jnp.float32),

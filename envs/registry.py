@@ -74,9 +74,24 @@ for _name, _cls, _what in [
 
 
 def get_spec(name: str) -> EnvSpec:
+    """The spec of `name`: one of ENVS, or `playground:TASK` (a MuJoCo Playground suite task, an
+    optional extra; checked here without importing Playground)."""
+    if isinstance(name, str) and name.startswith("playground:"):
+        return _playground_spec(name.split(":", 1)[1])
     if name not in ENVS:
-        raise ConfigError(f"unknown environment {name!r}; allowed: {', '.join(ENVS)}")
+        raise ConfigError(f"unknown environment {name!r}; allowed: {', '.join(ENVS)}, "
+                          "or playground:TASK (see `ppo-jax envs`)")
     return ENVS[name]
+
+
+def _playground_spec(task: str) -> EnvSpec:
+    from envs import playground
+
+    playground.check_task(task)
+    # Playground's suite tasks are MJX scenes like the paper's: the same presets and defaults.
+    return EnvSpec(f"playground:{task}", f"envs.playground:{task}",
+                   f"MuJoCo Playground {task} (DeepMind Control Suite on MJX)",
+                   dict(PRESETS["paper"], policy="gaussian"), presets=("paper", "brax"))
 
 
 def make(name: str, **params: Any) -> Any:

@@ -11,6 +11,7 @@ and the per-seed curves `curves_<policy>.npz` to DIR. Needs only jax, flax, opta
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import time
 from pathlib import Path
@@ -36,6 +37,9 @@ def main(argv=None) -> int:
     from ppo_jax.stats import mean_ci
 
     enable_compilation_cache()
+    # SIGTERM (e.g. `timeout`) stops the run at the end of the chunk in flight; what was done is reported.
+    received: list[int] = []
+    signal.signal(signal.SIGTERM, lambda signum, frame: received.append(signum))
     spec = envs.get_spec(args.env)
     env = envs.make(args.env)
     out = Path(args.out)
@@ -49,21 +53,28 @@ def main(argv=None) -> int:
         start = time.perf_counter()
 
         def progress(done, metrics, policy=policy, start=start):
-            if metrics is not None and (done % 50 == 0 or done == config.iterations):
-                ret = metrics["episode_return"][:, -1]
-                print(f"  {policy} it {done}/{config.iterations} return {ret.mean():.1f} "
+            if metrics is not None and "eval_return" in metrics and np.isfinite(metrics["eval_return"][:, -1]).all():
+                ret, ev = metrics["episode_return"][:, -1], metrics["eval_return"][:, -1]
+                print(f"  {policy} it {done}/{config.iterations} return {ret.mean():.1f} eval {ev.mean():.1f} "
                       f"(t={time.perf_counter() - start:.0f}s)", flush=True)
 
-        result = run_seeds(config, env, range(args.seeds), progress=progress)
+        if received:
+            break
+        result = run_seeds(config, env, range(args.seeds), progress=progress, should_stop=lambda: bool(received))
         wall = time.perf_counter() - start
         returns = result.metrics["episode_return"]
         final = returns[:, -10:].mean(axis=1)
         row = {"policy": policy, "objective": args.objective, "iterations": config.iterations,
+               "iterations_done": result.done, "completed": result.completed,
+               "final_eval_return": (result.metrics["eval_return"][:, -1].tolist()
+                                     if "eval_return" in result.metrics else None),
                "env_steps_per_seed": config.env_steps, "final_return": final.tolist(),
                "final_return_mean_ci95": list(mean_ci(final)), "wall_seconds": wall, **result.timing()}
         report["runs"].append(row)
         np.savez_compressed(out / f"curves_{policy}.npz", **result.metrics)
         m, lo, hi = row["final_return_mean_ci95"]
+        if not result.completed:
+            print(f"stopped by SIGTERM at iteration {result.done} of {config.iterations}", flush=True)
         print(f"{args.env} {policy}/{args.objective}: final return {m:.1f} [{lo:.1f}, {hi:.1f}] over "
               f"{args.seeds} seeds; wall {wall:.0f}s, compile {result.compile_seconds:.0f}s, "
               f"{result.steps_per_second:,.0f} steps/s", flush=True)

@@ -28,6 +28,9 @@ _EXPORTS = {
     "run_seeds": "ppo_jax.runner",
     "seed_keys": "ppo_jax.runner",
     "load_run": "ppo_jax.results",
+    "Policy": "ppo_jax.policies",
+    "load_policy": "ppo_jax.policies",
+    "load_policies": "ppo_jax.policies",
 }
 __all__ = sorted(_EXPORTS)
 

@@ -186,8 +186,12 @@ def save(directory: Path, state: Any, metrics: Mapping[str, Any], *, iteration: 
             record["key_impl"] = str(jax.random.key_impl(leaf))
             leaf = jax.random.key_data(leaf)
             record["data_dtype"] = str(leaf.dtype)
-        stored.append(leaf)
         records.append(record)
+        if np.size(leaf) == 0:
+            # orbax refuses zero-size arrays (MJX's empty contact buffers); the record alone rebuilds one.
+            record["empty"] = True
+            continue
+        stored.append(leaf)
     metric_names = list(metrics)
     metric_arrays = [np.asarray(metrics[k]) for k in metric_names]
     tree = {"state": stored, "metrics": metric_arrays}
@@ -230,7 +234,16 @@ def _fsync_dir(directory: Path) -> None:
 def _numpy_targets(records: list[dict[str, Any]]):
     import numpy as np
 
-    return [np.empty(r["shape"], np.dtype(r.get("data_dtype", r["dtype"]))) for r in records]
+    return [np.empty(r["shape"], np.dtype(r.get("data_dtype", r["dtype"]))) for r in records if not r.get("empty")]
+
+
+def _with_empty(records: list[dict[str, Any]], stored: list[Any]) -> list[Any]:
+    """The stored arrays with the zero-size ones (recorded, not stored) put back in place."""
+    import numpy as np
+
+    values = iter(stored)
+    return [np.empty(r["shape"], np.dtype(r.get("data_dtype", r["dtype"]))) if r.get("empty") else next(values)
+            for r in records]
 
 
 def _restore_tree(folder: Path, manifest: Mapping[str, Any]) -> dict[str, list[Any]]:
@@ -265,7 +278,7 @@ def restore(folder: Path, manifest: Mapping[str, Any], template: Any) -> tuple[A
 
     tree = _restore_tree(folder, manifest)
     restored = []
-    for leaf, record, value in zip(leaves, records, tree["state"]):
+    for leaf, record, value in zip(leaves, records, _with_empty(records, tree["state"])):
         if "key_impl" in record:
             restored.append(jax.random.wrap_key_data(jnp.asarray(value), impl=record["key_impl"]))
         else:
@@ -280,6 +293,6 @@ def load_arrays(folder: Path) -> tuple[dict[str, Any], dict[str, Any], dict[str,
     as their raw key data), without building the run: for inspection and comparison."""
     manifest = read_manifest(folder)
     tree = _restore_tree(folder, manifest)
-    state = {r["path"]: v for r, v in zip(manifest["state"], tree["state"])}
+    state = {r["path"]: v for r, v in zip(manifest["state"], _with_empty(manifest["state"], tree["state"]))}
     metrics = {r["name"]: v for r, v in zip(manifest["metrics"], tree["metrics"])}
     return state, metrics, manifest

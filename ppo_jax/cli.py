@@ -24,6 +24,7 @@ import argparse
 import contextlib
 import dataclasses
 import datetime
+import importlib
 import json
 import signal
 import sys
@@ -37,6 +38,8 @@ EXIT_DIVERGED = 3
 MAX_ITERATIONS = 2**31 - 1   # the iteration counter in TrainState is int32
 MAX_SEEDS = 2**20
 ALL_OBJECTIVES = ("clip", "kl-forward", "kl-reverse")  # what `--objective all` means (the paper's three)
+# Modules that each define `add_parser(subparsers)` for one more command (see build_parser).
+COMMAND_MODULES: tuple[str, ...] = ("ppo_jax.cli_bench", "ppo_jax.cli_experiment", "ppo_jax.cli_eval", "ppo_jax.cli_render")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -88,6 +91,8 @@ class TrainPlan:
     checkpoint_every: int | None = None
     keep_checkpoints: int = 3
     resume: bool = False          # continue the run recorded in `out` from its newest checkpoint
+    devices: int | None = None    # local devices the seeds are laid over (None: all; ppo_jax.sharding)
+    tensorboard: bool = False     # also write RUN/tensorboard/ (ppo_jax.tensorboard)
 
 
 def plan_train(args: argparse.Namespace) -> TrainPlan:
@@ -130,6 +135,9 @@ def plan_train(args: argparse.Namespace) -> TrainPlan:
         raise ConfigError(f"--checkpoint-every {every} is invalid; allowed: an integer in [1, iterations={base.iterations}]")
     if keep is not None and keep < 1:
         raise ConfigError(f"--keep-checkpoints {keep} is invalid; allowed: an integer >= 1")
+    devices = getattr(args, "devices", None)
+    if devices is not None and devices < 1:  # the upper bound needs JAX: checked before compiling
+        raise ConfigError(f"--devices {devices} is invalid; allowed: an integer >= 1 (at most the local devices)")
 
     objectives = _choices(args.objective, base.objective, OBJECTIVES, "--objective", ALL_OBJECTIVES)
     policies = _choices(args.policy, base.policy, POLICIES, "--policy", _policies_for(env))
@@ -153,7 +161,7 @@ def plan_train(args: argparse.Namespace) -> TrainPlan:
         raise ConfigError(f"--out {str(out)!r} already holds a run's checkpoints; allowed: a new folder, "
                           f"or ppo-jax train --resume {out} to continue that run")
     return TrainPlan(args.env, env, tuple(configs), tuple(range(seed0, seed0 + seeds)), out,
-                     checkpoint_every=every, keep_checkpoints=3 if keep is None else keep)
+                     checkpoint_every=every, keep_checkpoints=3 if keep is None else keep, devices=devices)
 
 
 def plan_resume(args: argparse.Namespace) -> TrainPlan:
@@ -228,7 +236,7 @@ def plan_resume(args: argparse.Namespace) -> TrainPlan:
         raise refuse(f"{where}: checkpoint {folder.name} was written by another run (its config differs from "
                      "config.json); allowed: the run folder the checkpoint belongs to")
     return TrainPlan(env_name, env, (config,), tuple(seeds), run_dir, checkpoint_every=every,
-                     keep_checkpoints=keep, resume=True)
+                     keep_checkpoints=keep, resume=True, devices=getattr(args, "devices", None))
 
 
 def _policies_for(env: Any) -> tuple[str, ...]:
@@ -251,17 +259,31 @@ def cmd_envs(args: argparse.Namespace) -> int:
         obs = "-" if spec.presets else str(env.observation_size)
         rows.append((name, str(env.action_space), obs, defaults.get("policy", ""), params, spec.description))
     _print_table(("env", "action space", "obs", "default policy", "parameters (--set env.KEY=...)", "what"), rows)
+    from envs import playground
+
+    extra = "installed" if playground.installed() else f"not installed: {playground.EXTRA_HINT}"
+    print(f"\nMuJoCo Playground suite tasks (optional extra, {extra}; --set env.episode_length=N): "
+          + ", ".join(playground.PREFIX + t for t in playground.TASKS))
     return 0
 
 
 def cmd_train(args: argparse.Namespace) -> int:
     # Every input error surfaces here, before JAX is imported.
     plan = plan_resume(args) if getattr(args, "resume", None) is not None else plan_train(args)
+    plan = dataclasses.replace(plan, tensorboard=bool(getattr(args, "tensorboard", False)))
 
     from ppo_jax import results, runner
     from ppo_jax.plotting import plot_curves
 
     runner.enable_compilation_cache()
+    from ppo_jax import sharding
+
+    distributed = sharding.initialize_distributed()   # JAX_COORDINATOR_ADDRESS etc.; before any computation
+    sharding.check_devices(plan.devices)
+    lead = sharding.process_index() == 0              # the process that writes the run's files
+    if distributed and (plan.resume or plan.checkpoint_every is not None):
+        raise ConfigError("--checkpoint-every and --resume are not supported in a multi-process run yet; "
+                          "allowed: them in a single-process run (any number of local devices)")
     try:
         plan.out.mkdir(parents=True, exist_ok=True)
     except OSError as err:
@@ -274,15 +296,22 @@ def cmd_train(args: argparse.Namespace) -> int:
             label = f"{config.objective} / {config.policy}"
             run_dir = plan.out / f"{config.objective}_{config.policy}" if multi else plan.out
             recorded = run_config(plan, config)
-            if not plan.resume:  # first of all, so that a run killed at any moment can be resumed
+            if not plan.resume and lead:  # first of all, so that a run killed at any moment can be resumed
                 results.write_json(run_dir / "config.json", recorded)
             checkpoints = runner.CheckpointPlan(run_dir / "checkpoints", recorded, plan.checkpoint_every,
                                                 plan.keep_checkpoints, plan.resume)
             if plan.resume:
                 print(f"resuming {run_dir} from its newest checkpoint")
             result = runner.run_seeds(config, plan.env, plan.seeds,
-                                      progress=_progress_bar(label, config, len(plan.seeds), args.no_progress),
-                                      checkpoints=checkpoints, should_stop=lambda: bool(received))
+                                      progress=_progress_bar(label, config, len(plan.seeds), args.no_progress or not lead),
+                                      checkpoints=None if distributed else checkpoints,
+                                      should_stop=lambda: bool(received), devices=plan.devices)
+            if distributed:  # each process writes its own seeds; process 0 gathers every seed's
+                result = sharding.gather_result(run_dir, result)
+                if not lead:
+                    if not result.completed:
+                        return EXIT_DIVERGED if result.stop_reason == "diverged" else 128 + (received or [signal.SIGINT])[0]
+                    continue
             if not result.completed:
                 return _stopped(run_dir, plan, config, result, received)
             summary = results.summarize(plan.env_name, config, result.metrics, list(plan.seeds), result.timing())
@@ -297,6 +326,8 @@ def cmd_train(args: argparse.Namespace) -> int:
                 print(f"ppo-jax: interrupted after {run_dir} completed; not started: {later}", file=sys.stderr)
                 return 128 + received[0]
 
+    if not lead:
+        return 0
     metrics = ["episode_return"] + (["p_optimal"] if "p_optimal" in curves[0][1] else [])
     figure = plot_curves(curves, plan.out / "curves.png", metrics,
                          title=f"{plan.env_name}: mean and 95% CI over {len(plan.seeds)} seeds")
@@ -306,7 +337,8 @@ def cmd_train(args: argparse.Namespace) -> int:
             [dict(zip(_SUMMARY_HEADER, r)) for r in rows])))
     print()
     _print_table(_SUMMARY_HEADER, rows)
-    print(f"\nwrote {plan.out}/ (config.json, metrics.npz, metrics.csv, summary.json); figure: {figure}")
+    print(f"\nwrote {plan.out}/ (config.json, metrics.npz, metrics.csv, summary.json, policies/"
+          f"{', tensorboard/' if plan.tensorboard else ''}); figure: {figure}")
     return 0
 
 
@@ -328,11 +360,18 @@ def run_config(plan: TrainPlan, config: PPOConfig) -> dict[str, Any]:
 
 
 def write_run_files(run_dir: Path, plan: TrainPlan, config: PPOConfig, result: Any, summary: dict) -> None:
-    """The metrics and summary; config.json was written when the run started (or is the resumed run's)."""
+    """The metrics and summary, every seed's policy (ppo_jax.policies: none for a diverged run) and,
+    with --tensorboard, TensorBoard logs; config.json was written when the run started (or is the resumed run's)."""
     from ppo_jax import results
+    from ppo_jax.policies import save_run_policies
 
     results.write_metrics(run_dir, result.metrics, list(plan.seeds), config.batch_size)
     results.write_json(run_dir / "summary.json", summary)
+    save_run_policies(run_dir, plan.env_name, plan.env, config, result)
+    if plan.tensorboard:
+        from ppo_jax.tensorboard import write_tensorboard
+
+        write_tensorboard(run_dir, result.metrics, list(plan.seeds), config.batch_size)
 
 
 def _stopped(run_dir: Path, plan: TrainPlan, config: PPOConfig, result: Any, received: list[int]) -> int:
@@ -388,7 +427,8 @@ def _stop_on_signals():
             signal.signal(sig, old)
 
 
-_SUMMARY_HEADER = ("objective", "policy", "seeds", "final return (mean [95% CI])", "converged", "steps/s", "compile s")
+_SUMMARY_HEADER = ("objective", "policy", "seeds", "final return (mean [95% CI])", "eval return (deterministic)",
+                   "converged", "steps/s", "compile s")
 
 
 def _summary_row(summary: dict) -> tuple[str, ...]:
@@ -398,8 +438,9 @@ def _summary_row(summary: dict) -> tuple[str, ...]:
     if "converged_fraction" in summary:
         rate, low, high = summary["converged_fraction_ci95"]
         converged = f"{rate:.2f} [{low:.2f}, {high:.2f}]"
+    evaluated = format_ci(*summary["final_eval_return_mean_ci95"]) if "final_eval_return_mean_ci95" in summary else ""
     return (summary["objective"], summary["policy"], str(len(summary["seeds"])),
-            format_ci(*summary["final_return_mean_ci95"]), converged,
+            format_ci(*summary["final_return_mean_ci95"]), evaluated, converged,
             f"{summary['steps_per_second']:,.0f}", f"{summary['compile_seconds']:.1f}")
 
 
@@ -421,8 +462,11 @@ def _progress_bar(label: str, config: PPOConfig, seeds: int, disabled: bool):
         bar.update(done - state["done"])
         state["done"] = done
         steps = (done - state["first"]) * config.batch_size * seeds
-        bar.set_postfix(steps_s=f"{steps / max(time.perf_counter() - state['start'], 1e-9):,.0f}",
-                        ret=f"{float(metrics['episode_return'][:, -1].mean()):.3f}")
+        shown = dict(steps_s=f"{steps / max(time.perf_counter() - state['start'], 1e-9):,.0f}",
+                     ret=f"{float(metrics['episode_return'][:, -1].mean()):.3f}")
+        if "eval_return" in metrics:
+            shown["eval"] = f"{float(metrics['eval_return'][:, -1].mean()):.3f}"
+        bar.set_postfix(**shown)
         if done >= config.iterations:
             bar.close()
 
@@ -489,6 +533,10 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config or env.* key (repeatable)")
     train.add_argument("--out", help="output folder (default runs/ENV-TIMESTAMP)")
     train.add_argument("--no-progress", action="store_true", help="no progress bar")
+    train.add_argument("--tensorboard", action="store_true",
+                       help="also write every metric per iteration to OUT/tensorboard/seed_K/ (tensorboard --logdir OUT)")
+    train.add_argument("--devices", type=int, metavar="N",
+                       help="local devices to lay the seeds over (default: all); results do not depend on it")
     long_runs = train.add_argument_group("long runs")
     long_runs.add_argument("--checkpoint-every", type=int, metavar="K",
                            help="save every seed's state and the metrics so far to OUT/checkpoints/ every K "
@@ -497,6 +545,10 @@ def build_parser() -> argparse.ArgumentParser:
     long_runs.add_argument("--resume", metavar="DIR",
                            help="continue the run in DIR from its newest checkpoint (every setting from DIR/config.json)")
     train.set_defaults(func=cmd_train)
+    # Each further command lives in a module of its own, which adds its subparser here; the module
+    # imports nothing heavy at the top, so that `ppo-jax --help` and bad input stay fast.
+    for module in COMMAND_MODULES:
+        importlib.import_module(module).add_parser(sub)
     return parser
 
 

@@ -40,13 +40,13 @@ PRESETS: dict[str, dict[str, Any]] = {
         epochs=10, gamma=0.99, gae_lambda=0.95, lr=3e-4, value_lr=2e-5, adam_eps=1e-5, anneal_lr=True,
         clip_eps=0.2, kl_beta=3.0, hidden_sizes=(64, 64), activation="tanh", normalize_observations=True,
         obs_clip=10.0, reward_scaling="return-std", reward_clip=10.0, normalize_advantages=True,
-        beta_bias_init=0.0),
+        beta_bias_init=0.0, eval_envs=128),
     "brax": dict(
         network="mlp", baseline="value", iterations=31, batch_size=4096 * 80, num_envs=4096, minibatches=32,
         epochs=4, gamma=0.97, gae_lambda=0.95, lr=3e-4, adam_eps=1e-8, anneal_lr=False, clip_eps=0.3,
         entropy_coef=1e-2, hidden_sizes=(32, 32, 32, 32), value_hidden_sizes=(256, 256, 256, 256, 256),
         activation="swish", normalize_observations=True, reward_scaling="constant", reward_scale=10.0,
-        normalize_advantages=True, beta_bias_init=0.0),
+        normalize_advantages=True, beta_bias_init=0.0, eval_envs=128),
 }
 
 
@@ -106,6 +106,10 @@ class PPOConfig:
     clip_actions: bool = True
     # Episodes (None: the environment's own limit).
     max_episode_steps: int | None = None
+    # Evaluation after every chunk (ppo_jax.evaluation): one whole episode on each of `eval_envs`
+    # envs of its own per seed (0: none), with the family's deterministic action unless told otherwise.
+    eval_envs: int = 0
+    eval_deterministic: bool = True
 
     # ---- derived sizes -------------------------------------------------------------------
     @property
@@ -176,6 +180,7 @@ class PPOConfig:
                 "allowed: batch_size a multiple of minibatches")
         if self.max_episode_steps is not None:
             _at_least("max_episode_steps", self.max_episode_steps, 1)
+        _at_least("eval_envs", self.eval_envs, 0)
         for name in ("lr", "adam_eps", "clip_eps", "value_clip_eps", "obs_clip", "reward_clip", "reward_scale"):
             _positive(name, getattr(self, name))
         for name in ("value_lr", "max_grad_norm"):

@@ -24,6 +24,7 @@ import jax
 import jax.numpy as jnp
 
 from envs.spaces import Box, Discrete
+from ppo_jax.beta_sampling import beta_at_least_one
 from ppo_jax.config import ConfigError, CONTINUOUS_POLICIES, DISCRETE_POLICIES, PPOConfig
 
 Params = dict[str, jax.Array]
@@ -100,7 +101,9 @@ class Beta:
         return low + (high - low) * x
 
     def sample(self, params: Params, key: jax.Array) -> jax.Array:
-        return self._from_unit(self.distribution(params).sample(seed=key))
+        # Not distrax's sampler (jax.random.beta): 6-10x slower here, see ppo_jax.beta_sampling.
+        alpha, beta = self.concentrations(params)
+        return self._from_unit(beta_at_least_one(key, alpha, beta))
 
     def env_action(self, sample: jax.Array) -> jax.Array:
         return sample

@@ -112,6 +112,17 @@ def summarize(env_name: str, config: Any, metrics: Mapping[str, np.ndarray], see
         "final_return_mean_ci95": list(mean_ci(final_return[healthy])) if healthy.any() else [None] * 3,
         **timing,
     }
+    if "eval_return" in metrics:
+        # The newest evaluation of each seed (evaluations sit at chunk ends; NaN in between).
+        evals = np.asarray(metrics["eval_return"], np.float64)
+        measured = np.isfinite(evals)
+        if measured.any():
+            last = evals.shape[1] - 1 - int(np.argmax(measured.any(axis=0)[::-1]))
+            final_eval = evals[:, last]
+            summary["eval_iteration"] = last + 1
+            summary["final_eval_return"] = final_eval.tolist()
+            summary["final_eval_return_mean_ci95"] = (list(mean_ci(final_eval[healthy])) if healthy.any()
+                                                      else [None] * 3)
     if diverged:
         summary["diverged_seeds"] = sorted(diverged)
         summary["diverged_at_iteration"] = {str(seed): int(diverged[seed]) for seed in sorted(diverged)}

@@ -4,7 +4,9 @@
 one program, compiles `init` and one chunk ahead of time (so compile time is measured apart from
 run time), then calls the compiled chunk until the run is done, pulling metrics to the host
 between chunks for the progress bar. A chunk's length divides the number of iterations, so one
-program serves every chunk.
+program serves every chunk. With `config.eval_envs > 0`, each chunk's end also evaluates every
+seed's policy on envs of its own (a third compiled program; metrics `eval_return`, `eval_length`,
+NaN at the iterations in between).
 
 Between chunks the host also guards the run: a NaN or Inf in a seed's losses, returns or
 parameters stops every seed at the end of that chunk (the healthy seeds' results so far are kept,
@@ -29,6 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ppo_jax import sharding
 from ppo_jax.config import PPOConfig
 from ppo_jax.train import Hyperparams, TrainState, make_trainer
 
@@ -47,6 +50,7 @@ class RunResult:
     stop_reason: str | None = None                 # None, "interrupted" or "diverged"
     diverged: dict[int, int] = dataclasses.field(default_factory=dict)  # seed -> first bad iteration (1-based)
     checkpoint: Path | None = None                 # newest complete checkpoint written or resumed from
+    mesh: dict[str, Any] | None = None             # how seeds and envs lay on the devices (ppo_jax.sharding)
 
     @property
     def done(self) -> int:
@@ -69,6 +73,7 @@ class RunResult:
             "run_seconds": self.run_seconds,
             "device": device_description(),
             "jax_version": jax.__version__,
+            "mesh": self.mesh,
         }
 
 
@@ -150,6 +155,54 @@ def _joined(pieces: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
     return {k: np.concatenate([p[k] for p in pieces], axis=1) for k in pieces[0]} if pieces else {}
 
 
+# Evaluation draws its keys from the seed's key folded with this constant and the iteration, so it
+# never consumes (or perturbs) the training's own key stream.
+_EVAL_STREAM = 0x65766131
+
+
+def _compile_evaluation(config: PPOConfig, trainer: Any, template: TrainState, keys: jax.Array,
+                        options: dict[str, Any] | None) -> Callable:
+    """`evaluate(states, seed_keys, iteration) -> {"eval_return": [S], "eval_length": [S]}`, compiled:
+    the mean over `config.eval_envs` episodes of each seed's current policy (ppo_jax.evaluation)."""
+    from ppo_jax.evaluation import make_evaluate
+
+    evaluate_policy = make_evaluate(config, trainer.env, config.eval_envs, config.eval_deterministic)
+
+    def one_seed(state: TrainState, key: jax.Array, iteration: jax.Array) -> dict[str, jax.Array]:
+        task = jax.tree_util.tree_map(lambda x: x[0], state.env_state.task)  # every env shares the run's task
+        key = jax.random.fold_in(jax.random.fold_in(key, _EVAL_STREAM), iteration)
+        out = evaluate_policy(state.params["policy"], state.obs_stats, task, key)
+        return {"eval_return": jnp.mean(out["episode_return"]),
+                "eval_length": jnp.mean(out["episode_length"].astype(jnp.float32))}
+
+    program = jax.jit(jax.vmap(one_seed, in_axes=(0, 0, None)))
+    return program.lower(template, keys, jnp.int32(0)).compile(options)
+
+
+EVALUATIONS = 20   # evaluations per run (about evenly spaced, and always one after the last chunk)
+EVALUATED = ("eval_return", "eval_length")
+
+
+def evaluates_after(done: int, chunk: int, iterations: int, evaluations: int = EVALUATIONS) -> bool:
+    """Whether the chunk that ends at iteration `done` is followed by an evaluation: when it
+    crosses a multiple of ceil(iterations / evaluations), and at the end of the run. (Chunks can
+    be short, e.g. 3 iterations for 489 = 3 x 163, and an MJX evaluation is 1000 steps.)"""
+    every = max(1, -(-iterations // evaluations))
+    return done == iterations or done // every > (done - chunk) // every
+
+
+def _at_chunk_end(evaluated: dict[str, np.ndarray] | None, chunk: int, seeds: int) -> dict[str, np.ndarray]:
+    """Per-seed evaluation results ([S]) as per-iteration metrics of the chunk ([S, chunk]): NaN
+    except at the chunk's last iteration, the one they were measured after (all NaN: no evaluation)."""
+    out = {}
+    for name in EVALUATED:
+        column = np.full((seeds, chunk), np.nan, np.float32)
+        if evaluated is not None:
+            column[:, -1] = evaluated[name]
+        out[name] = column
+    return out
+
+
 def seed_keys(seeds: Sequence[int]) -> jax.Array:
     """One key per seed: seed k gets `jax.random.key(k)`, alone or in a batch."""
     return jax.vmap(jax.random.key)(jnp.asarray(list(seeds), dtype=jnp.uint32))
@@ -158,13 +211,20 @@ def seed_keys(seeds: Sequence[int]) -> jax.Array:
 def run_seeds(config: PPOConfig, env: Any, seeds: Sequence[int], hparams: Hyperparams | None = None,
               progress: Callable[[int, dict[str, np.ndarray]], None] | None = None,
               chunk: int | None = None, *, checkpoints: CheckpointPlan | None = None,
-              should_stop: Callable[[], bool] | None = None) -> RunResult:
+              should_stop: Callable[[], bool] | None = None, devices: int | None = None,
+              env_shards: int | None = None,
+              setup: Callable[[TrainState], TrainState] | None = None) -> RunResult:
     """Trains every seed in one vmapped program; `hparams` (optional) has a leading seeds axis.
 
     `progress(iterations_done, metrics_of_chunk)` is called on the host after each chunk, and
     once with (iterations already done, None) when compilation is done and the run starts.
     `should_stop()` is asked before each chunk is dispatched; once it says True the chunk in
-    flight is finished, checkpointed (with `checkpoints`) and the run returns early."""
+    flight is finished, checkpointed (with `checkpoints`) and the run returns early.
+    `devices` (default: all local ones) and `env_shards` lay the seeds and envs over a mesh
+    (ppo_jax.sharding); in a multi-process run the result holds this process's seeds.
+    `setup(states) -> states` (optional, pure) rewrites the batch of initial states (leading axis:
+    seeds, padded to fill the devices) inside the compiled init, e.g. to give each seed its own
+    task so that a sweep over an environment parameter runs in one program (experiments.sweep)."""
     trainer = make_trainer(config, env)
     seeds = [int(s) for s in seeds]
     keys = seed_keys(seeds)
@@ -174,7 +234,15 @@ def run_seeds(config: PPOConfig, env: Any, seeds: Sequence[int], hparams: Hyperp
     start = time.perf_counter()
     hp_axis = None if hparams is None else 0
     vinit = jax.vmap(trainer.init, in_axes=(0, hp_axis))
+    if setup is not None:
+        fresh = vinit
+        vinit = lambda k, h: setup(fresh(k, h))  # noqa: E731
     template = jax.eval_shape(vinit, keys, hparams)
+    # Seeds padded to fill the mesh, every array placed on it; checkpoints hold the unpadded state.
+    layout = sharding.make_layout(len(seeds), config.envs_per_seed, devices, env_shards)
+    stored, shardings, by_seed = template, layout.state_shardings(template), layout.seeds_sharding()
+    keys, hparams = layout.place(layout.pad(keys), by_seed), layout.place(layout.pad(hparams), by_seed)
+    template = layout.abstract(jax.eval_shape(vinit, keys, hparams), shardings)
     done0, pieces, checkpoint = 0, [], None
     if checkpoints is not None and checkpoints.resume:
         from ppo_jax import checkpoint as ckpt
@@ -184,7 +252,8 @@ def run_seeds(config: PPOConfig, env: Any, seeds: Sequence[int], hparams: Hyperp
             raise ckpt.CheckpointError(f"no complete checkpoint in {str(checkpoints.directory)!r}; "
                                        "allowed: a run folder with one")
         checkpoint, manifest = found
-        state, metrics0, done0 = ckpt.restore(checkpoint, manifest, template)
+        state, metrics0, done0 = ckpt.restore(checkpoint, manifest, stored)
+        state = layout.place(layout.pad(state), shardings)
         chunk = int(manifest["chunk"])  # the original run's: the resumed run replays its programs
         if done0 % chunk or config.iterations % chunk:
             raise ckpt.CheckpointError(f"checkpoint {str(checkpoint)!r} records chunk {chunk}, which does not "
@@ -192,20 +261,24 @@ def run_seeds(config: PPOConfig, env: Any, seeds: Sequence[int], hparams: Hyperp
         pieces.append(metrics0)
     else:
         chunk = chunk or chunk_length(config.iterations, dividing=every)
-        init = jax.jit(vinit).lower(keys, hparams).compile(options)
-        state = init(keys, hparams)
+        init = jax.jit(vinit, out_shardings=shardings).lower(keys, hparams).compile(options)
+        # Waited for before the next compilations start: the init running on XLA's CPU thread pool
+        # while more programs compiled was seen to hang (twice in ~15 runs, every thread idle).
+        state = jax.block_until_ready(init(keys, hparams))
     # Lowered from the abstract state, so a fresh and a restored run use the same program.
-    step = jax.jit(jax.vmap(lambda s: trainer.run(s, chunk))).lower(template).compile(options)
+    step = jax.jit(jax.vmap(lambda s: trainer.run(s, chunk)),
+                   out_shardings=(shardings, by_seed)).lower(template).compile(options)
     # A program of its own (rather than another output of `step`), so that the guard cannot
     # change how XLA fuses the training computation.
     finite = jax.jit(jax.vmap(_all_finite)).lower(template.params).compile(options)
+    evaluate = _compile_evaluation(config, trainer, template, keys, options) if config.eval_envs else None
     jax.block_until_ready(state)
     compile_seconds = time.perf_counter() - start
 
     def save(state: TrainState, done: int) -> Path:
         from ppo_jax import checkpoint as ckpt
 
-        return ckpt.save(checkpoints.directory, state, _joined(pieces), iteration=done, chunk=chunk,
+        return ckpt.save(checkpoints.directory, layout.unpad(state), _joined(pieces), iteration=done, chunk=chunk,
                          run_config=checkpoints.run_config, keep=checkpoints.keep)
 
     if progress is not None:
@@ -220,18 +293,24 @@ def run_seeds(config: PPOConfig, env: Any, seeds: Sequence[int], hparams: Hyperp
     while True:
         dispatched = None
         if done < config.iterations:
-            if should_stop is not None and should_stop():
+            if should_stop is not None and sharding.any_process(should_stop()):
                 stop_reason = "interrupted"
             else:
                 state, metrics = step(state)
                 done += chunk
-                dispatched = (done, state, metrics, finite(state.params))
+                evaluated = (evaluate(state, keys, jnp.int32(done))
+                             if evaluate is not None and evaluates_after(done, chunk, config.iterations) else None)
+                dispatched = (done, state, metrics, finite(state.params), evaluated)
         if pending is not None:
-            p_done, p_state, p_metrics, p_finite = pending
-            host = jax.device_get(p_metrics)
+            p_done, p_state, p_metrics, p_finite, p_evaluated = pending
+            host = layout.host(p_metrics)   # this process's seeds, padding dropped
+            if evaluate is not None:
+                host.update(_at_chunk_end(None if p_evaluated is None else layout.host(p_evaluated),
+                                          chunk, len(seeds)))
             pieces.append(host)
             final, final_done = p_state, p_done
-            bad = diverged_seeds(host, np.asarray(p_finite), p_done - chunk, seeds)
+            bad = sharding.union_over_processes(  # every process stops at the same chunk
+                diverged_seeds(host, layout.host(p_finite), p_done - chunk, seeds[layout.local_block]), seeds)
             if bad:
                 # The state in flight descends from a bad one: drop it, and keep the last good
                 # checkpoint as it is.
@@ -250,5 +329,6 @@ def run_seeds(config: PPOConfig, env: Any, seeds: Sequence[int], hparams: Hyperp
     jax.block_until_ready(final)
     run_seconds = time.perf_counter() - start
 
-    return RunResult(config, seeds, _joined(pieces), final, compile_seconds, run_seconds, iterations_done=done,
-                     resumed_from=done0, stop_reason=stop_reason, diverged=diverged, checkpoint=checkpoint)
+    return RunResult(config, seeds[layout.local_block], _joined(pieces), layout.unpad(final), compile_seconds,
+                     run_seconds, iterations_done=done, resumed_from=done0, stop_reason=stop_reason,
+                     diverged=diverged, checkpoint=checkpoint, mesh=layout.describe())

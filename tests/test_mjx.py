@@ -57,3 +57,17 @@ def test_observation_statistics_are_updated(run):
     _, config, state, _ = run
     assert np.allclose(np.asarray(state.obs_stats.count), ITERATIONS * config.batch_size)
     assert np.all(np.asarray(state.obs_stats.m2) > 0)  # every observation dimension varied
+
+
+@pytest.mark.parametrize("name", ["ant", "humanoid"])
+def test_a_step_keeps_the_state_signature_though_brax_writes_floats_into_its_metrics(name):
+    # brax's Ant and Humanoid `state.metrics.update(...)` Python floats into the state they are
+    # given; traced abstractly (no compile) the step must still give back reset's types exactly.
+    import jax.numpy as jnp
+
+    env = envs.make(name)
+    state = jax.eval_shape(env.reset, jax.random.key(0))
+    after = jax.eval_shape(env.step, state, jnp.zeros(len(env.action_space.low)))
+    assert jax.tree_util.tree_structure(after) == jax.tree_util.tree_structure(state)
+    same = jax.tree_util.tree_map(lambda a, b: (a.shape, a.dtype) == (b.shape, b.dtype), after, state)
+    assert all(jax.tree_util.tree_leaves(same))

@@ -1,0 +1,110 @@
+"""The MuJoCo (MJX) experiments' shared set-up and figure: tasks x variants x seeds with the paper's preset.
+
+Each MJX experiment names its variants (labels and the config changes that make them). The
+paper's preset (ppo_jax.config.PRESETS["paper"]: 1M steps, 10 seeds) is the default; `--quick`
+runs a tiny inverted pendulum (8-step episodes, 3 iterations of 32 samples, 2 seeds) that checks the
+plumbing on a CPU, where MJX compiles for about a minute per configuration. The final return of
+a run is the mean episode return of its last 10 iterations (the paper plots training returns).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from experiments.registry import Options, configure, seeds_of
+from experiments.report import Claim, fmt_ci
+from experiments.sweep import Configuration, Sweep, SweepResult, final_values
+from ppo_jax.config import ConfigError
+from ppo_jax.stats import bootstrap_ci, mean_ci_along
+
+PAPER_TASKS = ("walker2d", "humanoid", "swimmer", "hopper", "halfcheetah", "inverted-pendulum", "reacher",
+               "inverted-double-pendulum")
+FINAL_WINDOW = 10
+QUICK_TASK = "inverted-pendulum"
+QUICK_ENV = {"episode_length": 8}
+# No evaluation in quick mode: it would be one more MJX program to compile on the CPU.
+QUICK_CONFIG = dict(iterations=3, batch_size=32, num_envs=4, minibatches=2, epochs=2, eval_envs=0)
+
+
+def plan_tasks(name: str, options: Options, variants: Sequence[tuple[Mapping[str, Any], Mapping[str, Any]]],
+               swept: tuple[str, ...]) -> Sweep:
+    """tasks x variants; each variant is (labels, config changes). Validated, nothing compiled."""
+    from envs.registry import ENVS
+
+    tasks = options.tasks or ((QUICK_TASK,) if options.quick else PAPER_TASKS)
+    mjx = [t for t, spec in ENVS.items() if spec.presets]
+    for task in tasks:
+        if task not in mjx:
+            raise ConfigError(f"--tasks {task!r} is not an MJX task; allowed: {', '.join(mjx)}")
+    seeds = seeds_of(options, default=10, quick=2)
+    configurations = []
+    for task in tasks:
+        for labels, changes in variants:
+            quick = dict(QUICK_CONFIG) if options.quick else {}
+            config, env_params = configure(task, options, swept, {**quick, **changes},
+                                           QUICK_ENV if options.quick else None, preset="paper")
+            tag = "_".join(str(v) for v in labels.values())
+            configurations.append(Configuration(f"{task}_{tag}", {"task": task, **labels}, task, env_params,
+                                                config, seeds))
+    return Sweep(name, tuple(configurations), final_window=FINAL_WINDOW)
+
+
+def tasks_of(result: SweepResult) -> list[str]:
+    return list(dict.fromkeys(c.labels["task"] for c in result.sweep.configurations))
+
+
+def final_ci(result: SweepResult, c: Configuration) -> tuple[float, float, float]:
+    return bootstrap_ci(final_values(result.metrics[c.name], result.sweep.final_window)["final_return"])
+
+
+def compare_claims(result: SweepResult, label: str, a: Any, b: Any, claim: str,
+                   paper: Mapping[str, str] | None = None) -> list[Claim]:
+    """Per task: variant `a` against `b` (values of `label`) by final return; then how many tasks
+    have a >= b. `paper` gives the paper's reading for some tasks."""
+    out, ahead, tasks = [], 0, tasks_of(result)
+    for task in tasks:
+        (ca,), (cb,) = result.select(task=task, **{label: a}), result.select(task=task, **{label: b})
+        ma, mb = final_ci(result, ca), final_ci(result, cb)
+        ahead += ma[0] >= mb[0]
+        out.append(Claim(f"{task}: final return, {a} vs {b}", (paper or {}).get(task, claim),
+                         f"{fmt_ci(ma[0], ma[1:], 0)} vs {fmt_ci(mb[0], mb[1:], 0)}", None))
+    out.append(Claim(f"tasks where {a} >= {b} (mean final return)", claim, f"{ahead} of {len(tasks)}", None))
+    if result.sweep.configurations[0].config.iterations < 50:
+        out.append(Claim("budget", "1M steps per run, 10 seeds", "quick plumbing run: numbers mean nothing", None))
+    return out
+
+
+def figures_by_task(result: SweepResult, out: Path, label: str, filename: str, title: str,
+                    extra_metric: str | None = None) -> list[Path]:
+    """One panel per task: mean episode return over env steps, one line per value of `label`, with a
+    95% t-band over seeds; `extra_metric` adds a second row (e.g. advantage_std)."""
+    from experiments.bandit_plots import pyplot, save
+
+    plt = pyplot()
+    tasks = tasks_of(result)
+    rows = 2 if extra_metric else 1
+    cols = min(4, len(tasks))
+    grid_rows = -(-len(tasks) // cols)
+    fig, axes = plt.subplots(rows * grid_rows, cols, figsize=(4.2 * cols, 3.3 * rows * grid_rows), squeeze=False)
+    for i, task in enumerate(tasks):
+        r, col = divmod(i, cols)
+        for row, metric in enumerate(["episode_return"] + ([extra_metric] if extra_metric else [])):
+            ax = axes[r * rows + row][col]
+            for c in result.select(task=task):
+                values = np.asarray(result.metrics[c.name][metric], np.float64)
+                steps = np.arange(1, values.shape[1] + 1) * c.config.batch_size
+                mean, low, high = mean_ci_along(values)
+                (line,) = ax.plot(steps, mean, lw=1.4, label=f"{c.labels[label]} (n={values.shape[0]})")
+                ax.fill_between(steps, low, high, color=line.get_color(), alpha=0.2, lw=0)
+            ax.set(title=task, xlabel="environment steps per seed",
+                   ylabel="mean episode return" if metric == "episode_return" else metric)
+            ax.legend(frameon=False, fontsize=7)
+    for j in range(len(tasks), grid_rows * cols):
+        r, col = divmod(j, cols)
+        for row in range(rows):
+            axes[r * rows + row][col].axis("off")
+    fig.suptitle(title + " (mean and 95% CI over seeds)", fontsize=10)
+    return [save(fig, Path(out) / filename)]

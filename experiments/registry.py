@@ -1,0 +1,78 @@
+"""Experiment names -> their modules (imported on demand), and the options every experiment takes.
+
+Each experiment module defines:
+    NAME, DESCRIPTION, KIND ("bandit": runs on a CPU; "mjx": MuJoCo, for the GPU; `--quick` on a CPU)
+    plan(options) -> sweep.Sweep            the set-up as data, validated (ConfigError), nothing compiled
+    claims(result) -> [report.Claim]         the paper's claims beside the measured numbers
+    figures(result, out) -> [Path]           the figure(s), PNG and SVG (matplotlib imported inside)
+and optionally
+    seed_values(result, configuration) -> {name: [seeds]}   per-seed numbers (default sweep.final_values)
+    run(sweep, log) -> sweep.SweepResult                      if it is not PPO training (score-weighting)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+from types import ModuleType
+from typing import Any, Mapping
+
+from ppo_jax.config import ConfigError, apply_overrides
+
+EXPERIMENTS: dict[str, str] = {
+    "failure-single-peak": "experiments.failure_single_peak",
+    "failure-double-peak": "experiments.failure_double_peak",
+    "failure-discrete": "experiments.failure_discrete",
+    "score-weighting": "experiments.score_weighting",
+    "kl-symmetry": "experiments.kl_symmetry",
+    "beta-vs-gaussian": "experiments.beta_vs_gaussian",
+    "clip-vs-kl": "experiments.clip_vs_kl",
+    "kl-direction": "experiments.kl_direction",
+    "reward-scaling": "experiments.reward_scaling",
+    "advantage-normalization": "experiments.advantage_normalization",
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class Options:
+    """What the command line may change about an experiment's set-up."""
+
+    seeds: int | None = None                       # None: the experiment's (the paper's) number
+    quick: bool = False                            # a tiny budget that checks the plumbing
+    config_sets: Mapping[str, str] = dataclasses.field(default_factory=dict)   # --set KEY=VALUE
+    env_sets: Mapping[str, str] = dataclasses.field(default_factory=dict)      # --set env.KEY=VALUE
+    tasks: tuple[str, ...] | None = None           # MJX: the tasks to run (default: the experiment's)
+
+
+def get(name: str) -> ModuleType:
+    if name not in EXPERIMENTS:
+        raise ConfigError(f"unknown experiment {name!r}; allowed: {', '.join(EXPERIMENTS)}")
+    return importlib.import_module(EXPERIMENTS[name])
+
+
+def seeds_of(options: Options, default: int, quick: int) -> tuple[int, ...]:
+    n = (quick if options.quick else default) if options.seeds is None else options.seeds
+    if not 1 <= n <= 2**16:
+        raise ConfigError(f"--seeds {n} is invalid; allowed: an integer in [1, 65536]")
+    return tuple(range(n))
+
+
+def configure(env_name: str, options: Options, swept: tuple[str, ...], config_changes: Mapping[str, Any],
+              env_params: Mapping[str, Any] | None = None, preset: str | None = None) -> tuple[Any, dict[str, Any]]:
+    """(PPOConfig, env parameters) of one configuration: the env's defaults (or `preset`), then the
+    experiment's `config_changes` and `env_params`, then the user's --set values on top. A --set of
+    a key the experiment sweeps (`swept`) is refused: it would collapse the sweep."""
+    from envs.registry import get_spec, make
+    from ppo_jax.distributions import make_family
+
+    for key in list(options.config_sets) + [f"env.{k}" for k in options.env_sets]:
+        if key in swept:
+            raise ConfigError(f"--set {key}=... changes what this experiment sweeps; allowed: keys other than "
+                              f"{', '.join(swept)}")
+    spec = get_spec(env_name)
+    config = apply_overrides(spec.default_config(preset).replace(**config_changes), options.config_sets).validate()
+    env_defaults = make(env_name, **dict(env_params or {}))
+    env = apply_overrides(env_defaults, options.env_sets, prefix="env.")
+    make_family(config, env.action_space)
+    params = {f.name: getattr(env, f.name) for f in dataclasses.fields(env)}
+    return config, params

@@ -1,0 +1,35 @@
+"""reward-scaling: rewards divided by the running std of the discounted return, against a constant scale and none (MJX, Gaussian, clip).
+
+The paper: a constant scale does as well as the return-std scaling; scaling matters most on
+Humanoid, Walker and Hopper. The paper does not state its constant; 0.1 is used here (MuJoCo's
+per-step rewards of about 1-10 brought near the unit scale of the initial value network).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from experiments.mjx_sweep import compare_claims, figures_by_task, plan_tasks
+from experiments.registry import Options
+from experiments.sweep import Sweep, SweepResult
+
+NAME = "reward-scaling"
+KIND = "mjx"
+DESCRIPTION = "MuJoCo on MJX: return-std reward scaling vs a constant scale (0.1) vs none; constant matches return-std."
+CONSTANT = 0.1
+VARIANTS = [({"scaling": "return-std"}, {"reward_scaling": "return-std"}),
+            ({"scaling": "constant"}, {"reward_scaling": "constant", "reward_scale": CONSTANT}),
+            ({"scaling": "none"}, {"reward_scaling": "none"})]
+
+
+def plan(options: Options) -> Sweep:
+    return plan_tasks(NAME, options, VARIANTS, ("reward_scaling", "reward_scale"))
+
+
+def claims(result: SweepResult):
+    return (compare_claims(result, "scaling", "constant", "return-std", "constant matches return-std")
+            + compare_claims(result, "scaling", "return-std", "none", "scaling helps; most on humanoid, walker2d, hopper"))
+
+
+def figures(result: SweepResult, out: Path):
+    return figures_by_task(result, out, "scaling", "reward_scaling.png", "Reward scaling (Gaussian, clip)")

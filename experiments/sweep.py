@@ -1,0 +1,310 @@
+"""The shared sweep runner: an experiment's configurations x seeds, each compiled program run once with all its seeds vmapped.
+
+An experiment states its set-up as data: a `Sweep` of `Configuration`s (labels such as objective,
+policy, an env parameter; the env; the PPO config; the seeds). `run_sweep` groups configurations
+into programs: configurations that differ only in a *vmappable* env parameter (the discrete
+bandit's arm count, see `VMAPPED_ENV_PARAMS`) share one program, with every run of every such
+configuration a row of the same vmapped batch; every other configuration is a program of its own.
+Each program goes through `ppo_jax.runner.run_seeds` (compiled once, seeds vmapped).
+
+Results live in a folder: `sweep.json` (the set-up, timings, the command) and one
+`metrics/NAME.npz` per configuration ([seeds, iterations, ...] per metric), so that figures and
+the report can be redrawn later from the folder alone (`load_sweep`), e.g. on a machine with
+matplotlib after a GPU run on one without.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from pathlib import Path
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+
+from ppo_jax.config import PPOConfig
+
+SWEEP_VERSION = 1
+PROGRESS_SECONDS = 30.0
+PROGRAM_WORKERS = 2        # programs in flight at once (see run_sweep)
+
+
+@dataclasses.dataclass(frozen=True)
+class Configuration:
+    """One point of a sweep: its coordinates (`labels`), what it runs, and on which seeds."""
+
+    name: str                          # unique within the sweep; a file name (letters, digits, _ - .)
+    labels: Mapping[str, Any]          # e.g. {"objective": "clip", "policy": "softmax", "num_actions": 10}
+    env_name: str
+    env_params: Mapping[str, Any]
+    config: PPOConfig
+    seeds: tuple[int, ...]
+
+    def make_env(self) -> Any:
+        from envs.registry import make
+
+        return make(self.env_name, **self.env_params)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"name": self.name, "labels": dict(self.labels), "env": self.env_name,
+                "env_params": dict(self.env_params), "ppo": self.config.to_dict(), "seeds": list(self.seeds)}
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> "Configuration":
+        return cls(data["name"], dict(data["labels"]), data["env"], dict(data["env_params"]),
+                   PPOConfig.from_dict(data["ppo"]), tuple(data["seeds"]))
+
+
+@dataclasses.dataclass(frozen=True)
+class Sweep:
+    experiment: str
+    configurations: tuple[Configuration, ...]
+    # Iterations averaged for a run's final value: 1 for the bandits (the paper reads the last
+    # iteration), more for MuJoCo returns, which are noisy from one iteration to the next.
+    final_window: int = 1
+
+
+@dataclasses.dataclass
+class SweepResult:
+    sweep: Sweep
+    metrics: dict[str, dict[str, np.ndarray]]     # configuration name -> metric -> [seeds, iterations, ...]
+    timing: dict[str, dict[str, Any]]             # configuration name -> its program's timing
+    command: str = ""
+    wall_seconds: float = 0.0
+    device: str = ""
+
+    def configuration(self, name: str) -> Configuration:
+        return next(c for c in self.sweep.configurations if c.name == name)
+
+    def select(self, **labels: Any) -> list[Configuration]:
+        """The configurations whose labels include all of `labels`."""
+        return [c for c in self.sweep.configurations
+                if all(c.labels.get(k) == v for k, v in labels.items())]
+
+
+# ---- env parameters that may vary inside one program ---------------------------------------------
+
+def _restrict_arms(env: Any, state: Any, num_active: Any) -> Any:
+    """One run's initial state on only `num_active` of the env's arms: a task drawn for that many
+    (from the run's own key) and the absent arms' logits masked, so that they are never sampled."""
+    import jax
+
+    key, task_key = jax.random.split(state.key)
+    task = env.sample_task(task_key, num_active)
+    num_envs = state.env_state.obs.shape[0]
+    tasks = jax.tree_util.tree_map(lambda x: jax.numpy.broadcast_to(x, (num_envs,) + x.shape), task)
+    params = dict(state.params)
+    policy = params["policy"]["params"]  # the tabular softmax's one table (flax's "params" collection)
+    params["policy"] = {**params["policy"], "params": {**policy, "logits": env.mask_absent_logits(policy["logits"], task)}}
+    return state.replace(key=key, params=params, env_state=state.env_state.replace(task=tasks))
+
+
+# (env name, parameter) -> how to give each run of one program its own value of the parameter.
+# The program is built for the largest value; the function rewrites one run's initial state.
+VMAPPED_ENV_PARAMS: dict[tuple[str, str], Callable[[Any, Any, Any], Any]] = {
+    ("discrete-bandit", "num_actions"): _restrict_arms,
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class Program:
+    """Configurations that share one compiled program, and the env it is built for."""
+
+    configurations: tuple[Configuration, ...]
+    env_params: Mapping[str, Any]
+    vmapped: str | None              # the env parameter that varies between its runs, if any
+
+    @property
+    def config(self) -> PPOConfig:
+        return self.configurations[0].config
+
+    @property
+    def env_name(self) -> str:
+        return self.configurations[0].env_name
+
+    @property
+    def seeds(self) -> list[int]:
+        return [s for c in self.configurations for s in c.seeds]
+
+
+def group_programs(sweep: Sweep) -> list[Program]:
+    """Configurations that differ only in a vmappable env parameter become one program."""
+    groups: dict[Any, list[Configuration]] = {}
+    for c in sweep.configurations:
+        vmappable = [p for (env, p) in VMAPPED_ENV_PARAMS if env == c.env_name and p in c.env_params]
+        rest = tuple(sorted((k, repr(v)) for k, v in c.env_params.items() if k not in vmappable))
+        key = (c.env_name, rest, c.config, tuple(vmappable))
+        groups.setdefault(key, []).append(c)
+    programs = []
+    for (_, _, _, vmappable), members in groups.items():
+        param = vmappable[0] if vmappable and len({c.env_params[vmappable[0]] for c in members}) > 1 else None
+        env_params = dict(members[0].env_params)
+        if param is not None:
+            env_params[param] = max(c.env_params[param] for c in members)
+        programs.append(Program(tuple(members), env_params, param))
+    return programs
+
+
+def _setup_for(program: Program, env: Any) -> Callable[[Any], Any] | None:
+    """The batch rewrite that gives each run its configuration's value of the vmapped parameter."""
+    if program.vmapped is None:
+        return None
+    import jax
+    import jax.numpy as jnp
+
+    restrict = VMAPPED_ENV_PARAMS[(program.env_name, program.vmapped)]
+    values = np.asarray([c.env_params[program.vmapped] for c in program.configurations for _ in c.seeds])
+
+    def setup(states: Any) -> Any:
+        # The batch may be padded past the real runs to fill the devices: padding repeats the last value.
+        batch = states.iteration.shape[0]
+        per_run = jnp.asarray(np.concatenate([values, np.repeat(values[-1:], max(0, batch - len(values)))]))
+        return jax.vmap(lambda s, v: restrict(env, s, v))(states, per_run[:batch])
+
+    return setup
+
+
+# ---- running ------------------------------------------------------------------------------------
+
+def run_sweep(sweep: Sweep, log: Callable[[str], None] = print, command: str = "",
+              workers: int = PROGRAM_WORKERS) -> SweepResult:
+    """Runs every program of the sweep (each compiled once, all its runs vmapped), `workers` at a
+    time: XLA compiles one program on one core, so a second worker compiles the next program
+    while the first one runs (and on a GPU the compile on the host overlaps the run on the device).
+    A program's results do not depend on what runs beside it."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from ppo_jax.runner import device_description
+
+    start = time.perf_counter()
+    programs = group_programs(sweep)
+    with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
+        done = list(pool.map(lambda ip: _run_program(ip[0], ip[1], len(programs), log), enumerate(programs)))
+    metrics = {name: m for part, _ in done for name, m in part.items()}
+    timing = {name: t for _, part in done for name, t in part.items()}
+    return SweepResult(sweep, metrics, timing, command, time.perf_counter() - start, device_description())
+
+
+def _run_program(index: int, program: Program, count: int, log: Callable[[str], None]
+                 ) -> tuple[dict[str, dict[str, np.ndarray]], dict[str, dict[str, Any]]]:
+    """One program through run_seeds; its metrics and timing split back per configuration."""
+    from envs.registry import make
+    from ppo_jax.runner import run_seeds
+
+    env = make(program.env_name, **program.env_params)
+    label = ", ".join(c.name for c in program.configurations)
+    if len(label) > 70:
+        label = f"{program.configurations[0].name} .. {program.configurations[-1].name}"
+    config = program.config
+    last_line = [time.perf_counter()]
+
+    def progress(done: int, chunk: dict | None) -> None:
+        # A line at most every PROGRESS_SECONDS (long MuJoCo runs); the end is logged below.
+        if chunk is None or done >= config.iterations or time.perf_counter() - last_line[0] < PROGRESS_SECONDS:
+            return
+        last_line[0] = time.perf_counter()
+        log(f"  [{index + 1}/{count}] {label}: iteration {done}/{config.iterations}, "
+            f"mean return {float(np.mean(chunk['episode_return'][:, -1])):.3f}")
+
+    result = run_seeds(config, env, program.seeds, progress=progress, setup=_setup_for(program, env))
+    metrics, timing, offset = {}, {}, 0
+    for c in program.configurations:
+        rows = slice(offset, offset + len(c.seeds))
+        offset += len(c.seeds)
+        metrics[c.name] = {k: np.asarray(v[rows]) for k, v in result.metrics.items()}
+        timing[c.name] = {"program": index, "program_runs": len(program.seeds),
+                          "compile_seconds": result.compile_seconds, "run_seconds": result.run_seconds,
+                          "steps_per_second": result.steps_per_second}
+    returns = np.asarray(result.metrics["episode_return"])[:, -1]
+    log(f"  [{index + 1}/{count}] {label}: {len(program.seeds)} runs in one program, compile "
+        f"{result.compile_seconds:.1f} s, run {result.run_seconds:.1f} s, final mean return {returns.mean():.3f}")
+    return metrics, timing
+
+
+# ---- files --------------------------------------------------------------------------------------
+
+def save_sweep(result: SweepResult, out: Path) -> None:
+    """sweep.json and metrics/NAME.npz (each written atomically)."""
+    from ppo_jax.results import atomic_write, write_json
+
+    out = Path(out)
+    for name, metrics in result.metrics.items():
+        arrays = {k: np.asarray(v) for k, v in metrics.items()}
+        atomic_write(out / "metrics" / f"{name}.npz", lambda f, a=arrays: np.savez_compressed(f, **a), binary=True)
+    write_json(out / "sweep.json", {
+        "version": SWEEP_VERSION, "experiment": result.sweep.experiment, "command": result.command,
+        "final_window": result.sweep.final_window, "wall_seconds": result.wall_seconds, "device": result.device,
+        "configurations": [dict(c.to_dict(), timing=result.timing.get(c.name, {}))
+                           for c in result.sweep.configurations]})
+
+
+def load_sweep(out: Path) -> SweepResult:
+    """The SweepResult saved in `out` by `save_sweep`; a ConfigError if `out` holds none."""
+    from ppo_jax.config import ConfigError
+
+    out = Path(out)
+    try:
+        data = json.loads((out / "sweep.json").read_text())
+        if data.get("version") != SWEEP_VERSION:
+            raise ConfigError(f"{str(out)!r}: sweep.json has version {data.get('version')!r}; "
+                              f"allowed: version {SWEEP_VERSION}")
+        configurations = tuple(Configuration.from_dict(c) for c in data["configurations"])
+        metrics = {}
+        for c in configurations:
+            with np.load(out / "metrics" / f"{c.name}.npz") as f:
+                metrics[c.name] = {k: f[k] for k in f.files}
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        if isinstance(err, ConfigError):
+            raise
+        raise ConfigError(f"{str(out)!r} holds no readable experiment results ({type(err).__name__}: {err}); "
+                          "allowed: a folder written by ppo-jax experiment") from None
+    sweep = Sweep(data["experiment"], configurations, data.get("final_window", 1))
+    timing = {c["name"]: c.get("timing", {}) for c in data["configurations"]}
+    return SweepResult(sweep, metrics, timing, data.get("command", ""), data.get("wall_seconds", 0.0),
+                       data.get("device", ""))
+
+
+# ---- per-seed values and their summaries -------------------------------------------------------
+
+def final_values(metrics: Mapping[str, np.ndarray], window: int) -> dict[str, np.ndarray]:
+    """Per-seed values [S] at the end of a run: the mean episode return over the last `window`
+    iterations; for discrete bandits p(optimal arm) and whether the run converged (p >= 0.95) or
+    got stuck (mass >= 0.95 on the ~0.5 arms); the last evaluation's return where one was made."""
+    from ppo_jax.results import CONVERGED_THRESHOLD
+
+    out: dict[str, np.ndarray] = {}
+    if "episode_return" in metrics:
+        returns = np.asarray(metrics["episode_return"], np.float64)
+        out["final_return"] = returns[:, -window:].mean(axis=1)
+    if "p_optimal" in metrics:
+        p = np.asarray(metrics["p_optimal"], np.float64)[:, -1]
+        out["p_optimal"] = p
+        out["converged"] = p >= CONVERGED_THRESHOLD
+        if "p_half" in metrics:
+            out["stuck"] = np.asarray(metrics["p_half"], np.float64)[:, -1] >= CONVERGED_THRESHOLD
+    if "eval_return" in metrics:
+        evals = np.asarray(metrics["eval_return"], np.float64)
+        measured = np.isfinite(evals).all(axis=0)
+        if measured.any():
+            out["final_eval_return"] = evals[:, np.flatnonzero(measured)[-1]]
+    return out
+
+
+def summarize(values: Mapping[str, np.ndarray]) -> dict[str, Any]:
+    """Mean and 95% percentile-bootstrap CI of each per-seed value; rate and Wilson CI of each flag."""
+    from ppo_jax.stats import bootstrap_ci, wilson_ci
+
+    out: dict[str, Any] = {}
+    for name, v in values.items():
+        v = np.asarray(v)
+        if v.dtype == bool:
+            rate, low, high = wilson_ci(int(v.sum()), len(v))
+            out[f"{name}_rate"] = rate
+            out[f"{name}_rate_ci95"] = [low, high]
+        else:
+            finite = v[np.isfinite(v)]
+            mean, low, high = bootstrap_ci(finite) if finite.size else (float("nan"),) * 3
+            out[name] = mean
+            out[f"{name}_ci95"] = [low, high]
+    return out

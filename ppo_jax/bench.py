@@ -1,0 +1,238 @@
+"""Throughput measured three ways on one device, in one process: raw env stepping, this trainer, Brax's PPO.
+
+- `raw_stepping`: the ceiling. A jitted `lax.scan` of `vmap(env.step)` with zero actions, no policy
+  and no learning; measured with and without this project's auto-reset (a fresh reset per
+  episode), so that the cost of the reset is a number, not a guess.
+- `trainer_throughput`: this trainer end to end (unroll, GAE, epochs of minibatch updates) with all
+  seeds vmapped in one program. Compiled ahead of time (compile time reported apart); the first
+  chunk is a warm-up; steps/s is the median over the timed chunks. After the run every seed is
+  evaluated with deterministic actions, so speed and learning are reported at equal env steps.
+- `brax_throughput`: `brax.training.agents.ppo.train` on the same brax env with the same preset,
+  Brax's steps/s (its own `training/sps`, which leaves out its evaluations, and the wall clock
+  between its evaluations), its time to the first evaluation and its eval return.
+
+Every timing blocks on the result (`block_until_ready`) and is a median of repeats; figures are only
+comparable within one call (one device, one process).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import statistics
+import time
+from typing import Any, Callable, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from envs.base import AutoReset
+from ppo_jax.config import PPOConfig
+
+
+def _median_seconds(fn: Callable[[], Any], repeats: int, warmups: int = 2) -> tuple[float, list[float]]:
+    """Median wall time of `fn()` (blocked until ready) after `warmups` untimed calls."""
+    for _ in range(warmups):
+        jax.block_until_ready(fn())
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        jax.block_until_ready(fn())
+        times.append(time.perf_counter() - start)
+    return statistics.median(times), times
+
+
+def zero_action(env: Any) -> jax.Array:
+    """The all-zero action of the env's action space (an index 0 for a discrete one)."""
+    space = env.action_space
+    if hasattr(space, "low"):
+        return jnp.zeros((len(space.low),), jnp.float32)
+    return jnp.zeros((), jnp.int32)
+
+
+def raw_stepping(env: Any, num_envs: int, steps: int, repeats: int = 5, auto_reset: bool = False,
+                 episode_steps: int | None = None) -> dict[str, Any]:
+    """Env steps/s of `num_envs` envs stepped `steps` times with zero actions, in one program."""
+    limit = episode_steps or getattr(env, "max_episode_steps", None)
+    step_fn = AutoReset(env, limit).step if auto_reset else env.step
+    action = jnp.broadcast_to(zero_action(env), (num_envs,) + zero_action(env).shape)
+
+    def rollout(states):
+        def body(states, _):
+            return jax.vmap(step_fn)(states, action), None
+        return jax.lax.scan(body, states, None, length=steps)[0]
+
+    start = time.perf_counter()
+    reset = jax.jit(jax.vmap(env.reset))
+    states = jax.block_until_ready(reset(jax.random.split(jax.random.key(0), num_envs)))
+    program = jax.jit(rollout).lower(states).compile()
+    compile_seconds = time.perf_counter() - start
+    median, times = _median_seconds(lambda: program(states), repeats)
+    return {"what": "raw stepping" + (" + auto-reset" if auto_reset else ""), "envs": num_envs, "steps": steps,
+            "steps_per_second": num_envs * steps / median, "median_seconds": median, "seconds": times,
+            "compile_seconds": compile_seconds}
+
+
+def trainer_throughput(config: PPOConfig, env: Any, seeds: int, chunks: int = 4,
+                       eval_envs: int = 128) -> dict[str, Any]:
+    """This trainer's env steps/s (all `seeds` vmapped): `config.iterations` split into `chunks`
+    equal chunks; the first is a warm-up, the rest are timed (median per chunk)."""
+    from ppo_jax.evaluation import make_evaluate
+    from ppo_jax.runner import seed_keys
+    from ppo_jax.train import make_trainer
+
+    if config.iterations % chunks or chunks < 2:
+        raise ValueError(f"iterations={config.iterations} must split into chunks={chunks} >= 2 equal chunks")
+    length = config.iterations // chunks
+    trainer = make_trainer(config, env)
+    keys = seed_keys(range(seeds))
+
+    start = time.perf_counter()
+    init = jax.jit(jax.vmap(trainer.init)).lower(keys).compile()
+    state = jax.block_until_ready(init(keys))
+    init_seconds = time.perf_counter() - start
+    start = time.perf_counter()
+    step = jax.jit(jax.vmap(lambda s: trainer.run(s, length)), donate_argnums=0).lower(state).compile()
+    compile_seconds = time.perf_counter() - start
+
+    times, returns = [], []
+    for i in range(chunks):
+        start = time.perf_counter()
+        state, metrics = step(state)
+        jax.block_until_ready((state, metrics))
+        times.append(time.perf_counter() - start)
+        returns.append(np.asarray(metrics["episode_return"])[:, -1])
+    median = statistics.median(times[1:])
+    steps_per_chunk = seeds * length * config.batch_size
+
+    evaluate = make_evaluate(config, trainer.env, eval_envs)
+
+    def evaluate_seed(s, key):
+        task = jax.tree_util.tree_map(lambda x: x[0], s.env_state.task)
+        return jnp.mean(evaluate(s.params["policy"], s.obs_stats, task, key)["episode_return"])
+
+    start = time.perf_counter()
+    eval_return = np.asarray(jax.jit(jax.vmap(evaluate_seed))(state, jax.random.split(jax.random.key(1), seeds)))
+    eval_seconds = time.perf_counter() - start
+    return {"what": "ppo-jax trainer", "seeds": seeds, "envs_per_seed": config.envs_per_seed,
+            "steps_per_env_per_iteration": config.steps_per_env, "batch_per_seed": config.batch_size,
+            "iterations": config.iterations, "env_steps_per_seed": config.env_steps,
+            "steps_per_second": steps_per_chunk / median, "median_chunk_seconds": median,
+            "chunk_seconds": times, "init_seconds": init_seconds, "compile_seconds": compile_seconds,
+            "episode_return_final": returns[-1].tolist(), "eval_return": eval_return.tolist(),
+            "eval_envs": eval_envs, "eval_seconds_with_compile": eval_seconds}
+
+
+def stand_in_device_put_replicated() -> None:
+    """Brax's PPO (0.14) calls `jax.device_put_replicated`, which jax 0.11 removed: the same thing,
+    one copy of every leaf stacked per device on a leading axis (what `pmap` expects)."""
+    if hasattr(jax, "device_put_replicated"):
+        return
+
+    def device_put_replicated(x, devices):
+        from jax.sharding import NamedSharding, PartitionSpec
+
+        mesh = jax.sharding.Mesh(np.asarray(devices), ("d",))
+        sharding = NamedSharding(mesh, PartitionSpec("d"))
+        return jax.tree_util.tree_map(
+            lambda a: jax.device_put(np.stack([np.asarray(a)] * len(devices)), sharding), x)
+
+    jax.device_put_replicated = device_put_replicated
+
+
+@dataclasses.dataclass(frozen=True)
+class BraxSettings:
+    """Brax's PPO arguments of the Brax preset (../shared/spec/experiments.md), per run."""
+
+    num_envs: int = 4096
+    episode_length: int = 1000
+    unroll_length: int = 5
+    batch_size: int = 2048
+    num_minibatches: int = 32
+    num_updates_per_batch: int = 4
+    discounting: float = 0.97
+    learning_rate: float = 3e-4
+    entropy_cost: float = 1e-2
+    reward_scaling: float = 10.0
+    normalize_observations: bool = True
+    action_repeat: int = 1
+
+    @property
+    def steps_per_iteration(self) -> int:
+        return self.batch_size * self.num_minibatches * self.unroll_length
+
+
+def brax_throughput(brax_env: Any, num_timesteps: int, settings: BraxSettings = BraxSettings(),
+                    num_evals: int = 6, seed: int = 0) -> dict[str, Any]:
+    """Brax's own PPO trainer on `brax_env`; its steps/s is the median of its own `training/sps`
+    over the training epochs from the third on: the first includes XLA compilation, and the second
+    can compile again (a state out of the first epoch may carry other dtypes)."""
+    stand_in_device_put_replicated()
+    from brax.training.agents.ppo import train as brax_ppo
+
+    marks: list[tuple[int, float, dict[str, float]]] = []
+
+    def progress(step: int, metrics: dict[str, Any]) -> None:
+        marks.append((int(step), time.perf_counter(), {k: float(v) for k, v in metrics.items()
+                                                      if np.ndim(v) == 0}))
+
+    start = time.perf_counter()
+    brax_ppo.train(environment=brax_env, num_timesteps=num_timesteps, num_evals=num_evals, seed=seed,
+                   deterministic_eval=True, progress_fn=progress, **dataclasses.asdict(settings))
+    wall = time.perf_counter() - start
+    sps = [m["training/sps"] for _, _, m in marks if "training/sps" in m]
+    if len(sps) < 3:
+        raise RuntimeError(f"Brax ran {len(sps)} training epochs; need 3 for a timing (raise --steps)")
+    (s2, t2, _), (sn, tn, last) = marks[2], marks[-1]
+    return {"what": "brax.training.agents.ppo", "envs": settings.num_envs, "env_steps": marks[-1][0],
+            "steps_per_second": statistics.median(sps[2:]), "steps_per_second_own_metric": sps,
+            "steps_per_second_wall_between_evals": (sn - s2) / (tn - t2),
+            "seconds_to_first_eval": marks[0][1] - start, "wall_seconds": wall,
+            "eval_return": last.get("eval/episode_reward"), "eval_steps": [m[0] for m in marks],
+            "eval_returns": [m[2].get("eval/episode_reward") for m in marks],
+            "settings": dataclasses.asdict(settings)}
+
+
+def versions() -> dict[str, str]:
+    import importlib.metadata as md
+
+    out = {}
+    for name in ("jax", "jaxlib", "flax", "optax", "distrax", "brax", "mujoco", "mujoco-mjx"):
+        try:
+            out[name] = md.version(name)
+        except md.PackageNotFoundError:
+            pass
+    return out
+
+
+def device_info() -> dict[str, Any]:
+    device = jax.devices()[0]
+    return {"platform": device.platform, "device_kind": getattr(device, "device_kind", device.platform),
+            "device_count": jax.device_count()}
+
+
+def format_table(rows: Sequence[dict[str, Any]]) -> list[tuple[str, ...]]:
+    """Table rows: what, batch, steps/s, ratio to raw stepping, ratio to Brax, eval return, compile s."""
+    raw = next((r["steps_per_second"] for r in rows if r["what"] == "raw stepping"), None)
+    brax = next((r["steps_per_second"] for r in rows if r["what"].startswith("brax")), None)
+    out = []
+    for r in rows:
+        sps = r["steps_per_second"]
+        if "seeds" in r:
+            batch = f"{r['seeds']} seeds x {r['envs_per_seed']} envs"
+        else:
+            batch = f"{r['envs']} envs"
+        eval_return = r.get("eval_return")
+        if isinstance(eval_return, list):
+            from ppo_jax.stats import format_ci, mean_ci
+
+            eval_text = format_ci(*mean_ci(np.asarray(eval_return)), digits=1) if len(eval_return) > 1 else f"{eval_return[0]:.1f}"
+        else:
+            eval_text = "" if eval_return is None else f"{eval_return:.1f}"
+        out.append((r["what"], batch, f"{sps:,.0f}", f"{sps / raw:.2f}" if raw else "",
+                    f"{sps / brax:.2f}" if brax else "", eval_text,
+                    f"{r['compile_seconds']:.1f}" if "compile_seconds" in r else ""))
+    return out
+
+
+TABLE_HEADER = ("measured", "batch", "env steps/s", "/ raw", "/ brax", "eval return", "compile s")

@@ -1,0 +1,149 @@
+"""`ppo-jax bench`: raw env stepping, this trainer and (with --vs-brax) Brax's PPO, timed in one process.
+
+    ppo-jax bench ENV [--preset brax|paper] [--seeds S [S ...]] [--envs E [E ...]] [--steps T]
+                  [--repeats R] [--vs-brax] [--set KEY=VALUE ...] [--out DIR]
+
+For every E in --envs: raw stepping of E envs (no policy, no learning; with and without the
+auto-reset) and this trainer with each S in --seeds vmapped (E envs per seed, T env steps per
+seed, the first quarter a warm-up); with --vs-brax, Brax's own trainer on the same env and
+preset for T steps. Prints a table (steps/s, ratios to raw stepping and to Brax, eval return at
+equal steps) and writes DIR/bench.json (device, versions, batch shapes, every timing).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import sys
+from pathlib import Path
+from typing import Any
+
+from ppo_jax.config import ConfigError
+
+CHUNKS = 4          # the trainer's run is split into 4 equal chunks: 1 warm-up, 3 timed
+RAW_STEPS = 100     # steps per raw-stepping program (as in ../shared/device/README.md)
+
+
+def _counts(values: list[str] | None, default: list[int], flag: str) -> list[int]:
+    if not values:
+        return default
+    out = []
+    for text in ",".join(values).split(","):
+        text = text.strip()
+        if not text:
+            continue
+        try:
+            n = int(text)
+        except ValueError:
+            raise ConfigError(f"{flag} {text!r} is not an integer; allowed: integers >= 1, e.g. {flag} 1 8") from None
+        if n < 1:
+            raise ConfigError(f"{flag} {n} is invalid; allowed: integers >= 1")
+        out.append(n)
+    if not out:
+        raise ConfigError(f"{flag} is empty; allowed: integers >= 1")
+    return list(dict.fromkeys(out))
+
+
+def plan_bench(args: argparse.Namespace) -> dict[str, Any]:
+    """The configurations to time, validated without JAX; raises ConfigError on bad input."""
+    from envs.registry import get_spec, make_from_text
+    from ppo_jax.cli import _split_sets
+    from ppo_jax.config import apply_overrides
+    from ppo_jax.distributions import make_family
+
+    spec = get_spec(args.env)
+    preset = args.preset or ("brax" if spec.presets else None)
+    config_sets, env_sets = _split_sets(args.set or [])
+    env = make_from_text(args.env, env_sets)
+    base = apply_overrides(spec.default_config(preset), config_sets)
+    seeds = _counts(args.seeds, [1], "--seeds")
+    env_counts = _counts(args.envs, [base.envs_per_seed], "--envs")
+    if args.repeats < 1:
+        raise ConfigError(f"--repeats {args.repeats} is invalid; allowed: an integer >= 1")
+    if args.steps is not None and args.steps < 1:
+        raise ConfigError(f"--steps {args.steps} is invalid; allowed: an integer >= 1")
+    if args.eval_envs < 1:
+        raise ConfigError(f"--eval-envs {args.eval_envs} is invalid; allowed: an integer >= 1")
+    if args.vs_brax and not spec.presets:
+        raise ConfigError(f"--vs-brax needs an MJX task; {args.env!r} is not one (allowed: "
+                          "walker2d, humanoid, hopper, halfcheetah, ant, ...)")
+    if args.vs_brax and args.env == "swimmer":
+        raise ConfigError("--vs-brax: brax has no MJX swimmer (ours is built here); allowed: another MJX task")
+    configs = []
+    for envs_per_seed in env_counts:
+        batch = envs_per_seed * base.steps_per_env
+        iterations = max(1, -(-args.steps // batch)) if args.steps else 2 * CHUNKS
+        iterations = -(-iterations // CHUNKS) * CHUNKS
+        config = base.replace(num_envs=envs_per_seed, batch_size=batch, iterations=iterations).validate()
+        make_family(config, env.action_space)
+        configs.append(config)
+    out = Path(args.out) if args.out else Path("runs") / f"bench-{args.env}-{datetime.datetime.now():%Y%m%d-%H%M%S}"
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {str(out)!r} exists and is not a folder; allowed: a folder path")
+    return {"env_name": args.env, "env": env, "preset": preset, "seeds": seeds, "configs": configs, "out": out}
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    plan = plan_bench(args)
+
+    from ppo_jax import bench, results
+    from ppo_jax.cli import _print_table
+    from ppo_jax.runner import enable_compilation_cache
+
+    enable_compilation_cache()
+    env, rows = plan["env"], []
+
+    def record() -> dict[str, Any]:
+        table = bench.format_table(rows)
+        return {"env": plan["env_name"], "preset": plan["preset"], "device": bench.device_info(),
+                "versions": bench.versions(), "python": sys.version.split()[0],
+                "configs": [c.to_dict() for c in plan["configs"]], "results": rows,
+                "table": [dict(zip(bench.TABLE_HEADER, r)) for r in table]}
+
+    def report(row: dict[str, Any]) -> None:
+        rows.append(row)
+        print(f"  {row['what']}: {row['steps_per_second']:,.0f} env steps/s", file=sys.stderr, flush=True)
+        # Rewritten (atomically) after every measurement, so a run cut short keeps what it measured.
+        results.write_json(plan["out"] / "bench.json", dict(record(), complete=False))
+
+    for config in plan["configs"]:
+        envs_per_seed = config.envs_per_seed
+        print(f"{plan['env_name']}: {envs_per_seed} envs per seed", file=sys.stderr, flush=True)
+        report(bench.raw_stepping(env, envs_per_seed, RAW_STEPS, args.repeats))
+        report(bench.raw_stepping(env, envs_per_seed, RAW_STEPS, args.repeats, auto_reset=True,
+                                  episode_steps=config.max_episode_steps))
+        for seeds in plan["seeds"]:
+            report(bench.trainer_throughput(config, env, seeds, CHUNKS, eval_envs=args.eval_envs))
+        if args.vs_brax:
+            settings = bench.BraxSettings(num_envs=envs_per_seed, episode_length=env.max_episode_steps)
+            report(bench.brax_throughput(env.brax_env, config.env_steps, settings))
+
+    print()
+    _print_table(bench.TABLE_HEADER, bench.format_table(rows))
+    results.write_json(plan["out"] / "bench.json", dict(record(), complete=True))
+    print(f"\nwrote {plan['out'] / 'bench.json'}")
+    return 0
+
+
+def add_parser(sub: Any) -> None:
+    bench = sub.add_parser("bench", help="env steps/s: raw stepping, this trainer, and Brax's PPO (--vs-brax)",
+                           formatter_class=argparse.RawDescriptionHelpFormatter, description=__doc__)
+    bench.add_argument("env", help="environment name (see `ppo-jax envs`)")
+    bench.add_argument("--preset", help="MJX tasks: 'brax' (the default here) or 'paper'")
+    bench.add_argument("--seeds", nargs="+", metavar="S", help="seed counts to time, vmapped (default 1)")
+    bench.add_argument("--envs", nargs="+", metavar="E", help="parallel envs per seed (default: the preset's)")
+    bench.add_argument("--steps", type=int, metavar="T",
+                       help=f"env steps per seed of each trainer run (rounded up to {CHUNKS} equal chunks; "
+                            f"default {2 * CHUNKS} iterations)")
+    bench.add_argument("--repeats", type=int, default=5, help="timed repeats of raw stepping (default 5)")
+    bench.add_argument("--eval-envs", type=int, default=128, help="envs of the final evaluation (default 128)")
+    bench.add_argument("--vs-brax", action="store_true", help="also time brax.training.agents.ppo.train")
+    bench.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config or env.* key")
+    bench.add_argument("--out", help="output folder (default runs/bench-ENV-TIMESTAMP)")
+    bench.set_defaults(func=cmd_bench)
+
+
+if __name__ == "__main__":
+    from ppo_jax.cli import main
+
+    sys.exit(main(["bench", *sys.argv[1:]]))

@@ -1,0 +1,133 @@
+"""`ppo-jax eval DIR`: the saved policy of every seed run for whole episodes, all seeds vmapped in one program.
+
+    ppo-jax eval DIR [--episodes N] [--deterministic | --stochastic] [--eval-seed S]
+
+Each seed's policy (DIR/policies/, see ppo_jax.policies) runs N fresh episodes (N eval envs, one
+episode each) on the environment and task it was trained on, with ppo_jax.evaluation; prints per
+seed the mean return with its 95% t-interval over the episodes, and over seeds the mean of the
+seed means with its 95% interval; writes DIR/eval.json. A folder of several configurations
+(`train --objective all`) is evaluated run by run. Actions are deterministic by default (the
+family's mean or mode); `--stochastic` samples. Episode keys are `fold_in(key(S), seed)`, so a
+seed's result does not depend on which other seeds the run holds.
+
+Bad input ends in one line, exit 2, before anything is compiled.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+from typing import Any
+
+from ppo_jax.config import ConfigError
+
+MAX_EPISODES = 1 << 20
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("eval", help="run the saved policies of a run for whole episodes (per seed, 95% CI)",
+                              formatter_class=argparse.RawDescriptionHelpFormatter, description=__doc__)
+    p.add_argument("dir", help="a run folder written by ppo-jax train (holding policies/)")
+    p.add_argument("--episodes", type=int, default=10, help="episodes per seed (one eval env each; default 10)")
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument("--deterministic", dest="deterministic", action="store_true", default=True,
+                      help="the family's deterministic action: Gaussian/Beta mean, most probable bin or arm (default)")
+    mode.add_argument("--stochastic", dest="deterministic", action="store_false", help="sample the policy")
+    p.add_argument("--eval-seed", type=int, default=0, help="PRNG seed of the evaluation episodes (default 0)")
+    p.set_defaults(func=cmd_eval)
+
+
+def run_folders(directory: Path) -> list[Path]:
+    """The run folders to evaluate: DIR itself, or its sub-runs (a multi-configuration run); raises PolicyError."""
+    from ppo_jax import policies
+
+    directory = Path(directory)
+    try:
+        policies.read_manifest(directory)
+        return [directory]
+    except policies.PolicyError:
+        subs = sorted(p.parent.parent for p in directory.glob(f"*/{policies.FOLDER}/{policies.MANIFEST_FILE}")) \
+            if directory.is_dir() else []
+        if not subs:
+            raise
+        return subs
+
+
+def evaluate_run(run_dir: Path, episodes: int, deterministic: bool, eval_seed: int) -> dict[str, Any]:
+    """eval.json's content for one run folder (compiles one program: all seeds x `episodes` envs)."""
+    import jax
+    import numpy as np
+
+    from ppo_jax import policies
+    from ppo_jax.evaluation import make_evaluate
+    from ppo_jax.runner import compiler_options, device_description
+    from ppo_jax.stats import mean_ci
+
+    batch = policies.load_policies(run_dir)
+    manifest = policies.read_manifest(run_dir)
+    env, config = batch.make_env(), batch.config
+    evaluate = make_evaluate(config, env, episodes, deterministic)
+    keys = jax.vmap(lambda s: jax.random.fold_in(jax.random.key(eval_seed), s))(np.asarray(batch.seeds, np.uint32))
+    args = (batch.params["policy"], batch.obs_stats, batch.task, keys)
+    start = time.perf_counter()
+    program = jax.jit(jax.vmap(evaluate)).lower(*args).compile(compiler_options())
+    compile_seconds = time.perf_counter() - start
+    start = time.perf_counter()
+    out = jax.device_get(program(*args))
+    run_seconds = time.perf_counter() - start
+
+    returns = np.asarray(out["episode_return"], np.float64)     # [seeds, episodes]
+    lengths = np.asarray(out["episode_length"])
+    per_seed = []
+    for i, seed in enumerate(batch.seeds):
+        mean, low, high = mean_ci(returns[i])
+        per_seed.append({"seed": seed, "mean_return": mean, "ci95": [low, high],
+                         "mean_length": float(np.mean(lengths[i])),
+                         "returns": returns[i].tolist(), "lengths": lengths[i].tolist()})
+    return {
+        "env": manifest["env"],
+        "objective": config.objective,
+        "policy": config.policy,
+        "iterations_done": manifest.get("iterations_done"),
+        "completed": manifest.get("completed"),
+        "episodes": episodes,
+        "deterministic": deterministic,
+        "eval_seed": eval_seed,
+        "episode_limit": int(np.max(lengths)) if lengths.size else 0,
+        "seeds": list(batch.seeds),
+        "per_seed": per_seed,
+        "mean_return_over_seeds_ci95": list(mean_ci(returns.mean(axis=1))),
+        "compile_seconds": compile_seconds,
+        "run_seconds": run_seconds,
+        "device": device_description(),
+        "jax_version": jax.__version__,
+    }
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    from ppo_jax import cli, policies, results, runner
+    from ppo_jax.stats import format_ci
+
+    if not 1 <= args.episodes <= MAX_EPISODES:
+        raise ConfigError(f"--episodes {args.episodes} is invalid; allowed: an integer in [1, {MAX_EPISODES}]")
+    if not 0 <= args.eval_seed < 2**32:
+        raise ConfigError(f"--eval-seed {args.eval_seed} is invalid; allowed: an integer in [0, 2^32)")
+    folders = run_folders(Path(args.dir))
+    for folder in folders:  # every input error before the first compile
+        policies.rebuild(policies.read_manifest(folder))
+    runner.enable_compilation_cache()
+    for folder in folders:
+        report = evaluate_run(folder, args.episodes, args.deterministic, args.eval_seed)
+        results.write_json(folder / "eval.json", report)
+        mode = "deterministic" if args.deterministic else "stochastic"
+        print(f"{folder}: {report['env']}, {report['objective']} / {report['policy']}, {args.episodes} "
+              f"{mode} episode(s) per seed, after {report['iterations_done']} iterations"
+              + ("" if report["completed"] else " (the run stopped early)"))
+        rows = [(str(r["seed"]), format_ci(r["mean_return"], *r["ci95"]), f"{r['mean_length']:.1f}")
+                for r in report["per_seed"]]
+        rows.append((f"all {len(report['seeds'])}", format_ci(*report["mean_return_over_seeds_ci95"]), ""))
+        cli._print_table(("seed", "return (mean [95% CI])", "episode length"), rows)
+        print(f"wrote {folder / 'eval.json'} (compile {report['compile_seconds']:.1f} s, "
+              f"run {report['run_seconds']:.2f} s)\n")
+    return 0

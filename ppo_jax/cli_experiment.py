@@ -1,0 +1,165 @@
+"""The `ppo-jax experiment` command: one of the paper's results as one command, with its figure, numbers and report.
+
+    ppo-jax experiment --list
+    ppo-jax experiment NAME [--seeds N] [--quick] [--set KEY=VALUE ...] [--tasks T,..] [--out DIR]
+    ppo-jax experiment --replot DIR
+
+Writes to DIR: the figure(s) (PNG and SVG), results.csv (one row per configuration and seed),
+summary.json (per configuration: mean and 95% bootstrap CI; for discrete bandits the converge and
+stuck rates with Wilson CIs), report.md (the paper's claims beside the measured numbers), and the
+raw results (sweep.json, metrics/*.npz) from which `--replot DIR` redraws the figures and the
+report, e.g. after a run on a machine without matplotlib. Bad input ends in one line, exit 2,
+before anything is compiled.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import shlex
+import sys
+from pathlib import Path
+
+from ppo_jax.config import ConfigError
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    from experiments.registry import EXPERIMENTS
+
+    p = subparsers.add_parser(
+        "experiment", help="run one of the paper's experiments (figure, numbers, report)",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Run one of the paper's experiments: its sweep, each configuration compiled once with all "
+                    "its seeds vmapped; then its figure(s), results.csv, summary.json and report.md.\n\n"
+                    "experiments: " + ", ".join(EXPERIMENTS))
+    p.add_argument("name", nargs="?", help="experiment name (see --list)")
+    p.add_argument("--list", action="store_true", help="list the experiments")
+    p.add_argument("--seeds", type=int, help="seeds per configuration (default: the paper's)")
+    p.add_argument("--quick", action="store_true",
+                   help="a small budget: bandits fewer configurations; MuJoCo a tiny inverted pendulum run "
+                        "that checks the plumbing on a CPU")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override a config or env.* key of every run (repeatable), e.g. --set lr=0.001 "
+                        "or --set env.num_actions=1000")
+    p.add_argument("--tasks", help="MuJoCo experiments: comma-separated tasks (default: the paper's eight)")
+    p.add_argument("--out", help="output folder (default runs/experiments/NAME-TIMESTAMP)")
+    p.add_argument("--replot", metavar="DIR", help="redraw the figures and report of the results in DIR")
+    p.add_argument("--no-figures", action="store_true", help="write numbers and report only (no matplotlib)")
+    p.set_defaults(func=cmd_experiment)
+
+
+def _options(args: argparse.Namespace):
+    from experiments.registry import Options
+    from ppo_jax.cli import _split_sets
+
+    config_sets, env_sets = _split_sets(args.set or [])
+    tasks = None
+    if args.tasks is not None:
+        tasks = tuple(t.strip() for t in args.tasks.split(",") if t.strip())
+        if not tasks:
+            raise ConfigError("--tasks is empty; allowed: a comma list of MuJoCo tasks (see `ppo-jax envs`)")
+    return Options(args.seeds, args.quick, config_sets, env_sets, tasks)
+
+
+def _command(args: argparse.Namespace, out: Path) -> str:
+    """The command that reproduces this run, in canonical form."""
+    parts = ["ppo-jax", "experiment", args.name]
+    if args.seeds is not None:
+        parts += ["--seeds", str(args.seeds)]
+    if args.quick:
+        parts.append("--quick")
+    for item in args.set or []:
+        parts += ["--set", item]
+    if args.tasks:
+        parts += ["--tasks", args.tasks]
+    parts += ["--out", str(out)]
+    return " ".join(shlex.quote(p) for p in parts)
+
+
+def cmd_experiment(args: argparse.Namespace) -> int:
+    from experiments import registry
+
+    if args.list:
+        for name in registry.EXPERIMENTS:
+            module = registry.get(name)
+            print(f"{name:<24} {module.KIND:<7} {module.DESCRIPTION}")
+        return 0
+    if args.replot is not None:
+        return _replot(args)
+    if args.name is None:
+        raise ConfigError("the experiment name is missing; allowed: ppo-jax experiment NAME (see --list), "
+                          "or --list, or --replot DIR")
+    module = registry.get(args.name)
+    sweep = module.plan(_options(args))   # every input error surfaces here, before compiling
+    out = Path(args.out) if args.out else Path("runs") / "experiments" / f"{args.name}-{datetime.datetime.now():%Y%m%d-%H%M%S}"
+    try:
+        if out.exists() and not out.is_dir():
+            raise ConfigError(f"--out {str(out)!r} exists and is not a folder; allowed: a folder path")
+        out.mkdir(parents=True, exist_ok=True)
+    except (OSError, ValueError) as err:
+        raise ConfigError(f"--out {str(out)!r} cannot be created ({err}); allowed: a writable folder path") from None
+
+    from experiments import report, sweep as sweeps
+    from ppo_jax.runner import enable_compilation_cache
+
+    enable_compilation_cache()
+    runs = sum(len(c.seeds) for c in sweep.configurations)
+    print(f"{args.name}: {len(sweep.configurations)} configurations, {runs} runs")
+    run = getattr(module, "run", sweeps.run_sweep)
+    result = run(sweep, log=print)
+    result.command = _command(args, out)
+    sweeps.save_sweep(result, out)
+    figures = report.write_outputs(module, result, out, figures=not args.no_figures)
+    _print_claims(module, result)
+    print(f"\nwrote {out}/ (results.csv, summary.json, report.md, sweep.json, metrics/) in {result.wall_seconds:.0f} s"
+          + (f"; figures: {', '.join(str(f) for f in figures)}" if figures else "; no figures drawn"))
+    return 0
+
+
+def _replot(args: argparse.Namespace) -> int:
+    from experiments import registry, report, sweep as sweeps
+
+    for flag, value in (("--seeds", args.seeds), ("--quick", args.quick or None), ("--set", args.set),
+                        ("--tasks", args.tasks), ("--out", args.out)):
+        if value is not None:
+            raise ConfigError(f"{flag} was given with --replot, which redraws DIR's results as they are; "
+                              "allowed: ppo-jax experiment [NAME] --replot DIR")
+    out = Path(args.replot)
+    result = sweeps.load_sweep(out)
+    if args.name is not None and args.name != result.sweep.experiment:
+        raise ConfigError(f"--replot {str(out)!r} holds {result.sweep.experiment!r}, not {args.name!r}; "
+                          f"allowed: ppo-jax experiment {result.sweep.experiment} --replot DIR")
+    module = registry.get(result.sweep.experiment)
+    figures = report.write_outputs(module, result, out, figures=not args.no_figures)
+    _print_claims(module, result)
+    print(f"\nredrew {out}/ (results.csv, summary.json, report.md)"
+          + (f"; figures: {', '.join(str(f) for f in figures)}" if figures else ""))
+    return 0
+
+
+def _print_claims(module, result) -> None:
+    from ppo_jax.cli import _print_table
+
+    rows = [(c.what, c.paper, c.measured, {True: "yes", False: "no", None: "-"}[c.agrees])
+            for c in module.claims(result)]
+    print()
+    _print_table(("claim", "paper", "measured (95% CI)", "agrees"), rows)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`python -m ppo_jax.cli_experiment ARGS` = `ppo-jax experiment ARGS`, without building the
+    other commands' parsers (on a bare GPU image some of their extras may be missing)."""
+    from ppo_jax.cli import EXIT_USAGE, _Parser
+
+    parser = _Parser(prog="ppo-jax")
+    add_parser(parser.add_subparsers(dest="command", required=True, parser_class=_Parser))
+    try:
+        args = parser.parse_args(["experiment", *(sys.argv[1:] if argv is None else argv)])
+        return args.func(args)
+    except ConfigError as err:
+        print(f"ppo-jax: error: {' '.join(str(err).splitlines())}", file=sys.stderr)
+        return EXIT_USAGE
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,68 @@
+"""Evaluation: one whole episode per env of a policy on environments of its own, apart from training.
+
+`make_evaluate(config, env, num_envs)` gives a pure, jit-able
+
+    evaluate(policy_params, obs_stats, task, key) -> {"episode_return": [num_envs], "episode_length": [num_envs]}
+
+Each eval env starts from a fresh reset (with the run's `task`, so a bandit is evaluated on the
+arms it was trained on) and runs until its episode ends (terminated, or truncated at the episode
+limit); rewards after the end are masked out, as Brax's evaluator does. Actions are the family's
+deterministic ones by default (Gaussian mean, Beta mean, the most probable bin or arm) mapped to
+the environment's action space exactly as in training; `deterministic=False` samples instead.
+Training state is not touched: evaluation has its own keys and its own env states.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+
+from envs.base import AutoReset
+from ppo_jax import distributions as D
+from ppo_jax.config import PPOConfig
+from ppo_jax.networks import make_networks
+from ppo_jax.normalization import RunningStats, normalize_obs
+
+Evaluate = Callable[[Any, RunningStats, Any, jax.Array], dict[str, jax.Array]]
+
+
+def episode_limit(config: PPOConfig, env: Any) -> int:
+    """Steps an evaluation runs: the episode limit (the config's, else the env's); bandits' one step."""
+    limit = config.max_episode_steps or getattr(env, "max_episode_steps", None)
+    return int(limit) if limit else 1
+
+
+def make_evaluate(config: PPOConfig, env: Any, num_envs: int, deterministic: bool = True,
+                  max_steps: int | None = None) -> Evaluate:
+    family = D.make_family(config, env.action_space)
+    policy_apply = make_networks(config, family).policy.apply
+    inner = env.env if isinstance(env, AutoReset) else env
+    steps = max_steps or episode_limit(config, env)
+
+    def act(policy_params: Any, obs_stats: RunningStats, obs: jax.Array, key: jax.Array) -> jax.Array:
+        if config.normalize_observations:
+            obs = normalize_obs(obs_stats, obs, config.obs_clip)
+        dist = policy_apply(policy_params, obs)
+        sample = family.deterministic(dist) if deterministic else D.sample(family, dist, key)
+        return family.env_action(sample)
+
+    def evaluate(policy_params: Any, obs_stats: RunningStats, task: Any, key: jax.Array) -> dict[str, jax.Array]:
+        reset_key, act_key = jax.random.split(key)
+        states = jax.vmap(lambda k: inner.reset(k, task))(jax.random.split(reset_key, num_envs))
+
+        def step(carry, step_key):
+            state, total, length, alive = carry
+            after = jax.vmap(inner.step)(state, act(policy_params, obs_stats, state.obs, step_key))
+            total = total + jnp.where(alive, after.reward, 0.0)
+            length = length + alive.astype(jnp.int32)
+            alive = alive & ~after.terminated & ~after.truncated
+            return (after, total, length, alive), None
+
+        carry = (states, jnp.zeros(num_envs, jnp.float32), jnp.zeros(num_envs, jnp.int32), jnp.ones(num_envs, bool))
+        # A real loop even of one step (a bandit): the body compiles once whatever the limit.
+        (_, total, length, _), _ = jax.lax.scan(step, carry, jax.random.split(act_key, steps))
+        return {"episode_return": total, "episode_length": length}
+
+    return evaluate

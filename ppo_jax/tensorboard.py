@@ -1,0 +1,101 @@
+"""TensorBoard logs of a run: every metric per iteration, one TensorBoard run per seed (tensorboardX).
+
+Layout: `RUN/tensorboard/seed_K/events.out.tfevents...`, one scalar tag per metric, the step being
+the iteration (1-based); `env_steps` (per seed) is a tag too, for plotting against samples. A NaN
+(`eval_return` between evaluations) is left out. A metric with several values per iteration (a
+tabular policy's logits, say) is logged as a histogram per iteration, plus one scalar per entry
+when it has at most `MAX_SCALARS` entries.
+
+Written from the host metrics when the run ends (or stops early), into a temporary folder renamed
+into place, so a resumed run replaces the logs whole instead of appending duplicate steps.
+
+    tensorboard --logdir RUN/tensorboard
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import numpy as np
+
+FOLDER = "tensorboard"
+MAX_SCALARS = 8   # a vector metric with more entries is only a histogram (100 arms: 100 tags is noise)
+HISTOGRAM_BINS = 30  # fixed: numpy's "auto" bins cost a percentile per call, 5x the rest of the writing
+
+
+def write_tensorboard(run_dir: Path, metrics: Mapping[str, np.ndarray], seeds: Sequence[int],
+                      batch_size: int) -> Path:
+    """Writes RUN/tensorboard/seed_K/ for every seed from metrics [seeds, iterations, ...]; returns the folder."""
+    from tensorboardX import FileWriter
+    from tensorboardX.proto.summary_pb2 import Summary
+
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{FOLDER}.", suffix=".tmp", dir=run_dir))
+    try:
+        arrays = {name: np.asarray(value) for name, value in metrics.items()}
+        iterations = next(iter(arrays.values())).shape[1] if arrays else 0
+        for s, seed in enumerate(seeds):
+            writer = FileWriter(str(tmp / f"seed_{seed}"), flush_secs=3600)
+            try:
+                for i in range(iterations):
+                    # One event per iteration holding every metric (one per tag is ~10x slower).
+                    values = [Summary.Value(tag="env_steps", simple_value=float((i + 1) * batch_size))]
+                    for name, value in arrays.items():
+                        values.extend(_values(name, value[s, i]))
+                    writer.add_summary(Summary(value=values), i + 1)
+            finally:
+                writer.close()
+        os.chmod(tmp, 0o755)
+        final = run_dir / FOLDER
+        if final.exists():
+            old = Path(tempfile.mkdtemp(prefix=f".{FOLDER}.", suffix=".old", dir=run_dir))
+            os.replace(final, old / FOLDER)
+            os.replace(tmp, final)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(tmp, final)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return run_dir / FOLDER
+
+
+def _values(name: str, value: np.ndarray) -> list:
+    from tensorboardX.proto.summary_pb2 import Summary
+    from tensorboardX.summary import histogram
+
+    flat = np.asarray(value, dtype=np.float64).reshape(-1)
+    if flat.size == 1:
+        # NaN marks "not measured at this iteration" (eval_return between evaluations): no point.
+        return [Summary.Value(tag=name, simple_value=float(flat[0]))] if np.isfinite(flat[0]) else []
+    out = []
+    finite = flat[np.isfinite(flat)]
+    if finite.size:
+        out.extend(histogram(name, finite, HISTOGRAM_BINS).value)
+    if flat.size <= MAX_SCALARS:
+        out.extend(Summary.Value(tag=f"{name}/{j}", simple_value=float(x)) for j, x in enumerate(flat))
+    return out
+
+
+def read_scalars(logdir: Path) -> dict[str, list[tuple[int, float]]]:
+    """{tag: [(step, value), ...]} of one seed's event files (for tests and notebooks)."""
+    from tensorboardX.proto import event_pb2
+
+    out: dict[str, list[tuple[int, float]]] = {}
+    for path in sorted(Path(logdir).glob("events.out.tfevents.*")):
+        data = path.read_bytes()
+        pos = 0
+        while pos + 12 <= len(data):
+            # TFRecord framing: u64 length, u32 crc of it, payload, u32 crc of the payload.
+            length = int.from_bytes(data[pos:pos + 8], "little")
+            event = event_pb2.Event.FromString(data[pos + 12:pos + 12 + length])
+            pos += 12 + length + 4
+            for v in event.summary.value:
+                if v.HasField("simple_value"):
+                    out.setdefault(v.tag, []).append((int(event.step), float(v.simple_value)))
+    return out

@@ -1,0 +1,97 @@
+"""`ppo-jax bench` on a CPU with small sizes: what it measures, what it writes, and what it refuses.
+
+No assertion here is about speed (timings on a shared CI machine mean nothing); the checks are
+that each measurement ran the work it claims (steps counted from the batch shapes, returns from
+the evaluation) and that bench.json holds what a reader needs to compare runs.
+"""
+
+import json
+
+import numpy as np
+import pytest
+
+from ppo_jax import bench
+from ppo_jax.cli import main
+
+
+@pytest.fixture(scope="module")
+def bandit_bench(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bench")
+    code = main(["bench", "double-peak", "--seeds", "1", "3", "--envs", "16", "--steps", "256", "--repeats", "2",
+                 "--eval-envs", "8", "--set", "env.noise=0", "--out", str(out)])
+    assert code == 0
+    return json.loads((out / "bench.json").read_text())
+
+
+def test_bench_json_records_device_versions_and_every_measurement(bandit_bench):
+    record = bandit_bench
+    assert record["complete"] is True
+    assert record["device"]["platform"] == "cpu" and record["versions"]["jax"]
+    whats = [r["what"] for r in record["results"]]
+    assert whats == ["raw stepping", "raw stepping + auto-reset", "ppo-jax trainer", "ppo-jax trainer"]
+    for row in record["results"]:
+        assert row["steps_per_second"] > 0
+    trainer = record["results"][2:]
+    assert [t["seeds"] for t in trainer] == [1, 3]
+    for t in trainer:
+        # --steps 256 at 16 envs x 1 step: 16 iterations, already a multiple of the 4 chunks.
+        assert t["iterations"] == 16 and t["env_steps_per_seed"] == 256
+        assert len(t["chunk_seconds"]) == 4
+        assert len(t["eval_return"]) == t["seeds"]
+        # Noiseless double peak: a deterministic evaluation pays r(mean) in (0, 1.1].
+        assert all(0.0 < r <= 1.1 + 1e-6 for r in t["eval_return"])
+    assert [row["measured"] for row in record["table"]] == whats
+    assert record["table"][0]["/ raw"] == "1.00"
+
+
+def test_raw_stepping_counts_envs_times_steps():
+    import envs
+
+    row = bench.raw_stepping(envs.make("discrete-bandit", num_actions=4), num_envs=8, steps=5, repeats=2)
+    assert row["envs"] == 8 and row["steps"] == 5
+    np.testing.assert_allclose(row["steps_per_second"], 40 / row["median_seconds"])
+
+
+def test_stand_in_for_device_put_replicated_stacks_one_copy_per_device():
+    import jax
+
+    saved = getattr(jax, "device_put_replicated", None)
+    try:
+        if saved is not None:
+            del jax.device_put_replicated
+        bench.stand_in_device_put_replicated()
+        tree = {"a": np.arange(3.0), "b": np.float32(2.0)}
+        out = jax.device_put_replicated(tree, jax.local_devices())
+        n = len(jax.local_devices())
+        assert out["a"].shape == (n, 3) and out["b"].shape == (n,)
+        np.testing.assert_array_equal(np.asarray(out["a"])[0], tree["a"])
+    finally:
+        if saved is not None:
+            jax.device_put_replicated = saved
+
+
+def test_brax_trainer_is_timed_after_its_compiling_epochs():
+    from brax import envs as brax_envs
+
+    settings = bench.BraxSettings(num_envs=8, episode_length=50, batch_size=8, num_minibatches=2,
+                                  num_updates_per_batch=1)
+    row = bench.brax_throughput(brax_envs.get_environment("fast"), 5 * settings.steps_per_iteration, settings)
+    assert row["eval_steps"][0] == 0 and row["eval_steps"][-1] == row["env_steps"] >= 5 * settings.steps_per_iteration
+    assert len(row["steps_per_second_own_metric"]) == 5
+    assert row["steps_per_second"] == float(np.median(row["steps_per_second_own_metric"][2:]))
+    assert row["eval_return"] is not None
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["bench", "double-peak", "--seeds", "0"], "--seeds 0 is invalid"),
+    (["bench", "double-peak", "--envs", "x"], "--envs 'x' is not an integer"),
+    (["bench", "double-peak", "--steps", "-5"], "--steps -5 is invalid"),
+    (["bench", "double-peak", "--vs-brax"], "--vs-brax needs an MJX task"),
+    (["bench", "swimmer", "--vs-brax"], "brax has no MJX swimmer"),
+    (["bench", "hopper", "--preset", "fast"], "--preset 'fast' does not apply"),
+    (["bench", "double-peak", "--envs", "3", "--set", "minibatches=2"], "not divisible into minibatches"),
+])
+def test_bad_input_is_one_line_and_exit_2(argv, message, capsys):
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and message in err, err

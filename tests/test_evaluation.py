@@ -1,0 +1,87 @@
+"""Evaluation between chunks: deterministic actions on envs of its own, checked against closed forms.
+
+On the noiseless double-peak bandit the return of the deterministic action is the reward
+function at the policy's mean, so an evaluation must reproduce r(mean) to float precision; on the
+discrete bandit it is the mean of the arm the policy ranks first, under the run's own arm draw.
+"""
+
+import numpy as np
+import pytest
+
+import envs
+from ppo_jax.evaluation import episode_limit, make_evaluate
+from ppo_jax.runner import run_seeds
+
+SEEDS = [0, 1, 2]
+
+
+def double_peak(a):
+    a = np.clip(a, -5.0, 5.0)
+    return 1.1 * np.exp(-1.2 * (a + 2.0) ** 2) + 0.9 * np.exp(-0.9 * (a - 1.0) ** 2)
+
+
+def _config(name, **changes):
+    return envs.get_spec(name).default_config().replace(**changes)
+
+
+@pytest.fixture(scope="module")
+def gaussian_runs():
+    env = envs.make("double-peak", noise=0.0)
+    base = _config("double-peak", iterations=6, batch_size=64, minibatches=4, epochs=2)
+    with_eval = run_seeds(base.replace(eval_envs=4), env, SEEDS, chunk=3)
+    without = run_seeds(base, env, SEEDS, chunk=3)
+    return with_eval, without
+
+
+def test_deterministic_eval_is_the_reward_at_the_policy_mean(gaussian_runs):
+    result, _ = gaussian_runs
+    evals = result.metrics["eval_return"]
+    assert evals.shape == (len(SEEDS), 6)
+    # Evaluated after each chunk of 3 iterations, with the parameters the chunk ended on.
+    assert np.all(np.isnan(evals[:, [0, 1, 3, 4]]))
+    for it in (2, 5):
+        expected = double_peak(result.metrics["policy_mean"][:, it])
+        np.testing.assert_allclose(evals[:, it], expected, rtol=1e-5, atol=1e-6)
+    assert np.all(result.metrics["eval_length"][:, [2, 5]] == 1.0)  # a bandit episode is one step
+
+
+def test_evaluation_does_not_change_training(gaussian_runs):
+    with_eval, without = gaussian_runs
+    assert set(with_eval.metrics) - set(without.metrics) == {"eval_return", "eval_length"}
+    for name, value in without.metrics.items():
+        np.testing.assert_array_equal(with_eval.metrics[name], value, err_msg=name)
+
+
+def test_discrete_eval_pays_the_mean_of_the_arm_ranked_first():
+    env = envs.make("discrete-bandit", num_actions=10, noise=0.0)
+    config = _config("discrete-bandit", iterations=4, eval_envs=3)
+    result = run_seeds(config, env, SEEDS, chunk=4)
+    logits = np.asarray(result.state.params["policy"]["params"]["logits"])          # [S, 10]
+    means = np.asarray(result.state.env_state.task["means"])[:, 0]                   # [S, 10]
+    expected = means[np.arange(len(SEEDS)), logits.argmax(axis=-1)]
+    np.testing.assert_allclose(result.metrics["eval_return"][:, -1], expected, rtol=1e-6)
+
+
+def test_stochastic_eval_samples_and_deterministic_does_not():
+    import jax
+
+    env = envs.make("double-peak", noise=0.0)
+    config = _config("double-peak", iterations=1)
+    params = {"params": {"loc": np.array([0.3], np.float32), "log_scale": np.array([0.0], np.float32)}}
+    from ppo_jax.normalization import init_stats
+
+    stats = init_stats((1,))
+    det = make_evaluate(config, env, 256)(params, stats, (), jax.random.key(0))
+    sto = make_evaluate(config, env, 256, deterministic=False)(params, stats, (), jax.random.key(0))
+    np.testing.assert_allclose(np.asarray(det["episode_return"]), double_peak(0.3), rtol=1e-6)
+    returns = np.asarray(sto["episode_return"])
+    # N(0.3, 1) actions: the mean reward over 256 draws is E[r(a)] (about 0.64 by quadrature), not r(0.3).
+    grid = np.linspace(-8, 8, 20001)
+    expected = np.sum(double_peak(grid) * np.exp(-0.5 * (grid - 0.3) ** 2)) / np.sum(np.exp(-0.5 * (grid - 0.3) ** 2))
+    assert abs(returns.mean() - expected) < 4 * returns.std() / np.sqrt(256)
+    assert returns.std() > 0.1
+
+
+def test_episode_limit_is_the_configs_then_the_envs():
+    assert episode_limit(_config("double-peak"), envs.make("double-peak")) == 1
+    assert episode_limit(_config("double-peak", max_episode_steps=7), envs.make("double-peak")) == 7

@@ -1,0 +1,165 @@
+"""`ppo-jax experiment`: the padded discrete bandit, the sweep runner, the bandit experiments' numbers, files and bad input.
+
+The sweeps here are the experiments' `--quick` forms (failure-discrete: n = 10 and 100, 20 seeds;
+single-peak: Gaussian with clip and kl-reverse, 20 seeds), run once per module and checked
+against the paper's failure modes. The one MJX run of the suite is the mjx_training notebook's
+(tests/test_notebooks.py).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import envs
+from envs.bandits import ARM_ABSENT, ARM_HALF, ARM_OPTIMAL, ARM_ZERO
+from experiments import registry
+from experiments.sweep import group_programs, load_sweep
+from ppo_jax import cli_experiment
+
+
+def run_cli(*args: str) -> int:
+    return cli_experiment.main(list(args))
+
+
+# ---- the padded bandit ---------------------------------------------------------------------------
+
+def test_all_arms_active_is_exactly_the_default_draw():
+    env = envs.make("discrete-bandit", num_actions=100)
+    key = jax.random.key(3)
+    plain, padded = env.sample_task(key), env.sample_task(key, jnp.int32(100))
+    for name in ("means", "group"):
+        np.testing.assert_array_equal(np.asarray(plain[name]), np.asarray(padded[name]))
+
+
+@pytest.mark.parametrize("k", [2, 10, 37])
+def test_fewer_arms_follow_the_recipe_and_the_rest_are_absent(k):
+    env = envs.make("discrete-bandit", num_actions=100)
+    draw = jax.jit(lambda key, k: env.sample_task(key, k))
+    task = jax.device_get(draw(jax.random.key(k), jnp.int32(k)))
+    group, means = task["group"], task["means"]
+    assert np.sum(group == ARM_OPTIMAL) == 1 and np.sum(group == ARM_ABSENT) == 100 - k
+    assert np.sum(group == ARM_HALF) == k // 2 - 1 and np.sum(group == ARM_ZERO) == k - k // 2
+    assert means[group == ARM_OPTIMAL][0] == 1.0 and np.all(means[group == ARM_ABSENT] == 0.0)
+    logits = env.mask_absent_logits(jnp.zeros(100), task)
+    probs = np.asarray(jax.nn.softmax(logits))
+    assert np.all(probs[group == ARM_ABSENT] == 0.0)
+    np.testing.assert_allclose(probs[group != ARM_ABSENT], 1.0 / k, rtol=1e-6)
+
+
+def test_arm_counts_of_one_objective_share_one_program():
+    sweep = registry.get("failure-discrete").plan(registry.Options())
+    programs = group_programs(sweep)
+    assert len(sweep.configurations) == 30 and len(programs) == 3
+    assert all(p.vmapped == "num_actions" and p.env_params["num_actions"] == 100 for p in programs)
+    assert all(len(p.seeds) == 200 for p in programs)
+
+
+# ---- failure-discrete ---------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def discrete(tmp_path_factory):
+    out = tmp_path_factory.mktemp("failure-discrete")
+    assert run_cli("failure-discrete", "--quick", "--out", str(out)) == 0
+    return out
+
+
+def test_failure_discrete_shows_failure_mode_3(discrete):
+    summary = {c["name"]: c for c in json.loads((discrete / "summary.json").read_text())["configurations"]}
+    rate = {name: c["converged_rate"] for name, c in summary.items()}
+    # At n = 100 clipping fails often (paper: 0.50) and reverse KL rarely (paper: 1.0); with 20
+    # seeds each rate has a Wilson CI of about +-0.2, hence the margins.
+    assert rate["kl-reverse_n100"] >= 0.85
+    assert rate["clip_n100"] <= 0.8
+    assert rate["kl-reverse_n100"] > rate["clip_n100"] and rate["kl-forward_n100"] >= rate["clip_n100"]
+    assert summary["clip_n100"]["stuck_rate"] >= 0.15      # the failing runs sit on the 0.5-arms
+    # With 10 arms (the same program, 90 arms masked) every objective finds the optimal arm.
+    assert min(rate[f"{o}_n10"] for o in ("clip", "kl-forward", "kl-reverse")) >= 0.9
+    for c in summary.values():
+        low, high = c["converged_rate_ci95"]
+        assert low <= c["converged_rate"] <= high and c["seeds"] == 20
+
+
+def test_failure_discrete_files(discrete):
+    rows = list(csv.DictReader((discrete / "results.csv").open()))
+    assert len(rows) == 6 * 20
+    assert {"configuration", "objective", "num_actions", "seed", "final_return", "p_optimal", "converged",
+            "stuck"} <= set(rows[0])
+    metrics = np.load(discrete / "metrics" / "clip_n10.npz")
+    assert metrics["p_optimal"].shape == (20, 50)
+    report = (discrete / "report.md").read_text()
+    assert "| P(converge), n = 100, clip | 0.50 (ref) |" in report and "failure_discrete.png" in report
+    assert (discrete / "failure_discrete.png").stat().st_size > 10_000 and (discrete / "failure_discrete.svg").exists()
+
+
+def test_replot_redraws_from_the_folder_alone(discrete, capsys):
+    (discrete / "failure_discrete.png").unlink()
+    (discrete / "report.md").unlink()
+    assert run_cli("--replot", str(discrete)) == 0
+    assert (discrete / "failure_discrete.png").exists() and (discrete / "report.md").exists()
+    assert "P(converge), n = 100, kl-reverse" in capsys.readouterr().out
+    assert load_sweep(discrete).sweep.experiment == "failure-discrete"
+
+
+# ---- single peak and score weighting ------------------------------------------------------------
+
+def test_failure_single_peak_gaussian_clip_climbs_then_drifts_off(tmp_path):
+    assert run_cli("failure-single-peak", "--quick", "--out", str(tmp_path)) == 0
+    summary = {c["name"]: c for c in json.loads((tmp_path / "summary.json").read_text())["configurations"]}
+    clip, reverse = summary["clip_gaussian"], summary["kl-reverse_gaussian"]
+    assert clip["final_return"] < 0.05             # paper (ref): 0.01
+    assert clip["peak_reward"] > 0.5 and clip["peak_iteration"] <= 30   # ... after climbing onto the peak
+    assert reverse["final_return"] > 0.6           # paper (ref): 0.995; some seeds drift (see report.md)
+    assert (tmp_path / "single_peak.png").exists() and (tmp_path / "single_peak_policies.png").exists()
+
+
+def test_score_weighting_gaussian_tail_samples_weigh_more(tmp_path):
+    assert run_cli("score-weighting", "--quick", "--out", str(tmp_path)) == 0
+    summary = {c["name"]: c for c in json.loads((tmp_path / "summary.json").read_text())["configurations"]}
+    assert summary["gaussian"]["top5_contribution_share"] > summary["beta"]["top5_contribution_share"] + 0.02
+    metrics = np.load(tmp_path / "metrics" / "gaussian.npz")
+    np.testing.assert_allclose(metrics["contribution"].sum(axis=1), 1.0, rtol=1e-3)  # shares of the update
+
+
+# ---- plans and bad input (nothing compiled) -----------------------------------------------------
+
+def test_every_experiment_plans_its_paper_set_up():
+    for name in registry.EXPERIMENTS:
+        module = registry.get(name)
+        sweep = module.plan(registry.Options())
+        assert sweep.experiment == name and sweep.configurations
+        assert all(hasattr(module, f) for f in ("claims", "figures", "DESCRIPTION", "KIND"))
+    bvg = registry.get("beta-vs-gaussian").plan(registry.Options(tasks=("humanoid", "hopper")))
+    assert [c.name for c in bvg.configurations] == ["humanoid_beta", "humanoid_gaussian", "hopper_beta",
+                                                     "hopper_gaussian"]
+    assert all(len(c.seeds) == 10 and c.config.iterations * c.config.batch_size >= 1_000_000
+               for c in bvg.configurations)
+
+
+@pytest.mark.parametrize("args, words", [
+    (["no-such"], "unknown experiment"),
+    ([], "name is missing"),
+    (["failure-discrete", "--set", "objective=clip"], "changes what this experiment sweeps"),
+    (["failure-discrete", "--set", "env.num_actions=many"], "env.num_actions"),
+    (["failure-single-peak", "--set", "lr=-1"], "lr=-1.0 is invalid"),
+    (["failure-single-peak", "--seeds", "0"], "--seeds 0"),
+    (["beta-vs-gaussian", "--tasks", "pong"], "not an MJX task"),
+    (["--replot", "/nonexistent/folder"], "no readable experiment results"),
+])
+def test_bad_input_is_one_line_and_exit_2(args, words, capsys):
+    assert run_cli(*args) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and words in err and "allowed" in err
+
+
+def test_list_names_every_experiment(capsys):
+    from ppo_jax.cli import main
+
+    assert main(["experiment", "--list"]) == 0
+    out = capsys.readouterr().out
+    assert all(name in out for name in registry.EXPERIMENTS)
