@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 
 from envs.base import Env, State, initial_state
-from envs.spaces import Box
+from envs.spaces import Box, box_from_ctrlrange
 from ppo_jax.config import ConfigError
 
 
@@ -64,10 +64,8 @@ class MJXTask(Env):
         # Read from the MuJoCo model itself (fast, no brax/MJX): what `sys.actuator_ctrlrange` holds.
         import mujoco
 
-        model = mujoco.MjModel.from_xml_path(str(_brax_asset(self.asset)))
-        ranges = [(float(lo), float(hi)) if limited else (-1.0, 1.0)
-                  for (lo, hi), limited in zip(model.actuator_ctrlrange, model.actuator_ctrllimited)]
-        return tuple(r[0] for r in ranges), tuple(r[1] for r in ranges)
+        box = box_from_ctrlrange(mujoco.MjModel.from_xml_path(str(_brax_asset(self.asset))))
+        return box.low, box.high
 
     @property
     def action_space(self) -> Box:  # type: ignore[override]

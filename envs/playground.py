@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 
 from envs.base import Env, State, initial_state
-from envs.spaces import Box
+from envs.spaces import Box, box_from_ctrlrange
 from ppo_jax.config import ConfigError
 
 PREFIX = "playground:"
@@ -120,10 +120,8 @@ class PlaygroundTask(Env):
 
     @functools.cached_property
     def _ctrl_range(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
-        model = self.mj_model
-        ranges = [(float(lo), float(hi)) if limited else (-1.0, 1.0)
-                  for (lo, hi), limited in zip(model.actuator_ctrlrange, model.actuator_ctrllimited)]
-        return tuple(r[0] for r in ranges), tuple(r[1] for r in ranges)
+        box = box_from_ctrlrange(self.mj_model)
+        return box.low, box.high
 
     @property
     def action_space(self) -> Box:  # type: ignore[override]

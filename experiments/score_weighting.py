@@ -15,7 +15,6 @@ largest |contribution|, and the share carried by the tail samples (|a - mean| > 
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from pathlib import Path
 

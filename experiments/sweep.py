@@ -19,7 +19,7 @@ import dataclasses
 import json
 import time
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any, Callable, Mapping
 
 import numpy as np
 
@@ -27,7 +27,7 @@ from ppo_jax.config import PPOConfig
 
 SWEEP_VERSION = 1
 PROGRESS_SECONDS = 30.0
-PROGRAM_WORKERS = 2        # programs in flight at once (see run_sweep)
+PROGRAM_WORKERS = 2        # programs in flight at once on a GPU (see run_sweep); one at a time on a CPU
 
 
 @dataclasses.dataclass(frozen=True)
@@ -168,19 +168,29 @@ def _setup_for(program: Program, env: Any) -> Callable[[Any], Any] | None:
 # ---- running ------------------------------------------------------------------------------------
 
 def run_sweep(sweep: Sweep, log: Callable[[str], None] = print, command: str = "",
-              workers: int = PROGRAM_WORKERS) -> SweepResult:
+              workers: int | None = None) -> SweepResult:
     """Runs every program of the sweep (each compiled once, all its runs vmapped), `workers` at a
-    time: XLA compiles one program on one core, so a second worker compiles the next program
-    while the first one runs (and on a GPU the compile on the host overlaps the run on the device).
-    A program's results do not depend on what runs beside it."""
+    time. On a GPU two workers overlap one program's compilation on the host with another's run
+    on the device. On a CPU the default is one, in the calling thread: runs from worker threads
+    were seen to hang in XLA's CPU runtime on the 2-core machine (threads waiting in
+    block_until_ready, every thread idle; twice with two workers, once with one worker thread;
+    cause not found). A program's results do not depend on what runs beside it."""
     from concurrent.futures import ThreadPoolExecutor
+
+    import jax
 
     from ppo_jax.runner import device_description
 
+    if workers is None:
+        workers = 1 if jax.default_backend() == "cpu" else PROGRAM_WORKERS
     start = time.perf_counter()
     programs = group_programs(sweep)
-    with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
-        done = list(pool.map(lambda ip: _run_program(ip[0], ip[1], len(programs), log), enumerate(programs)))
+    run = lambda ip: _run_program(ip[0], ip[1], len(programs), log)  # noqa: E731
+    if workers <= 1:  # in this thread: no thread of ours between XLA and its caller
+        done = [run(ip) for ip in enumerate(programs)]
+    else:
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            done = list(pool.map(run, enumerate(programs)))
     metrics = {name: m for part, _ in done for name, m in part.items()}
     timing = {name: t for _, part in done for name, t in part.items()}
     return SweepResult(sweep, metrics, timing, command, time.perf_counter() - start, device_description())

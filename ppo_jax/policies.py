@@ -27,8 +27,6 @@ import dataclasses
 import hashlib
 import json
 import os
-import shutil
-import tempfile
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -135,26 +133,11 @@ def save_policies(run_dir: Path, env_name: str, env: Any, config: PPOConfig, sta
         "files": {PARAMS_FILE: hashlib.sha256(payload).hexdigest()},
         "jax_version": jax.__version__,
     }
-    from ppo_jax.results import _jsonable
+    from ppo_jax.results import _jsonable, atomic_folder
 
-    run_dir.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{FOLDER}.", suffix=".tmp", dir=run_dir))
-    try:
+    with atomic_folder(run_dir, FOLDER) as tmp:
         _write_synced(tmp / PARAMS_FILE, payload)
         _write_synced(tmp / MANIFEST_FILE, json.dumps(_jsonable(manifest), indent=2).encode())
-        os.chmod(tmp, 0o755)
-        final = run_dir / FOLDER
-        if final.exists():
-            # Two renames: a reader sees the old folder, then none, then the new one; never a mix.
-            old = Path(tempfile.mkdtemp(prefix=f".{FOLDER}.", suffix=".old", dir=run_dir))
-            os.replace(final, old / FOLDER)
-            os.replace(tmp, final)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(tmp, final)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return run_dir / FOLDER
 
 

@@ -262,8 +262,8 @@ def run_seeds(config: PPOConfig, env: Any, seeds: Sequence[int], hparams: Hyperp
     else:
         chunk = chunk or chunk_length(config.iterations, dividing=every)
         init = jax.jit(vinit, out_shardings=shardings).lower(keys, hparams).compile(options)
-        # Waited for before the next compilations start: the init running on XLA's CPU thread pool
-        # while more programs compiled was seen to hang (twice in ~15 runs, every thread idle).
+        # Waited for before the other programs compile, so that compiling never overlaps running
+        # (a rare hang in XLA's CPU runtime was first seen with the two overlapping).
         state = jax.block_until_ready(init(keys, hparams))
     # Lowered from the abstract state, so a fresh and a restored run use the same program.
     step = jax.jit(jax.vmap(lambda s: trainer.run(s, chunk)),

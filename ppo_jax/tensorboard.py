@@ -14,9 +14,6 @@ into place, so a resumed run replaces the logs whole instead of appending duplic
 
 from __future__ import annotations
 
-import os
-import shutil
-import tempfile
 from pathlib import Path
 from typing import Mapping, Sequence
 
@@ -33,10 +30,10 @@ def write_tensorboard(run_dir: Path, metrics: Mapping[str, np.ndarray], seeds: S
     from tensorboardX import FileWriter
     from tensorboardX.proto.summary_pb2 import Summary
 
+    from ppo_jax.results import atomic_folder
+
     run_dir = Path(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{FOLDER}.", suffix=".tmp", dir=run_dir))
-    try:
+    with atomic_folder(run_dir, FOLDER) as tmp:
         arrays = {name: np.asarray(value) for name, value in metrics.items()}
         iterations = next(iter(arrays.values())).shape[1] if arrays else 0
         for s, seed in enumerate(seeds):
@@ -50,18 +47,6 @@ def write_tensorboard(run_dir: Path, metrics: Mapping[str, np.ndarray], seeds: S
                     writer.add_summary(Summary(value=values), i + 1)
             finally:
                 writer.close()
-        os.chmod(tmp, 0o755)
-        final = run_dir / FOLDER
-        if final.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{FOLDER}.", suffix=".old", dir=run_dir))
-            os.replace(final, old / FOLDER)
-            os.replace(tmp, final)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(tmp, final)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return run_dir / FOLDER
 
 

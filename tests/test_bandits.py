@@ -12,7 +12,7 @@ import pytest
 import envs
 import ppo_jax
 from envs.bandits import ARM_HALF, ARM_OPTIMAL, ARM_ZERO
-from envs.base import AutoReset, Box, Env, State, initial_state
+from envs.base import AutoReset, Box, Env, initial_state
 
 
 def _rewards(env, actions, key=0):

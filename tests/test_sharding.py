@@ -92,8 +92,7 @@ print("envs split: max abs difference", out["envs"]["max_abs"], file=sys.stderr)
 @pytest.fixture(scope="module")
 def child(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("mesh")
-    flags = (os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4").strip()  # + conftest's
-    env = dict(os.environ, XLA_FLAGS=flags, PPO_JAX_CACHE=str(tmp / "cache"),
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", PPO_JAX_CACHE=str(tmp / "cache"),
                RUN_DIR=str(tmp / "run"), JAX_PLATFORMS="cpu")
     env.pop("JAX_COORDINATOR_ADDRESS", None)
     proc = subprocess.run([sys.executable, "-c", CHILD], cwd=ROOT, env=env, capture_output=True, text=True,
