@@ -77,16 +77,20 @@ def plan_bench(args: argparse.Namespace) -> dict[str, Any]:
         config = base.replace(num_envs=envs_per_seed, batch_size=batch, iterations=iterations).validate()
         make_family(config, env.action_space)
         configs.append(config)
+    devices = _counts(args.devices, [], "--devices") if args.devices else []
     out = Path(args.out) if args.out else Path("runs") / f"bench-{args.env}-{datetime.datetime.now():%Y%m%d-%H%M%S}"
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out {str(out)!r} exists and is not a folder; allowed: a folder path")
-    return {"env_name": args.env, "env": env, "preset": preset, "seeds": seeds, "configs": configs, "out": out}
+    return {"env_name": args.env, "env": env, "preset": preset, "seeds": seeds, "configs": configs, "out": out,
+            "devices": devices}
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
     plan = plan_bench(args)
 
-    from ppo_jax import bench, results
+    from ppo_jax import bench, results, sharding
+
+    sharding.check_devices(max(plan["devices"], default=None))
     from ppo_jax.cli import _print_table
     from ppo_jax.runner import enable_compilation_cache
 
@@ -114,12 +118,24 @@ def cmd_bench(args: argparse.Namespace) -> int:
                                   episode_steps=config.max_episode_steps))
         for seeds in plan["seeds"]:
             report(bench.trainer_throughput(config, env, seeds, CHUNKS, eval_envs=args.eval_envs))
+        if plan["devices"]:
+            for seeds in plan["seeds"]:
+                rows_k = sharding.scaling(config, env, range(seeds), plan["devices"])
+                base = next((r["steps_per_second"] for r in rows_k if r["devices"] == 1), None)
+                for r in rows_k:
+                    k = r["devices"]
+                    report(dict(r, what=f"ppo-jax trainer on {k} device{'s' if k > 1 else ''}", seeds=seeds,
+                                envs_per_seed=envs_per_seed,
+                                scaling_efficiency=r["steps_per_second"] / (k * base) if base else None))
         if args.vs_brax:
             settings = bench.BraxSettings(num_envs=envs_per_seed, episode_length=env.max_episode_steps)
             report(bench.brax_throughput(env.brax_env, config.env_steps, settings))
 
     print()
     _print_table(bench.TABLE_HEADER, bench.format_table(rows))
+    for r in rows:
+        if r.get("scaling_efficiency") is not None:
+            print(f"{r['seeds']} seeds on {r['devices']} device(s): scaling efficiency {r['scaling_efficiency']:.2f}")
     results.write_json(plan["out"] / "bench.json", dict(record(), complete=True))
     print(f"\nwrote {plan['out'] / 'bench.json'}")
     return 0
@@ -137,6 +153,9 @@ def add_parser(sub: Any) -> None:
                             f"default {2 * CHUNKS} iterations)")
     bench.add_argument("--repeats", type=int, default=5, help="timed repeats of raw stepping (default 5)")
     bench.add_argument("--eval-envs", type=int, default=128, help="envs of the final evaluation (default 128)")
+    bench.add_argument("--devices", nargs="+", metavar="N",
+                       help="also time the trainer (ppo_jax.runner, seeds laid over a mesh) on N local devices "
+                            "for each N, with the scaling efficiency steps/s(N) / (N x steps/s(1))")
     bench.add_argument("--vs-brax", action="store_true", help="also time brax.training.agents.ppo.train")
     bench.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config or env.* key")
     bench.add_argument("--out", help="output folder (default runs/bench-ENV-TIMESTAMP)")

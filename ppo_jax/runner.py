@@ -82,6 +82,9 @@ def device_description() -> str:
     return f"{device.platform}:{getattr(device, 'device_kind', device.platform)} x{jax.device_count()}"
 
 
+CACHE_MAX_BYTES = 8 << 30   # the persistent compilation cache's size limit (least recently used go first)
+
+
 def enable_compilation_cache(path: str | os.PathLike | None = None) -> None:
     """JAX's persistent compilation cache, so that a repeated CLI run skips XLA compilation.
 
@@ -92,6 +95,11 @@ def enable_compilation_cache(path: str | os.PathLike | None = None) -> None:
     path = path or setting or Path.home() / ".cache" / "ppo-jax" / "xla"
     jax.config.update("jax_compilation_cache_dir", str(path))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    # JAX writes a cache entry in place (no rename), and only its size limit turns on the file lock
+    # around reads and writes; without it a second process (a parallel sweep, a test worker) can load
+    # an entry another one is still writing. Runs that hung in block_until_ready were all seen beside
+    # other processes sharing this folder.
+    jax.config.update("jax_compilation_cache_max_size", CACHE_MAX_BYTES)
 
 
 def compiler_options() -> dict[str, Any] | None:

@@ -95,3 +95,28 @@ def test_bad_input_is_one_line_and_exit_2(argv, message, capsys):
     assert main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and message in err, err
+
+
+def test_bench_times_the_trainer_on_each_device_count(tmp_path):
+    # Two forced CPU host devices in a child process (XLA_FLAGS must be set before JAX starts).
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu",
+               PPO_JAX_CACHE="0")
+    proc = subprocess.run([sys.executable, "-m", "ppo_jax.cli", "bench", "discrete-bandit", "--seeds", "4",
+                           "--steps", "128", "--repeats", "1", "--eval-envs", "2", "--devices", "1", "2",
+                           "--out", str(tmp_path)], cwd=root, env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    rows = [r for r in json.loads((tmp_path / "bench.json").read_text())["results"] if "devices" in r]
+    assert [r["devices"] for r in rows] == [1, 2]
+    assert [r["mesh"]["axes"]["seeds"] for r in rows] == [1, 2]       # the seeds really were split
+    assert rows[0]["scaling_efficiency"] == 1.0 and rows[1]["scaling_efficiency"] > 0
+    assert "scaling efficiency" in proc.stdout
+    # More devices than this process sees: one line, exit 2, before anything is timed.
+    bad = subprocess.run([sys.executable, "-m", "ppo_jax.cli", "bench", "discrete-bandit", "--devices", "3"],
+                         cwd=root, env=env, capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 2 and "--devices 3 is invalid" in bad.stderr
