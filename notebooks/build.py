@@ -67,9 +67,15 @@ MJX_TRAINING = [
     new_code_cell("""TASK = "inverted-pendulum" if QUICK else "hopper"
 ARGS = ["beta-vs-gaussian", "--tasks", TASK, "--out", str(OUT / "mjx_training"), "--no-figures"]
 ARGS += ["--quick"] if QUICK else ["--seeds", "10"]"""),
-    new_code_cell("""from ppo_jax.cli_experiment import main
+    new_code_cell("""import subprocess
 
-assert main(ARGS) == 0"""),
+# As a command in a process of its own (what one would paste in a shell): the kernel stays
+# responsive during the long run, and an MJX run inside a notebook kernel was seen to hang in
+# XLA's CPU runtime under load (three times in CI-like runs; as a process of its own, not yet).
+run = subprocess.run([sys.executable, "-m", "ppo_jax.cli", "experiment", *ARGS], cwd=ROOT,
+                     capture_output=True, text=True)
+print(run.stdout[-3000:])
+assert run.returncode == 0, run.stderr[-3000:]"""),
     new_code_cell("""import numpy as np
 from experiments import beta_vs_gaussian
 from experiments.sweep import load_sweep

@@ -1,16 +1,18 @@
 """Test-wide settings.
 
 Each pytest-xdist worker gets a persistent compilation cache of its own (PPO_JAX_CACHE, inherited
-by the notebook kernels and CLI subprocesses it starts), so that no two test processes ever read
-and write one cache folder at once: runs on XLA's CPU runtime were seen to hang in
-block_until_ready, every thread idle, beside other processes sharing the default folder. (The
-library now also turns on JAX's file lock for the cache; see runner.enable_compilation_cache.)
-pytest-timeout (`timeout` in pyproject.toml) turns any hang into a failure instead of a stalled CI.
+by the notebook kernels and CLI subprocesses it starts), so that no two test processes read and
+write one cache folder at once: JAX writes cache entries in place, and runs that hung in
+block_until_ready here were seen beside other processes sharing a folder (the library also turns
+on JAX's file lock for the cache; see runner.enable_compilation_cache). A PPO_JAX_CACHE set by the
+user is kept. pytest-timeout (`timeout` in pyproject.toml) turns any hang into a failure.
 """
 
 import os
 import tempfile
 
-if "PPO_JAX_CACHE" not in os.environ:
+_OURS = "PPO_JAX_CACHE_BY_TESTS"   # marks a folder set here (the xdist controller runs this file too)
+if "PPO_JAX_CACHE" not in os.environ or os.environ.get(_OURS):
     worker = os.environ.get("PYTEST_XDIST_WORKER", "main")
     os.environ["PPO_JAX_CACHE"] = tempfile.mkdtemp(prefix=f"ppo-jax-xla-{worker}-")
+    os.environ[_OURS] = "1"
