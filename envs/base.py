@@ -76,6 +76,11 @@ class Env:
         return {}
 
 
+def run_task(env_state: State) -> Any:
+    """The run's task from a seed's batch of env states ([N, ...]): every env holds the same one."""
+    return jax.tree_util.tree_map(lambda x: x[0], env_state.task)
+
+
 def initial_state(obs: jax.Array, key: jax.Array, task: Any, inner: Any = ()) -> State:
     """A State at the start of an episode, with the dtypes a step produces (so jit compiles once)."""
     return State(

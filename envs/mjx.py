@@ -60,17 +60,11 @@ class MJXTask(Env):
         return int(jax.eval_shape(self.brax_env.reset, jax.random.key(0)).obs.shape[-1])
 
     @functools.cached_property
-    def _ctrl_range(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    def action_space(self) -> Box:  # type: ignore[override]
         # Read from the MuJoCo model itself (fast, no brax/MJX): what `sys.actuator_ctrlrange` holds.
         import mujoco
 
-        box = box_from_ctrlrange(mujoco.MjModel.from_xml_path(str(_brax_asset(self.asset))))
-        return box.low, box.high
-
-    @property
-    def action_space(self) -> Box:  # type: ignore[override]
-        low, high = self._ctrl_range
-        return Box(low, high)
+        return box_from_ctrlrange(mujoco.MjModel.from_xml_path(str(_brax_asset(self.asset))))
 
     def reset(self, key: jax.Array, task: Any = None) -> State:
         key, brax_key = jax.random.split(key)
@@ -79,7 +73,7 @@ class MJXTask(Env):
 
     def step(self, state: State, action: jax.Array) -> State:
         if self.rescales_actions:
-            low, high = (jnp.asarray(x) for x in self._ctrl_range)
+            low, high = jnp.asarray(self.action_space.low), jnp.asarray(self.action_space.high)
             action = 2.0 * (action - low) / (high - low) - 1.0
         # brax's steps update `state.metrics` in place (Ant and Humanoid write Python floats into
         # it): hand them a copy, so that our own state is never changed under us.

@@ -119,14 +119,8 @@ class PlaygroundTask(Env):
         return int(obs.shape[-1])
 
     @functools.cached_property
-    def _ctrl_range(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
-        box = box_from_ctrlrange(self.mj_model)
-        return box.low, box.high
-
-    @property
     def action_space(self) -> Box:  # type: ignore[override]
-        low, high = self._ctrl_range
-        return Box(low, high)
+        return box_from_ctrlrange(self.mj_model)
 
     def reset(self, key: jax.Array, task: Any = None) -> State:
         key, reset_key = jax.random.split(key)

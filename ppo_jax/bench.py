@@ -77,7 +77,7 @@ def trainer_throughput(config: PPOConfig, env: Any, seeds: int, chunks: int = 4,
                        eval_envs: int = 128) -> dict[str, Any]:
     """This trainer's env steps/s (all `seeds` vmapped): `config.iterations` split into `chunks`
     equal chunks; the first is a warm-up, the rest are timed (median per chunk)."""
-    from ppo_jax.evaluation import make_evaluate
+    from ppo_jax.evaluation import evaluate_train_state, make_evaluate
     from ppo_jax.runner import seed_keys
     from ppo_jax.train import make_trainer
 
@@ -108,8 +108,7 @@ def trainer_throughput(config: PPOConfig, env: Any, seeds: int, chunks: int = 4,
     evaluate = make_evaluate(config, trainer.env, eval_envs)
 
     def evaluate_seed(s, key):
-        task = jax.tree_util.tree_map(lambda x: x[0], s.env_state.task)
-        return jnp.mean(evaluate(s.params["policy"], s.obs_stats, task, key)["episode_return"])
+        return jnp.mean(evaluate_train_state(evaluate, s, key)["episode_return"])
 
     start = time.perf_counter()
     eval_return = np.asarray(jax.jit(jax.vmap(evaluate_seed))(state, jax.random.split(jax.random.key(1), seeds)))

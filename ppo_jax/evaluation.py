@@ -19,7 +19,7 @@ from typing import Any, Callable
 import jax
 import jax.numpy as jnp
 
-from envs.base import AutoReset
+from envs.base import AutoReset, run_task
 from ppo_jax import distributions as D
 from ppo_jax.config import PPOConfig
 from ppo_jax.networks import make_networks
@@ -66,3 +66,8 @@ def make_evaluate(config: PPOConfig, env: Any, num_envs: int, deterministic: boo
         return {"episode_return": total, "episode_length": length}
 
     return evaluate
+
+
+def evaluate_train_state(evaluate: Evaluate, state: Any, key: jax.Array) -> dict[str, jax.Array]:
+    """`evaluate` on one seed's TrainState: its current policy, observation statistics and run's task."""
+    return evaluate(state.params["policy"], state.obs_stats, run_task(state.env_state), key)

@@ -172,14 +172,13 @@ def _compile_evaluation(config: PPOConfig, trainer: Any, template: TrainState, k
                         options: dict[str, Any] | None) -> Callable:
     """`evaluate(states, seed_keys, iteration) -> {"eval_return": [S], "eval_length": [S]}`, compiled:
     the mean over `config.eval_envs` episodes of each seed's current policy (ppo_jax.evaluation)."""
-    from ppo_jax.evaluation import make_evaluate
+    from ppo_jax.evaluation import evaluate_train_state, make_evaluate
 
     evaluate_policy = make_evaluate(config, trainer.env, config.eval_envs, config.eval_deterministic)
 
     def one_seed(state: TrainState, key: jax.Array, iteration: jax.Array) -> dict[str, jax.Array]:
-        task = jax.tree_util.tree_map(lambda x: x[0], state.env_state.task)  # every env shares the run's task
         key = jax.random.fold_in(jax.random.fold_in(key, _EVAL_STREAM), iteration)
-        out = evaluate_policy(state.params["policy"], state.obs_stats, task, key)
+        out = evaluate_train_state(evaluate_policy, state, key)
         return {"eval_return": jnp.mean(out["episode_return"]),
                 "eval_length": jnp.mean(out["episode_length"].astype(jnp.float32))}
 

@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from envs.base import AutoReset, State
+from envs.base import AutoReset, State, run_task
 from ppo_jax import distributions as D
 from ppo_jax.advantages import batch_mean_advantages, gae, normalize
 from ppo_jax.config import PPOConfig
@@ -217,8 +217,7 @@ class Trainer:
             alpha, beta = family.concentrations(dist)
             out.update(policy_alpha=alpha[0], policy_beta=beta[0], policy_mean=family.deterministic(dist)[0])
         elif isinstance(family, D.Softmax):
-            task = jax.tree_util.tree_map(lambda x: x[0], env_state.task)
-            out.update(self.env.policy_metrics(task, family.probs(dist)))
+            out.update(self.env.policy_metrics(run_task(env_state), family.probs(dist)))
         return out
 
     # ---- the loop -----------------------------------------------------------------------------
