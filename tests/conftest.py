@@ -6,6 +6,11 @@ write one cache folder at once: JAX writes cache entries in place, and runs that
 block_until_ready here were seen beside other processes sharing a folder (the library also turns
 on JAX's file lock for the cache; see runner.enable_compilation_cache). A PPO_JAX_CACHE set by the
 user is kept. pytest-timeout (`timeout` in pyproject.toml) turns any hang into a failure.
+
+The hang was seen again with per-worker caches (an MJX init in block_until_ready, a pytest worker
+beside a busy one), so the test processes also run XLA's CPU computations inline in the calling thread
+(jax_cpu_enable_async_dispatch off) rather than through async dispatch: a guard against a lost
+completion, not a proven fix (JAX reads no environment variable for it, so subprocesses keep it on).
 """
 
 import os
@@ -16,3 +21,7 @@ if "PPO_JAX_CACHE" not in os.environ or os.environ.get(_OURS):
     worker = os.environ.get("PYTEST_XDIST_WORKER", "main")
     os.environ["PPO_JAX_CACHE"] = tempfile.mkdtemp(prefix=f"ppo-jax-xla-{worker}-")
     os.environ[_OURS] = "1"
+
+import jax  # noqa: E402
+
+jax.config.update("jax_cpu_enable_async_dispatch", False)
