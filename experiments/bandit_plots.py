@@ -1,8 +1,8 @@
 """Drawing the bandit experiments: reward landscapes, policy-density heat maps, curves with bands over seeds.
 
 Densities are computed on the host from the tabular policy's parameters that every run records
-per iteration (`policy/loc`, `policy/log_scale`; `policy/alpha_raw`, `policy/beta_raw`;
-`policy/logits`), with the initial policy (iteration 0) prepended from the config.
+per iteration (`policy/loc`, `policy/log_scale` or `policy/scale_raw`; `policy/alpha_raw`,
+`policy/beta_raw`; `policy/logits`), with the initial policy (iteration 0) prepended from the config.
 """
 
 from __future__ import annotations
@@ -42,13 +42,20 @@ def mass_over_iterations(metrics: Mapping[str, np.ndarray], seed: int, policy: s
                          low: float, high: float, cells: int = 120) -> np.ndarray:
     """[iterations + 1, cells]: the policy's probability mass in each of `cells` equal cells of
     [low, high], iteration 0 (the initial policy) first. A Gaussian's mass beyond the bounds is put
-    in the end cells, since the environment clips its actions there; a concentrated policy stays
-    visible however narrow it is (a density sampled on a grid would miss it)."""
+    in the end cells, since the environment clips its actions there (a tanh-squashed one has none
+    beyond them); a concentrated policy stays visible however narrow it is (a density sampled on a
+    grid would miss it)."""
     edges = np.linspace(low, high, cells + 1)
     if policy == "gaussian":
         loc = np.concatenate([[0.0], metrics["policy/loc"][seed, :, 0]])
-        scale = np.exp(np.concatenate([[0.0], metrics["policy/log_scale"][seed, :, 0]]))
-        cdf = stats.norm.cdf(edges[None, :], loc[:, None], scale[:, None])
+        softplus = config.gaussian_scale == "softplus"
+        raw = np.concatenate([[0.0], metrics["policy/scale_raw" if softplus else "policy/log_scale"][seed, :, 0]])
+        scale = _softplus(raw) + 1e-3 if softplus else np.exp(raw)
+        points = edges
+        if config.tanh_squash:   # P(a <= e) = P(u <= atanh of e's place in [-1, 1]), -inf/inf at the ends
+            with np.errstate(divide="ignore"):
+                points = np.arctanh(np.clip(2.0 * (edges - low) / (high - low) - 1.0, -1.0, 1.0))
+        cdf = stats.norm.cdf(points[None, :], loc[:, None], scale[:, None])
     elif policy == "beta":
         raw0 = config.beta_bias_init
         alpha = _softplus(np.concatenate([[raw0], metrics["policy/alpha_raw"][seed, :, 0]])) + 1.0

@@ -57,7 +57,10 @@ def plan(options: Options) -> Sweep:
     seeds = seeds_of(options, default=20, quick=5)
     configurations = []
     for policy in ("gaussian", "beta"):
-        config, env_params = configure("single-peak", options, ("policy", "env.low", "env.high", "batch_size"),
+        # The Gaussian's parameters below are loc and log_scale of an unsquashed N(MEAN, STD^2):
+        # tanh_squash and gaussian_scale are held at their defaults like the swept keys.
+        config, env_params = configure("single-peak", options, ("policy", "env.low", "env.high", "batch_size",
+                                                                "tanh_squash", "gaussian_scale"),
                                        {"policy": policy, "batch_size": BATCH},
                                        {"low": BOUNDS[0], "high": BOUNDS[1]})
         configurations.append(Configuration(policy, {"policy": policy}, "single-peak", env_params, config, seeds))

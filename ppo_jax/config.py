@@ -24,6 +24,7 @@ NETWORKS = ("tabular", "mlp")
 REWARD_SCALINGS = ("none", "constant", "return-std")
 BASELINES = ("value", "batch-mean")
 ACTIVATIONS = ("tanh", "relu", "swish")
+GAUSSIAN_SCALES = ("exp", "softplus")   # std = exp(log_scale), or softplus(scale_raw) + 1e-3 (Brax's)
 
 # Names of the fields that a `Hyperparams` pytree carries and that `jax.vmap` may map over.
 SWEEPABLE = ("lr", "clip_eps", "kl_beta", "entropy_coef")
@@ -33,7 +34,10 @@ SWEEPABLE = ("lr", "clip_eps", "kl_beta", "entropy_coef")
 # table; its 2000 samples per iteration and minibatches of 64 become 2048 = 32 envs x 64 steps in
 # 32 minibatches (2000 does not divide into 64s), 489 iterations ~ 1M steps. `brax`: Brax's PPO
 # defaults, for side-by-side speed: 4096 envs x 80 steps (Brax's 16 unrolls of 5) = 327,680
-# samples in 32 minibatches, 4 epochs, its network sizes and swish activations.
+# samples in 32 minibatches, 4 epochs, its network sizes and swish activations, and its Gaussian:
+# tanh-squashed into the box, std = softplus(raw) + 1e-3 from a head of the policy net (about 0.69
+# at the start). Ant's control cost 0.5 sum a^2 is ~2.06 per step under a clipped N(0, 1) and ~1.07
+# under this one, against a survival bonus of 1: with the former, ending episodes early pays.
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": dict(
         network="mlp", baseline="value", iterations=489, batch_size=2048, num_envs=32, minibatches=32,
@@ -46,7 +50,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         epochs=4, gamma=0.97, gae_lambda=0.95, lr=3e-4, adam_eps=1e-8, anneal_lr=False, clip_eps=0.3,
         entropy_coef=1e-2, hidden_sizes=(32, 32, 32, 32), value_hidden_sizes=(256, 256, 256, 256, 256),
         activation="swish", normalize_observations=True, reward_scaling="constant", reward_scale=10.0,
-        normalize_advantages=True, beta_bias_init=0.0, eval_envs=128),
+        normalize_advantages=True, beta_bias_init=0.0, eval_envs=128,
+        tanh_squash=True, gaussian_scale="softplus", state_dependent_std=True),
 }
 
 
@@ -104,6 +109,11 @@ class PPOConfig:
     beta_bias_init: float = 0.0
     discrete_bins: int = 31
     clip_actions: bool = True
+    # Gaussian only (the other families ignore both, as Gaussian ignores beta_bias_init): the env
+    # action low + (high - low) (tanh(u) + 1) / 2 of the sample u (clip_actions is then moot), and
+    # the std as exp(log_scale) or softplus(scale_raw) + 1e-3 (one of GAUSSIAN_SCALES).
+    tanh_squash: bool = False
+    gaussian_scale: str = "exp"
     # Episodes (None: the environment's own limit).
     max_episode_steps: int | None = None
     # Evaluation after every chunk (ppo_jax.evaluation): one whole episode on each of `eval_envs`
@@ -164,6 +174,7 @@ class PPOConfig:
         _choice("reward_scaling", self.reward_scaling, REWARD_SCALINGS)
         _choice("baseline", self.baseline, BASELINES)
         _choice("activation", self.activation, ACTIVATIONS)
+        _choice("gaussian_scale", self.gaussian_scale, GAUSSIAN_SCALES)
         for name in ("iterations", "batch_size", "epochs", "minibatches", "discrete_bins"):
             _at_least(name, getattr(self, name), 1)
         if self.discrete_bins < 2:

@@ -3,13 +3,16 @@
 A family maps a dict of distribution parameters (what a network or a table outputs) to a distrax
 distribution over the family's *sample* space, and samples to environment actions:
 
-| family       | parameters                 | sample           | env action                          |
-|--------------|----------------------------|------------------|-------------------------------------|
-| gaussian     | loc, log_scale   [d]       | a in R^d         | a, clipped to the box (optional)    |
-| beta         | alpha_raw, beta_raw [d]    | a in [l, r]^d    | a                                   |
-| softmax      | logits [n]                 | index in 0..n-1  | index                               |
-| discretized  | logits [d, bins]           | index per dim    | grid value per dim (uniform grid)   |
+| family       | parameters                     | sample           | env action                               |
+|--------------|--------------------------------|------------------|------------------------------------------|
+| gaussian     | loc, log_scale/scale_raw [d]   | u in R^d         | u clipped to the box (optional), or f(u) |
+| beta         | alpha_raw, beta_raw [d]        | a in [l, r]^d    | a                                        |
+| softmax      | logits [n]                     | index in 0..n-1  | index                                    |
+| discretized  | logits [d, bins]               | index per dim    | grid value per dim (uniform grid)        |
 
+Gaussian: std = exp(log_scale), or softplus(scale_raw) + 1e-3 (Brax's); with `tanh_squash` the env
+action is a = f(u) = l + (r - l) (tanh(u) + 1) / 2, and log-prob and entropy are those of a (the
+density of u less log|da/du|), while the sample, and so the PPO ratio and the KL, stay in u.
 Beta: a = l + (r - l) x with x ~ Beta(alpha, beta), alpha = softplus(alpha_raw) + 1 (likewise beta).
 Its log-prob clips x into [BETA_EPS, 1 - BETA_EPS] so that actions on the bounds stay finite.
 `kl(p, q)` is KL(p || q) in closed form (distrax): summed over action dimensions.
@@ -22,6 +25,7 @@ import dataclasses
 import distrax
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from envs.spaces import Box, Discrete
 from ppo_jax.beta_sampling import beta_at_least_one
@@ -31,6 +35,24 @@ Params = dict[str, jax.Array]
 
 # float32 resolves 1 - 1e-6 (its spacing near 1 is 6e-8), so both clipped ends stay distinct from 0 and 1.
 BETA_EPS = 1e-6
+
+# Brax's floor under a softplus std: the policy can never become deterministic.
+SOFTPLUS_MIN_SCALE = 1e-3
+
+# Gauss-Hermite rule (probabilists' weight exp(-x^2/2), weights normalised to sum to 1) for
+# E_{u ~ N(loc, s^2)}[log(1 - tanh(u)^2)] in the squashed entropy. The integrand bends sharply at
+# u = 0 on the scale of a wide std, so the error grows with it; measured against scipy quadrature
+# (float64, per action dimension, worst over loc in [-3, 3]), 64 nodes: 1e-15 nats at std 0.69 (the
+# Brax preset's start), 3e-11 at 1, 6e-8 at 1.5, 3e-6 at 2, 3e-5 at 2.5, 2e-4 at 3, 4e-3 at 5
+# (32 nodes: 2e-4 at std 2; 16: 5e-4 at 1.5). In float32 rounding adds ~1e-6. It costs
+# [batch, d, 64] elementwise ops per entropy, small beside the policy network.
+_nodes, _weights = np.polynomial.hermite_e.hermegauss(64)
+GH_NODES, GH_WEIGHTS = _nodes.astype(np.float32), (_weights / np.sqrt(2.0 * np.pi)).astype(np.float32)
+
+
+def _log_sech2(u: jax.Array) -> jax.Array:
+    """log(1 - tanh(u)^2) as 2 (log 2 - u - softplus(-2u)): finite where tanh(u)^2 rounds to 1."""
+    return 2.0 * (jnp.log(2.0) - u - jax.nn.softplus(-2.0 * u))
 
 
 class _OnDistrax:
@@ -49,25 +71,72 @@ class _OnDistrax:
 
 @dataclasses.dataclass(frozen=True)
 class Gaussian(_OnDistrax):
+    """A diagonal Gaussian over u; with `tanh_squash` the env action is a = f(u), the affine tanh map
+    into the box, and `log_prob`/`entropy` are of a's density (the sample stays u, so the PPO ratio
+    and `kl` are unchanged: f is a bijection, under which the log-Jacobian cancels in a ratio and KL
+    is invariant, so the closed-form KL of the two Normals in u is exact)."""
+
     low: tuple[float, ...]
     high: tuple[float, ...]
-    clip_actions: bool = True
+    clip_actions: bool = True     # moot when tanh_squash
+    tanh_squash: bool = False
+    scale: str = "exp"            # one of config.GAUSSIAN_SCALES
     name = "gaussian"
+
+    @property
+    def scale_param(self) -> str:
+        """The name of the parameter that `stddev` maps to the std."""
+        return "scale_raw" if self.scale == "softplus" else "log_scale"
 
     def param_shapes(self) -> dict[str, tuple[int, ...]]:
         d = len(self.low)
-        return {"loc": (d,), "log_scale": (d,)}
+        return {"loc": (d,), self.scale_param: (d,)}
+
+    def stddev(self, params: Params) -> jax.Array:
+        raw = params[self.scale_param]
+        if self.scale == "softplus":
+            return jax.nn.softplus(raw) + SOFTPLUS_MIN_SCALE
+        return jnp.exp(raw)
 
     def distribution(self, params: Params) -> distrax.Distribution:
-        return distrax.MultivariateNormalDiag(params["loc"], jnp.exp(params["log_scale"]))
+        """Over the pre-squash sample u (what `sample` draws and `log_prob` takes)."""
+        return distrax.MultivariateNormalDiag(params["loc"], self.stddev(params))
+
+    @property
+    def _log_half_width(self) -> jax.Array:
+        """[d]: log((r - l) / 2), with log(1 - tanh(u)^2) the log|da/du| of the squash a = f(u)."""
+        return jnp.log((jnp.asarray(self.high) - jnp.asarray(self.low)) / 2.0)
 
     def env_action(self, sample: jax.Array) -> jax.Array:
+        low, high = jnp.asarray(self.low), jnp.asarray(self.high)
+        if self.tanh_squash:
+            return low + (high - low) * (jnp.tanh(sample) + 1.0) / 2.0
         if self.clip_actions:
-            return jnp.clip(sample, jnp.asarray(self.low), jnp.asarray(self.high))
+            return jnp.clip(sample, low, high)
         return sample
 
     def deterministic(self, params: Params) -> jax.Array:
+        # Squashed, env_action makes this f(loc): the median of a (f is monotone), Brax's choice too.
         return params["loc"]
+
+    def log_prob(self, params: Params, sample: jax.Array) -> jax.Array:
+        log_p = self.distribution(params).log_prob(sample)
+        if self.tanh_squash:
+            log_p = log_p - jnp.sum(self._log_half_width + _log_sech2(sample), axis=-1)
+        return log_p
+
+    def entropy(self, params: Params) -> jax.Array:
+        # H(a) = H(u) + E[sum_d log|da/du|]. distrax's Transformed distribution has no closed-form
+        # entropy for a tanh bijector, and a sampled estimate would need a key and add noise; the
+        # Gauss-Hermite sum is deterministic and differentiable in loc and std.
+        entropy = self.distribution(params).entropy()
+        if not self.tanh_squash:
+            return entropy
+        loc, std = params["loc"], self.stddev(params)
+        u = loc[..., None] + std[..., None] * jnp.asarray(GH_NODES)               # [..., d, nodes]
+        # A sum, not `@`: a GPU may run a float32 matmul in TF32.
+        expected_log_sech2 = jnp.sum(_log_sech2(u) * jnp.asarray(GH_WEIGHTS), axis=-1)   # [..., d]
+        return entropy + jnp.sum(self._log_half_width + expected_log_sech2, axis=-1)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -198,14 +267,16 @@ def make_family(config: PPOConfig, action_space: Box | Discrete) -> Family:
         raise ConfigError(f"policy={name!r} cannot serve a continuous action space ({action_space}); "
                           f"allowed: {', '.join(CONTINUOUS_POLICIES)}")
     if name == "gaussian":
-        return Gaussian(action_space.low, action_space.high, config.clip_actions)
+        return Gaussian(action_space.low, action_space.high, config.clip_actions, config.tanh_squash,
+                        config.gaussian_scale)
     if name == "beta":
         return Beta(action_space.low, action_space.high)
     return Discretized(action_space.low, action_space.high, config.discrete_bins)
 
 
 def initial_fill(family: Family, config: PPOConfig) -> dict[str, float]:
-    """Initial values of a tabular policy (the paper's bandit set-up): Gaussian N(0, 1), Beta with
+    """Initial values of a tabular policy (the paper's bandit set-up): Gaussian N(0, 1) (std 0.694
+    with the softplus scale, whose raw parameter is also 0), Beta with
     pre-softplus `beta_bias_init` (-4: alpha = beta ~ 1.018, near uniform), softmax/discretized uniform."""
     return {name: (config.beta_bias_init if name in ("alpha_raw", "beta_raw") else 0.0)
             for name in family.param_shapes()}

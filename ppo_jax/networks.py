@@ -3,7 +3,8 @@
 Every policy module maps observations [..., obs_size] to the family's parameter dict with batch
 shape [...]; the value module maps them to [...] scalars. Initialisation follows the paper's code:
 orthogonal hidden layers (gain sqrt 2), policy heads with gain 0.01 (so the initial policy is
-nearly state-independent), value head gain 1; Gaussian log-std a learned vector initialised at 0.
+nearly state-independent), value head gain 1; the Gaussian's raw scale (log-std, or the softplus
+argument) a learned vector initialised at 0.
 """
 
 from __future__ import annotations
@@ -54,14 +55,16 @@ class MLP(nn.Module):
 class MLPPolicy(nn.Module):
     """An MLP torso with one linear head per distribution parameter.
 
-    The Gaussian log-std is a state-independent learned vector unless `state_dependent_std`.
+    The Gaussian's scale parameter (`std_vector`: its name, log_scale or scale_raw; None for other
+    families) is a state-independent learned vector, initialised at 0 (std 1 or 0.694), unless
+    `state_dependent_std`, where it is a head like the others: then it starts near the same std.
     Beta heads start at bias `beta_bias_init` (0: alpha = beta ~ 1.69, the reference; -4: near uniform).
     """
 
     shapes: Any                  # dict name -> shape (distributions.Family.param_shapes())
     hidden_sizes: Sequence[int]
     activation: str
-    gaussian: bool
+    std_vector: str | None
     state_dependent_std: bool
     beta_bias_init: float
 
@@ -70,9 +73,9 @@ class MLPPolicy(nn.Module):
         h = MLP(self.hidden_sizes, self.activation)(obs)
         out = {}
         for name, shape in self.shapes.items():
-            if self.gaussian and name == "log_scale" and not self.state_dependent_std:
-                log_scale = self.param("log_scale", nn.initializers.zeros, shape)
-                out[name] = jnp.broadcast_to(log_scale, obs.shape[:-1] + tuple(shape))
+            if name == self.std_vector and not self.state_dependent_std:
+                raw_scale = self.param(name, nn.initializers.zeros, shape)
+                out[name] = jnp.broadcast_to(raw_scale, obs.shape[:-1] + tuple(shape))
                 continue
             bias = self.beta_bias_init if name in ("alpha_raw", "beta_raw") else 0.0
             size = math.prod(shape)
@@ -112,8 +115,9 @@ def make_networks(config: PPOConfig, family: Family) -> Networks:
         policy: nn.Module = TabularPolicy(tuple((name, tuple(shape), fill[name])
                                                 for name, shape in family.param_shapes().items()))
     else:
+        std_vector = family.scale_param if isinstance(family, Gaussian) else None
         policy = MLPPolicy(family.param_shapes(), tuple(config.hidden_sizes), config.activation,
-                           isinstance(family, Gaussian), config.state_dependent_std, config.beta_bias_init)
+                           std_vector, config.state_dependent_std, config.beta_bias_init)
     value_sizes = config.hidden_sizes if config.value_hidden_sizes is None else config.value_hidden_sizes
     value = ValueMLP(tuple(value_sizes), config.activation) if config.baseline == "value" else None
     return Networks(policy, value)

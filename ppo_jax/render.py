@@ -275,8 +275,14 @@ def density_over_iterations(family: Any, tables: dict[str, np.ndarray], grid: np
     low, high = family.low[0], family.high[0]
     grid = np.linspace(low, high, 301) if grid is None else grid
     if isinstance(family, D.Gaussian):
-        loc, scale = tables["loc"][:, 0], np.exp(tables["log_scale"][:, 0])
-        density = st.norm.pdf(grid[:, None], loc[None, :], scale[None, :])
+        loc = tables["loc"][:, 0]
+        scale = np.asarray(family.stddev({family.scale_param: tables[family.scale_param][:, 0]}), np.float64)
+        if family.tanh_squash:   # the density of a = f(u): that of u = f^-1(a) times |du/da|
+            x = np.clip(2.0 * (grid - low) / (high - low) - 1.0, -1.0 + 1e-12, 1.0 - 1e-12)
+            u, du_da = np.arctanh(x), 2.0 / ((high - low) * (1.0 - x ** 2))
+            density = st.norm.pdf(u[:, None], loc[None, :], scale[None, :]) * du_da[:, None]
+        else:
+            density = st.norm.pdf(grid[:, None], loc[None, :], scale[None, :])
     else:
         softplus = lambda x: np.logaddexp(0.0, x)  # noqa: E731
         alpha, beta = softplus(tables["alpha_raw"][:, 0]) + 1.0, softplus(tables["beta_raw"][:, 0]) + 1.0

@@ -212,7 +212,7 @@ class Trainer:
         dist = self.networks.policy.apply(policy_params, env_state.obs[0])
         out = {f"policy/{name}": value for name, value in dist.items()}
         if isinstance(family, D.Gaussian):
-            out.update(policy_mean=dist["loc"][0], policy_std=jnp.exp(dist["log_scale"][0]))
+            out.update(policy_mean=dist["loc"][0], policy_std=family.stddev(dist)[0])
         elif isinstance(family, D.Beta):
             alpha, beta = family.concentrations(dist)
             out.update(policy_alpha=alpha[0], policy_beta=beta[0], policy_mean=family.deterministic(dist)[0])

@@ -67,6 +67,8 @@ ERRORS = {
     "batch not divisible (both set)": (SP + ["--set", "batch_size=100", "--set", "minibatches=16"],
                                        ["batch_size=100", "minibatches=16"]),
     "set without =": (DB + ["--set", "lr"], ["'lr'", "KEY=VALUE"]),
+    "unknown gaussian_scale": (SP + ["--set", "gaussian_scale=foo"], ["gaussian_scale='foo'", "exp", "softplus"]),
+    "tanh_squash not a bool": (SP + ["--set", "tanh_squash=maybe"], ["tanh_squash=", "'maybe'", "true/false"]),
     "iterations and total-steps": (DB + ["--iterations", "4", "--total-steps", "100"],
                                    ["--iterations", "--total-steps"]),
     "iterations zero": (DB + ["--iterations", "0"], ["--iterations 0"]),
@@ -145,6 +147,12 @@ def test_plan_applies_sets_and_choices(tmp_path):
     assert [c.objective for c in p.configs] == ["clip", "kl-forward", "kl-reverse"]
     assert all(c.lr == 0.001 and c.policy == "softmax" for c in p.configs)
     assert p.env.num_actions == 7 and p.seeds == (5, 6, 7) and p.out == tmp_path
+
+
+def test_plan_parses_the_gaussian_options():
+    p = plan(SP + ["--set", "tanh_squash=true", "--set", "gaussian_scale=softplus"])
+    assert p.configs[0].tanh_squash is True and p.configs[0].gaussian_scale == "softplus"
+    assert plan(SP).configs[0].tanh_squash is False and plan(SP).configs[0].gaussian_scale == "exp"
 
 
 # ---- envs and help ------------------------------------------------------------------------------

@@ -5,6 +5,7 @@ the families' own samplers (whose log-densities are again evaluated with scipy /
 from __future__ import annotations
 
 import math
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -118,6 +119,138 @@ def test_gaussian_env_action_clips_to_bounds():
     a = jnp.asarray([[3.0, -5.0, 0.2], [-1.5, 1.0, 0.7]])
     np.testing.assert_allclose(np.asarray(clipped.env_action(a)), [[1.0, -2.0, 0.2], [-1.0, 1.0, 0.5]])
     np.testing.assert_allclose(np.asarray(raw.env_action(a)), np.asarray(a))
+
+
+# ---------------------------------------------------------------------------------------------
+# Gaussian, tanh-squashed into the box (a = l + (r - l)(tanh(u) + 1)/2) and/or softplus scale
+# ---------------------------------------------------------------------------------------------
+
+def _squash_np(u, low, high):
+    return low + (high - low) * (np.tanh(u) + 1.0) / 2.0
+
+
+def _squashed_log_density_np(a, loc, std, low, high):
+    """log p(a) of a = f(u), u ~ N(loc, std^2), by change of variables in float64 (for scipy's quad)."""
+    x = 2.0 * (a - low) / (high - low) - 1.0
+    with np.errstate(divide="ignore", invalid="ignore"):     # -inf/nan where a rounds onto a bound
+        u = np.arctanh(x)
+        log_du_da = -np.log((high - low) / 2.0) - np.log((1.0 - x) * (1.0 + x))
+        return stats.norm.logpdf(u, loc, std) + log_du_da
+
+
+def _squashed_entropy_quad(loc, std, low, high):
+    """-int p(a) log p(a) da over (low, high), split at the images of loc + k std so that quad finds
+    the mass however close to a bound it sits."""
+    f = lambda a: -math.exp(lp) * lp if np.isfinite(lp := _squashed_log_density_np(a, loc, std, low, high)) else 0.0
+    points = sorted({float(_squash_np(loc + k * std, low, high)) for k in np.arange(-8, 8.5, 0.5)} - {low, high})
+    with warnings.catch_warnings():
+        # A wide std piles mass within 1e-8 of a bound, which quad flags; its value still agrees
+        # with the same entropy integrated in u (checked: to 1e-12 for these cases).
+        warnings.simplefilter("ignore", integrate.IntegrationWarning)
+        val, _ = integrate.quad(f, low, high, points=points, limit=1000, epsabs=1e-12, epsrel=1e-10)
+    return val
+
+
+SQUASH_CASES = [(0.0, 0.3), (0.5, 1.0), (-1.0, 0.694), (2.0, 1.5), (-0.3, 0.05)]
+
+
+@pytest.mark.parametrize("bounds", [(-0.4, 0.4), (-3.0, 1.0)])
+@pytest.mark.parametrize("loc,std", SQUASH_CASES)
+def test_squashed_entropy_vs_quadrature_in_action_space(bounds, loc, std):
+    low, high = bounds
+    family = _family("gaussian", Box((low,), (high,)), tanh_squash=True)
+    got = float(family.entropy(_jnp({"loc": [loc], "log_scale": [math.log(std)]})))
+    ref = _squashed_entropy_quad(loc, std, low, high)
+    np.testing.assert_allclose(got, ref, rtol=1e-4, atol=1e-5)
+    # Not the entropy of u: the squash moves it by E[log|da/du|] (by far more than the tolerance here).
+    assert abs(got - stats.norm.entropy(loc, std)) > 0.05
+
+
+def test_squashed_entropy_sums_over_dimensions_and_batches():
+    low, high = (-0.4, -3.0, 0.0), (0.4, 1.0, 5.0)
+    family = _family("gaussian", Box(low, high), tanh_squash=True, gaussian_scale="softplus")
+    loc = np.array([[0.0, 2.0, -1.0], [0.5, -0.3, 0.1]])
+    raw = np.array([[-1.0, 1.2, 0.0], [0.3, -3.0, 2.0]])
+    std = _softplus(raw) + 1e-3
+    got = np.asarray(family.entropy(_jnp({"loc": loc, "scale_raw": raw})))
+    ref = [sum(_squashed_entropy_quad(loc[b, i], std[b, i], low[i], high[i]) for i in range(3)) for b in range(2)]
+    assert got.shape == (2,)
+    np.testing.assert_allclose(got, ref, rtol=1e-4, atol=1e-5)
+
+
+def test_squashed_log_prob_is_the_change_of_variables_density_and_finite_far_out():
+    low, high = np.array([-3.0, -0.4]), np.array([1.0, 0.4])
+    family = _family("gaussian", Box(tuple(low), tuple(high)), tanh_squash=True)
+    loc, log_scale = np.array([0.4, -1.0]), np.array([0.2, -0.5])
+    u = np.array([[0.3, -0.7], [12.0, -12.0], [-15.0, 9.0], [0.0, 0.0]])
+    got = np.asarray(family.log_prob(_jnp({"loc": loc, "log_scale": log_scale}), jnp.asarray(u, jnp.float32)))
+    # log|da/du| = log((r - l)/2) + log(1 - tanh(u)^2) = log((r - l)/2) - 2 log cosh(u), in float64.
+    log_det = np.log((high - low) / 2.0) - 2.0 * np.log(np.cosh(u))
+    ref = (stats.norm.logpdf(u, loc, np.exp(log_scale)) - log_det).sum(-1)
+    assert np.all(np.isfinite(got))     # float32 tanh(12)^2 is 1: a naive log(1 - tanh^2) is -inf
+    np.testing.assert_allclose(got, ref, rtol=1e-5, atol=1e-3)
+
+
+def test_squashed_log_prob_and_entropy_agree_by_monte_carlo():
+    family = _family("gaussian", Box((-3.0, -0.4), (1.0, 0.4)), tanh_squash=True, gaussian_scale="softplus")
+    params = {"loc": np.array([1.5, -0.2]), "scale_raw": np.array([0.8, -0.5])}
+    u = D.sample(family, _broadcast(params, MC_SAMPLES), jax.random.PRNGKey(7))
+    neg_log_p = -np.asarray(family.log_prob(_broadcast(params, MC_SAMPLES), u), np.float64)
+    _assert_mc(neg_log_p, float(family.entropy(_jnp(params))))
+
+
+def test_squashed_env_action_is_the_affine_tanh_map_inside_the_box():
+    low, high = (-3.0, -0.4, 2.0), (1.0, 0.4, 2.5)
+    rng = np.random.default_rng(3)
+    u = np.concatenate([rng.normal(scale=4.0, size=(200, 3)), [[30.0, -30.0, 0.0]]]).astype(np.float32)
+    for clip_actions in (True, False):   # clip_actions is moot once squashed
+        family = _family("gaussian", Box(low, high), tanh_squash=True, clip_actions=clip_actions)
+        a = np.asarray(family.env_action(jnp.asarray(u)))
+        assert np.all(a >= np.float32(low)) and np.all(a <= np.float32(high))   # the bounds as float32 holds them
+        np.testing.assert_allclose(a, _squash_np(u.astype(np.float64), np.array(low), np.array(high)), atol=1e-6)
+        np.testing.assert_allclose(a[-1], [1.0, -0.4, 2.25], atol=1e-6)
+        params = _jnp({"loc": [0.7, -2.0, 0.1], "log_scale": [0.0, 0.0, 0.0]})
+        np.testing.assert_allclose(np.asarray(family.env_action(family.deterministic(params))),
+                                   _squash_np(np.array([0.7, -2.0, 0.1]), np.array(low), np.array(high)), atol=1e-6)
+
+
+def test_softplus_scale_params_std_log_prob_and_entropy():
+    family = _family("gaussian", Box(G_LOW, G_HIGH), gaussian_scale="softplus")
+    assert family.param_shapes() == {"loc": (3,), "scale_raw": (3,)}
+    assert _family("gaussian", Box(G_LOW, G_HIGH)).param_shapes() == {"loc": (3,), "log_scale": (3,)}
+    raw = np.array([-8.0, 0.0, 2.5])
+    std = np.logaddexp(0.0, raw) + 1e-3
+    params = _jnp({"loc": [0.3, -0.5, 1.1], "scale_raw": raw})
+    np.testing.assert_allclose(np.asarray(family.stddev(params)), std, rtol=1e-6)
+    np.testing.assert_allclose(float(family.stddev(_jnp({"loc": [0.0], "scale_raw": [0.0]}))[0]), 0.6941472, rtol=1e-6)
+    x = np.array([0.1, 0.2, -0.4])
+    np.testing.assert_allclose(float(family.log_prob(params, jnp.asarray(x, jnp.float32))),
+                               stats.norm.logpdf(x, [0.3, -0.5, 1.1], std).sum(), rtol=1e-5)
+    np.testing.assert_allclose(float(family.entropy(params)), stats.norm.entropy(scale=std).sum(), rtol=1e-5)
+
+
+@pytest.mark.parametrize("tanh_squash", [False, True])
+def test_softplus_kl_is_the_gaussian_closed_form_in_u(tanh_squash):
+    family = _family("gaussian", Box(G_LOW, G_HIGH), gaussian_scale="softplus", tanh_squash=tanh_squash)
+    p = {"loc": np.array([0.3, -0.5, 1.1]), "scale_raw": np.array([-0.4, 0.2, -1.0])}
+    q = {"loc": np.array([-0.2, 0.4, 0.9]), "scale_raw": np.array([0.3, -0.6, -2.0])}
+    sp, sq = _softplus(p["scale_raw"]) + 1e-3, _softplus(q["scale_raw"]) + 1e-3
+    # KL(N(mp, sp^2) || N(mq, sq^2)) = log(sq/sp) + (sp^2 + (mp - mq)^2) / (2 sq^2) - 1/2, per dimension;
+    # the squash is a bijection, so KL between the squashed distributions is the same.
+    ref = np.sum(np.log(sq / sp) + (sp ** 2 + (p["loc"] - q["loc"]) ** 2) / (2 * sq ** 2) - 0.5)
+    np.testing.assert_allclose(float(D.kl(family, _jnp(p), _jnp(q))), ref, rtol=1e-5)
+    # ... and the Monte-Carlo KL from the family's own (squashed, if so) log-probabilities agrees.
+    u = D.sample(family, _broadcast(p, MC_SAMPLES), jax.random.PRNGKey(2))
+    llr = np.asarray(family.log_prob(_broadcast(p, MC_SAMPLES), u) - family.log_prob(_broadcast(q, MC_SAMPLES), u),
+                     np.float64)
+    _assert_mc(llr, ref)
+
+
+def test_config_rejects_an_unknown_gaussian_scale():
+    with pytest.raises(ConfigError, match="gaussian_scale='tanh' is not known; allowed: exp, softplus"):
+        PPOConfig(gaussian_scale="tanh").validate()
+    with pytest.raises(ConfigError, match="tanh_squash"):
+        PPOConfig(tanh_squash="yes").validate()
 
 
 # ---------------------------------------------------------------------------------------------

@@ -126,6 +126,28 @@ def test_score_weighting_gaussian_tail_samples_weigh_more(tmp_path):
     np.testing.assert_allclose(metrics["contribution"].sum(axis=1), 1.0, rtol=1e-3)  # shares of the update
 
 
+@pytest.mark.parametrize("tanh_squash,gaussian_scale", [(False, "exp"), (True, "softplus"), (True, "exp")])
+def test_gaussian_mass_per_cell_matches_the_familys_own_samples(tanh_squash, gaussian_scale):
+    from experiments.bandit_plots import mass_over_iterations
+    from ppo_jax import distributions as D
+    from ppo_jax.config import PPOConfig
+
+    low, high, cells = -1.5, 1.5, 12
+    config = PPOConfig(policy="gaussian", tanh_squash=tanh_squash, gaussian_scale=gaussian_scale)
+    family = D.make_family(config, envs.make("single-peak").action_space)
+    scale = family.scale_param
+    metrics = {"policy/loc": np.array([[[0.4], [-0.9]]]), f"policy/{scale}": np.array([[[-0.5], [0.7]]])}
+    mass = mass_over_iterations(metrics, 0, "gaussian", config, low, high, cells)
+    assert mass.shape == (3, cells)
+    np.testing.assert_allclose(mass.sum(axis=1), 1.0, atol=1e-9)
+    n = 200_000
+    for i, (loc, raw) in enumerate([(0.0, 0.0), (0.4, -0.5), (-0.9, 0.7)]):   # iteration 0: the initial policy
+        params = {"loc": jnp.full((n, 1), loc), scale: jnp.full((n, 1), raw)}
+        a = np.asarray(family.env_action(family.sample(params, jax.random.PRNGKey(i))))[:, 0]
+        cell = np.clip(((a - low) / (high - low) * cells).astype(int), 0, cells - 1)
+        np.testing.assert_allclose(mass[i], np.bincount(cell, minlength=cells) / n, atol=5e-3)
+
+
 # ---- plans and bad input (nothing compiled) -----------------------------------------------------
 
 def test_every_experiment_plans_its_paper_set_up():
@@ -149,6 +171,7 @@ def test_every_experiment_plans_its_paper_set_up():
     (["failure-single-peak", "--set", "lr=-1"], "lr=-1.0 is invalid"),
     (["failure-single-peak", "--seeds", "0"], "--seeds 0"),
     (["beta-vs-gaussian", "--tasks", "pong"], "not an MJX task"),
+    (["score-weighting", "--set", "tanh_squash=true"], "changes what this experiment sweeps"),
     (["--replot", "/nonexistent/folder"], "no readable experiment results"),
 ])
 def test_bad_input_is_one_line_and_exit_2(args, words, capsys):

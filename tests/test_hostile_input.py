@@ -72,13 +72,14 @@ JUNK_KEYS = ["", "env.", "env.bogus", "LR", "lr ", " lr", "iterations.x", "=", "
 VALUES = ["0", "1", "-1", "2", "3", "5", "7", "16", "31", "32", "64", "100", "512", "2147483648",
           "nan", "inf", "-inf", "1e400", "1e-300", "1e38", "true", "false", "none", "null", "", " ",
           "1,2", "64,64", "0,4", ",", "clip", "softmax", "beta", "tabular", "mlp", "batch-mean", "value",
-          "return-std", "constant", "swish", "1_0", " 8 ", "0x10", "1.5", "-0", "1\n2", "\x00", "é"]
+          "return-std", "constant", "swish", "exp", "softplus", "1_0", " 8 ", "0x10", "1.5", "-0", "1\n2", "\x00", "é"]
 
 # Settings that are valid for some or all of the bandits, so that many examples reach a run.
 VALID_SETS = ["lr=0.01", "epochs=2", "minibatches=2", "batch_size=64", "num_envs=16", "objective=kl-reverse",
               "entropy_coef=0.01", "gamma=0.9", "normalize_advantages=false", "anneal_lr=true",
               "max_grad_norm=0.5", "reward_scaling=constant", "env.noise=0.5", "env.num_actions=7",
-              "hidden_sizes=8,8", "value_lr=none", "iterations=3", "clip_eps=0.1", "kl_beta=0"]
+              "hidden_sizes=8,8", "value_lr=none", "iterations=3", "clip_eps=0.1", "kl_beta=0",
+              "tanh_squash=true", "gaussian_scale=softplus"]
 
 hostile_value = st.one_of(st.sampled_from(VALUES), st.integers(-10**12, 10**12).map(str),
                           st.floats(allow_nan=True, allow_infinity=True).map(repr), st.text(max_size=6))

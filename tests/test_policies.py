@@ -218,6 +218,25 @@ def test_render_of_a_bandit_draws_its_density_over_iterations(double_peak, capsy
     assert np.all(mass <= 1.0 + 1e-2) and mass[0] > 0.6    # N(0, 1) on [-5, 5] at the start
 
 
+def test_render_density_of_a_squashed_gaussian_is_the_action_density():
+    from ppo_jax import render
+
+    family = D.make_family(ppo_jax.PPOConfig(policy="gaussian", tanh_squash=True, gaussian_scale="softplus"),
+                           envs.make("double-peak").action_space)
+    tables = {"loc": np.array([[0.3], [-1.0]]), "scale_raw": np.array([[0.0], [-1.0]])}
+    grid, density, what = render.density_over_iterations(family, tables, np.linspace(-5.0, 5.0, 20001))
+    assert what == "density" and density.shape == (20001, 2)
+    np.testing.assert_allclose(density.sum(axis=0) * (grid[1] - grid[0]), 1.0, atol=1e-3)
+    # The same density as exp(the family's log_prob) at u = f^-1(a).
+    a = np.array([-3.0, 0.5, 2.0])
+    u = np.arctanh(2.0 * (a + 5.0) / 10.0 - 1.0)
+    for i in range(2):
+        params = {k: jax.numpy.asarray(np.broadcast_to(v[i], (3, 1)), jax.numpy.float32) for k, v in tables.items()}
+        ref = np.exp(np.asarray(family.log_prob(params, jax.numpy.asarray(u[:, None], jax.numpy.float32))))
+        got = render.density_over_iterations(family, tables, a)[1][:, i]
+        np.testing.assert_allclose(got, ref, rtol=1e-4)
+
+
 # ---- TensorBoard ------------------------------------------------------------------------------------
 
 def test_tensorboard_event_files_hold_every_metric_per_iteration_per_seed(double_peak):

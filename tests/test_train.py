@@ -242,3 +242,62 @@ def test_single_peak_failure_mode_1(single_peak_runs):
     assert np.sum(kl[:, -1] > 0.5) >= 5, kl[:, -1]
     # clip does climb onto the peak before it drifts away.
     assert clip.max(axis=1).mean() > 0.3, clip.max(axis=1)
+
+
+# ---- the Brax preset's Gaussian: tanh-squashed, std = softplus(head) + 1e-3 ------------------------
+
+def test_brax_preset_policy_starts_near_std_0694_with_a_state_dependent_scale_head():
+    from envs.spaces import Box
+    from ppo_jax import distributions as D
+    from ppo_jax.config import PRESETS, PPOConfig
+    from ppo_jax.networks import make_networks
+
+    config = PPOConfig(**PRESETS["brax"])
+    assert (config.tanh_squash, config.gaussian_scale, config.state_dependent_std) == (True, "softplus", True)
+    d, obs_size = 4, 6
+    family = D.make_family(config, Box((-1.0,) * d, (1.0,) * d))
+    nets = make_networks(config, family)
+    params = nets.init(jax.random.PRNGKey(0), obs_size)["policy"]["params"]
+    # Two heads of d outputs each on the last hidden layer (Brax's one head of 2d), no free std vector.
+    hidden = config.hidden_sizes[-1]
+    assert params["loc"]["kernel"].shape == (hidden, d) and params["scale_raw"]["kernel"].shape == (hidden, d)
+    assert not any(k.startswith("log_scale") for k in params)
+    obs = jax.random.normal(jax.random.PRNGKey(1), (64, obs_size))     # as after observation normalisation
+    dist = nets.policy.apply({"params": params}, obs)
+    std = np.asarray(family.stddev(dist))
+    assert std.shape == (64, d)
+    # softplus(0) + 1e-3 = 0.694, give or take what the gain-0.01 head adds.
+    np.testing.assert_allclose(std, np.log(2.0) + 1e-3, atol=0.02)
+    assert abs(std.mean() - (np.log(2.0) + 1e-3)) < 5e-3
+    assert np.ptp(std, axis=0).min() > 0                                  # it varies with the observation
+    # The default Gaussian keeps its state-independent log-std vector at exp(0) = 1.
+    plain = PPOConfig()
+    plain_family = D.make_family(plain, Box((-1.0,) * d, (1.0,) * d))
+    plain_nets = make_networks(plain, plain_family)
+    plain_params = plain_nets.init(jax.random.PRNGKey(0), obs_size)
+    assert plain_params["policy"]["params"]["log_scale"].shape == (d,)
+    np.testing.assert_allclose(np.asarray(plain_family.stddev(plain_nets.policy.apply(plain_params["policy"], obs))), 1.0)
+    # ... and with state_dependent_std=False the softplus scale is such a vector too, at std 0.694.
+    vector = config.replace(state_dependent_std=False)
+    vector_params = make_networks(vector, family).init(jax.random.PRNGKey(0), obs_size)
+    assert vector_params["policy"]["params"]["scale_raw"].shape == (d,)
+
+
+@pytest.mark.parametrize("network", ["mlp", "tabular"])
+def test_brax_gaussian_trains_two_finite_iterations_on_a_bandit(network):
+    from ppo_jax.config import PRESETS, PPOConfig
+
+    env = envs.make("double-peak")
+    spec = envs.get_spec("double-peak")
+    config = PPOConfig(**dict(spec.ppo_defaults, **PRESETS["brax"])).replace(
+        iterations=2, batch_size=64, num_envs=16, minibatches=4, eval_envs=0)
+    if network == "tabular":   # exercises the tabular diagnostics (policy_std from the family's scale)
+        config = config.replace(network="tabular", baseline="batch-mean")
+    trainer = ppo_jax.make_trainer(config, env)
+    state, metrics = jax.device_get(compile_(trainer.train, seed_keys([0])[0])(seed_keys([0])[0]))
+    for name, value in metrics.items():
+        assert np.all(np.isfinite(np.asarray(value, np.float64))), name
+    assert np.asarray(metrics["episode_return"]).shape == (2,)
+    if network == "tabular":
+        raw = np.asarray(metrics["policy/scale_raw"])[:, 0]
+        np.testing.assert_allclose(np.asarray(metrics["policy_std"]), np.logaddexp(0.0, raw) + 1e-3, rtol=1e-5)
