@@ -14,6 +14,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any
 
 import jax
@@ -66,8 +67,10 @@ class SinglePeak(_ConstantObservationBandit):
     name = "single-peak"
 
     def __post_init__(self):
-        _require(self.noise >= 0, f"env.noise={self.noise} is invalid; allowed: a number >= 0")
-        _require(self.low < self.high, f"env.low={self.low}, env.high={self.high} are invalid; allowed: low < high")
+        _require(math.isfinite(self.noise) and self.noise >= 0,
+                 f"env.noise={self.noise} is invalid; allowed: a finite number >= 0")
+        _require(math.isfinite(self.low) and math.isfinite(self.high) and self.low < self.high,
+                 f"env.low={self.low}, env.high={self.high} are invalid; allowed: finite low < high")
         _require(self.peak_low < self.peak_high, f"env.peak_low={self.peak_low}, env.peak_high={self.peak_high} "
                  "are invalid; allowed: peak_low < peak_high")
 
@@ -88,8 +91,10 @@ class DoublePeak(_ConstantObservationBandit):
     name = "double-peak"
 
     def __post_init__(self):
-        _require(self.noise >= 0, f"env.noise={self.noise} is invalid; allowed: a number >= 0")
-        _require(self.low < self.high, f"env.low={self.low}, env.high={self.high} are invalid; allowed: low < high")
+        _require(math.isfinite(self.noise) and self.noise >= 0,
+                 f"env.noise={self.noise} is invalid; allowed: a finite number >= 0")
+        _require(math.isfinite(self.low) and math.isfinite(self.high) and self.low < self.high,
+                 f"env.low={self.low}, env.high={self.high} are invalid; allowed: finite low < high")
 
     @property
     def action_space(self) -> Box:
@@ -116,7 +121,8 @@ class DiscreteBandit(_ConstantObservationBandit):
 
     def __post_init__(self):
         _require(self.num_actions >= 2, f"env.num_actions={self.num_actions} is invalid; allowed: an integer >= 2")
-        _require(self.noise >= 0, f"env.noise={self.noise} is invalid; allowed: a number >= 0")
+        _require(math.isfinite(self.noise) and self.noise >= 0,
+                 f"env.noise={self.noise} is invalid; allowed: a finite number >= 0")
 
     @property
     def action_space(self) -> Discrete:
@@ -170,7 +176,8 @@ class ContextualBandit(Env):
     def __post_init__(self):
         _require(self.num_contexts >= 1, f"env.num_contexts={self.num_contexts} is invalid; allowed: an integer >= 1")
         _require(self.num_actions >= 2, f"env.num_actions={self.num_actions} is invalid; allowed: an integer >= 2")
-        _require(self.noise >= 0, f"env.noise={self.noise} is invalid; allowed: a number >= 0")
+        _require(math.isfinite(self.noise) and self.noise >= 0,
+                 f"env.noise={self.noise} is invalid; allowed: a finite number >= 0")
 
     @property
     def observation_size(self) -> int:

@@ -292,6 +292,12 @@ def test_env_parameter_validation():
         envs.make("single-peak", low=2.0, high=1.0)
     with pytest.raises(ppo_jax.ConfigError, match="noise"):
         envs.make("double-peak", noise=-0.1)
+    for name in ("single-peak", "double-peak", "discrete-bandit", "contextual-bandit"):
+        for bad in (float("inf"), float("nan")):   # inf passes a bare ">= 0" check
+            with pytest.raises(ppo_jax.ConfigError, match="env.noise=.*finite"):
+                envs.make(name, noise=bad)
+    with pytest.raises(ppo_jax.ConfigError, match="low"):
+        envs.make("single-peak", low=-float("inf"))
     with pytest.raises(ppo_jax.ConfigError, match="nope"):
         envs.make("nope")
     with pytest.raises(ppo_jax.ConfigError, match="num_actions"):

@@ -253,13 +253,13 @@ def test_resume_of_a_mangled_config_is_a_clean_error_or_a_run(run_folder, tmp_pa
     run_main(capsys, ["train", "--resume", run, "--no-progress"])  # exit 0 only if nothing changed
 
 
-# ---- a real run whose rewards are infinite ------------------------------------------------------
+# ---- a real run whose rewards overflow float32 --------------------------------------------------
 
 def test_a_nan_run_is_not_presented_as_success(tmp_path, capsys, monkeypatch):
     monkeypatch.setenv("PPO_JAX_CACHE", "0")
     out = tmp_path / "run"
     rc = cli.main(["train", "discrete-bandit", "--seeds", "2", "--iterations", "2", "--set", "env.num_actions=3",
-                   "--set", "env.noise=inf", "--set", "epochs=1", "--out", str(out), "--no-progress"])
+                   "--set", "env.noise=3e38", "--set", "epochs=1", "--out", str(out), "--no-progress"])
     err = capsys.readouterr().err
     assert rc == cli.EXIT_DIVERGED, err
     assert err.count("\n") == 1 and "diverged" in err and "seed(s) 0 (iteration 1), 1 (iteration 1)" in err
