@@ -168,9 +168,13 @@ def _setup_for(program: Program, env: Any) -> Callable[[Any], Any] | None:
 # ---- running ------------------------------------------------------------------------------------
 
 def run_sweep(sweep: Sweep, log: Callable[[str], None] = print, command: str = "",
-              workers: int | None = None) -> SweepResult:
+              workers: int | None = None, should_stop: Callable[[], bool] | None = None) -> SweepResult:
     """Runs every program of the sweep (each compiled once, all its runs vmapped), `workers` at a
-    time. On a GPU two workers overlap one program's compilation on the host with another's run
+    time. Once `should_stop()` says True, the programs running finish their chunk in flight and
+    stop, programs not yet started are skipped, and the result holds the configurations that ran
+    (each with the iterations it did: `timing[name]["iterations_done"]`).
+
+    On a GPU two workers overlap one program's compilation on the host with another's run
     on the device. On a CPU the default is one, in the calling thread: runs from worker threads
     were seen to hang in XLA's CPU runtime on the 2-core machine (threads waiting in
     block_until_ready, every thread idle; twice with two workers, once with one worker thread;
@@ -185,19 +189,21 @@ def run_sweep(sweep: Sweep, log: Callable[[str], None] = print, command: str = "
         workers = 1 if jax.default_backend() == "cpu" else PROGRAM_WORKERS
     start = time.perf_counter()
     programs = group_programs(sweep)
-    run = lambda ip: _run_program(ip[0], ip[1], len(programs), log)  # noqa: E731
+    stop = should_stop or (lambda: False)
+    run = lambda ip: {} if stop() else _run_program(ip[0], ip[1], len(programs), log, stop)  # noqa: E731
     if workers <= 1:  # in this thread: no thread of ours between XLA and its caller
         done = [run(ip) for ip in enumerate(programs)]
     else:
         with ThreadPoolExecutor(max_workers=workers) as pool:
             done = list(pool.map(run, enumerate(programs)))
-    metrics = {name: m for part, _ in done for name, m in part.items()}
-    timing = {name: t for _, part in done for name, t in part.items()}
-    return SweepResult(sweep, metrics, timing, command, time.perf_counter() - start, device_description())
+    metrics = {name: m for part, _ in filter(None, done) for name, m in part.items()}
+    timing = {name: t for _, part in filter(None, done) for name, t in part.items()}
+    ran = dataclasses.replace(sweep, configurations=tuple(c for c in sweep.configurations if c.name in metrics))
+    return SweepResult(ran, metrics, timing, command, time.perf_counter() - start, device_description())
 
 
-def _run_program(index: int, program: Program, count: int, log: Callable[[str], None]
-                 ) -> tuple[dict[str, dict[str, np.ndarray]], dict[str, dict[str, Any]]]:
+def _run_program(index: int, program: Program, count: int, log: Callable[[str], None],
+                 should_stop: Callable[[], bool]) -> tuple[dict[str, dict[str, np.ndarray]], dict[str, dict[str, Any]]]:
     """One program through run_seeds; its metrics and timing split back per configuration."""
     from envs.registry import make
     from ppo_jax.runner import run_seeds
@@ -217,7 +223,8 @@ def _run_program(index: int, program: Program, count: int, log: Callable[[str], 
         log(f"  [{index + 1}/{count}] {label}: iteration {done}/{config.iterations}, "
             f"mean return {float(np.mean(chunk['episode_return'][:, -1])):.3f}")
 
-    result = run_seeds(config, env, program.seeds, progress=progress, setup=_setup_for(program, env))
+    result = run_seeds(config, env, program.seeds, progress=progress, setup=_setup_for(program, env),
+                       should_stop=should_stop)
     metrics, timing, offset = {}, {}, 0
     for c in program.configurations:
         rows = slice(offset, offset + len(c.seeds))
@@ -225,9 +232,11 @@ def _run_program(index: int, program: Program, count: int, log: Callable[[str], 
         metrics[c.name] = {k: np.asarray(v[rows]) for k, v in result.metrics.items()}
         timing[c.name] = {"program": index, "program_runs": len(program.seeds),
                           "compile_seconds": result.compile_seconds, "run_seconds": result.run_seconds,
-                          "steps_per_second": result.steps_per_second}
+                          "steps_per_second": result.steps_per_second, "iterations_done": result.done}
     returns = np.asarray(result.metrics["episode_return"])[:, -1]
-    log(f"  [{index + 1}/{count}] {label}: {len(program.seeds)} runs in one program, compile "
+    stopped = "" if result.done == config.iterations else \
+        f" (stopped at iteration {result.done} of {config.iterations})"
+    log(f"  [{index + 1}/{count}] {label}: {len(program.seeds)} runs in one program{stopped}, compile "
         f"{result.compile_seconds:.1f} s, run {result.run_seconds:.1f} s, final mean return {returns.mean():.3f}")
     return metrics, timing
 

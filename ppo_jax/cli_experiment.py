@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import datetime
 import shlex
+import signal
 import sys
 from pathlib import Path
 
@@ -105,14 +106,30 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     enable_compilation_cache()
     runs = sum(len(c.seeds) for c in sweep.configurations)
     print(f"{args.name}: {len(sweep.configurations)} configurations, {runs} runs")
-    run = getattr(module, "run", sweeps.run_sweep)
-    result = run(sweep, log=print)
+    from ppo_jax.cli import _stop_on_signals
+
+    with _stop_on_signals() as received:
+        if hasattr(module, "run"):   # an experiment of one tiny program (score-weighting): no stopping
+            result = module.run(sweep, log=print)
+        else:
+            result = sweeps.run_sweep(sweep, log=print, should_stop=lambda: bool(received))
     result.command = _command(args, out)
+    if not result.sweep.configurations:
+        print(f"ppo-jax: experiment stopped by {signal.Signals(received[0]).name} before any configuration ran; "
+              "nothing written", file=sys.stderr)
+        return 128 + received[0]
     sweeps.save_sweep(result, out)
     figures = report.write_outputs(module, result, out, figures=not args.no_figures)
     _print_claims(module, result)
     print(f"\nwrote {out}/ (results.csv, summary.json, report.md, sweep.json, metrics/) in {result.wall_seconds:.0f} s"
           + (f"; figures: {', '.join(str(f) for f in figures)}" if figures else "; no figures drawn"))
+    if received:
+        left = len(sweep.configurations) - len(result.sweep.configurations)
+        cut = [c.name for c in result.sweep.configurations
+               if result.timing[c.name].get("iterations_done", c.config.iterations) < c.config.iterations]
+        print(f"ppo-jax: experiment stopped by {signal.Signals(received[0]).name}: {len(cut)} configuration(s) cut "
+              f"short ({', '.join(cut) or 'none'}), {left} not run; what ran is in {out}/", file=sys.stderr)
+        return 128 + received[0]
     return 0
 
 

@@ -186,3 +186,39 @@ def test_list_names_every_experiment(capsys):
     assert main(["experiment", "--list"]) == 0
     out = capsys.readouterr().out
     assert all(name in out for name in registry.EXPERIMENTS)
+
+
+# ---- stopping (SIGINT/SIGTERM) --------------------------------------------------------------------
+
+def test_a_stopped_sweep_keeps_what_ran_and_skips_the_rest():
+    from experiments import sweep as sweeps
+
+    sweep = registry.get("failure-discrete").plan(registry.Options(quick=True))
+    programs = group_programs(sweep)
+    asked = []
+
+    def should_stop():  # asked once per program before it starts, then before each chunk
+        asked.append(1)
+        return len(asked) > 2   # the first program runs one chunk; the others never start
+
+    result = sweeps.run_sweep(sweep, log=lambda line: None, should_stop=should_stop)
+    assert len(programs) > 1
+    assert [c.name for c in result.sweep.configurations] == [c.name for c in programs[0].configurations]
+    for c in result.sweep.configurations:
+        done = result.timing[c.name]["iterations_done"]
+        assert 0 < done < c.config.iterations
+        assert np.asarray(result.metrics[c.name]["episode_return"]).shape == (len(c.seeds), done)
+
+
+def test_an_experiment_stopped_before_anything_ran_writes_nothing(tmp_path, monkeypatch, capsys):
+    import contextlib
+    import signal
+
+    import ppo_jax.cli
+
+    monkeypatch.setattr(ppo_jax.cli, "_stop_on_signals", lambda: contextlib.nullcontext([signal.SIGTERM]))
+    out = tmp_path / "run"
+    assert run_cli("failure-discrete", "--quick", "--out", str(out)) == 128 + signal.SIGTERM
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "stopped by SIGTERM before any configuration ran; nothing written" in err
+    assert not (out / "sweep.json").exists()
