@@ -56,8 +56,15 @@ def tasks_of(result: SweepResult) -> list[str]:
     return list(dict.fromkeys(c.labels["task"] for c in result.sweep.configurations))
 
 
-def final_ci(result: SweepResult, c: Configuration) -> tuple[float, float, float]:
-    return bootstrap_ci(final_values(result.metrics[c.name], result.sweep.final_window)["final_return"])
+def final_ci(result: SweepResult, c: Configuration, upto: int | None = None) -> tuple[float, float, float]:
+    """Mean final return with its 95% CI; `upto`: as it stood after that many iterations."""
+    metrics = {k: (v[:, :upto] if v.ndim >= 2 else v)
+               for k, v in ((k, np.asarray(v)) for k, v in result.metrics[c.name].items())}
+    return bootstrap_ci(final_values(metrics, result.sweep.final_window)["final_return"])
+
+
+def iterations_done(result: SweepResult, c: Configuration) -> int:
+    return int(np.asarray(result.metrics[c.name]["episode_return"]).shape[1])
 
 
 def compare_claims(result: SweepResult, label: str, a: Any, b: Any, claim: str,
@@ -67,9 +74,12 @@ def compare_claims(result: SweepResult, label: str, a: Any, b: Any, claim: str,
     out, ahead, tasks = [], 0, tasks_of(result)
     for task in tasks:
         (ca,), (cb,) = result.select(task=task, **{label: a}), result.select(task=task, **{label: b})
-        ma, mb = final_ci(result, ca), final_ci(result, cb)
+        # A run cut short (SIGTERM) is compared at the iterations both runs did, and says so.
+        upto = min(iterations_done(result, ca), iterations_done(result, cb))
+        ma, mb = final_ci(result, ca, upto), final_ci(result, cb, upto)
         ahead += ma[0] >= mb[0]
-        out.append(Claim(f"{task}: final return, {a} vs {b}", (paper or {}).get(task, claim),
+        cut = "" if upto == ca.config.iterations else f" (at iteration {upto} of {ca.config.iterations}: cut short)"
+        out.append(Claim(f"{task}: final return, {a} vs {b}{cut}", (paper or {}).get(task, claim),
                          f"{fmt_ci(ma[0], ma[1:], 0)} vs {fmt_ci(mb[0], mb[1:], 0)}", None))
     out.append(Claim(f"tasks where {a} >= {b} (mean final return)", claim, f"{ahead} of {len(tasks)}", None))
     if result.sweep.configurations[0].config.iterations < 50:

@@ -222,3 +222,19 @@ def test_an_experiment_stopped_before_anything_ran_writes_nothing(tmp_path, monk
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "stopped by SIGTERM before any configuration ran; nothing written" in err
     assert not (out / "sweep.json").exists()
+
+
+def test_runs_cut_short_are_compared_at_the_iterations_both_did():
+    from experiments import beta_vs_gaussian
+    from experiments.sweep import SweepResult
+
+    sweep = beta_vs_gaussian.plan(registry.Options(quick=True))
+    (beta,), (gaussian,) = ([c for c in sweep.configurations if c.labels["policy"] == p] for p in ("beta", "gaussian"))
+    assert beta.config.iterations == gaussian.config.iterations == 3
+    seeds = len(beta.seeds)
+    metrics = {beta.name: {"episode_return": np.full((seeds, 2), 5.0)},            # stopped after 2 of 3
+               gaussian.name: {"episode_return": np.tile([1.0, 1.0, 100.0], (seeds, 1))}}
+    claims = beta_vs_gaussian.claims(SweepResult(sweep, metrics, {}))
+    assert claims[0].what.endswith("(at iteration 2 of 3: cut short)")
+    assert claims[0].measured.startswith("5") and " vs 1" in claims[0].measured   # not Gaussian's 34 over 3
+    assert claims[1].measured == "1 of 1"
