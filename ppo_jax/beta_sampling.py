@@ -8,11 +8,20 @@ on an H100 the paper preset's Humanoid ran 4x slower per iteration with Beta tha
 
 Here Gamma(a) for a >= 1 is Marsaglia and Tsang's method (ACM TOMS 26(3), 2000): d = a - 1/3,
 c = 1/sqrt(9d), propose v = (1 + c x)^3 with x ~ N(0, 1), accept when
-log u < x^2/2 + d - d v + d log v (u ~ U(0, 1)); the sample is d v. Its acceptance rate is at least
-0.95 for every a >= 1, so `ROUNDS` proposals for every element at once accept nearly all of them,
-and a loop over the whole batch (not per element) redraws the rare rest. Each element keeps its
-first accepted proposal, so the result is exact rejection sampling, not an approximation. Then
-Beta(alpha, beta) = X / (X + Y) with X ~ Gamma(alpha), Y ~ Gamma(beta). The Beta policy's
+log u < x^2/2 + d - d v + d log v (u ~ U(0, 1)); the sample is d v, and each element keeps its
+first accepted proposal. Its acceptance rate is at least 0.95 for every a >= 1, so `ROUNDS` = 3
+proposals per element for the whole batch accept all but ~1e-4 of the elements; those (up to
+`slots`, at least 32 and 1 in 512 of the batch) are gathered and get `EXTRA_ROUNDS` = 9 more
+proposals each. An element still without one (all 12 rejected: probability <= 0.05^12 ~ 2e-16;
+or more than `slots` needing the second tier: far rarer at these sizes) takes d, the proposal at
+x = 0, near the Gamma's median. So the samples are exact but for an event of probability about
+2e-16 per element, far below float32's resolution of any probability.
+
+There is deliberately no redraw loop: a data-dependent `lax.while_loop` inside the rollout's scan
+makes XLA:GPU copy its predicate to the host and wait, every env step (dynamic control flow runs
+on the host; jax-ml/jax#2491). With one (an earlier version), the paper preset's Humanoid ran
+Beta's iterations several times slower than Gaussian's on an H100; on a CPU the loop was cheap.
+Then Beta(alpha, beta) = X / (X + Y) with X ~ Gamma(alpha), Y ~ Gamma(beta). The Beta policy's
 parameterisation (softplus + 1) guarantees alpha, beta >= 1; smaller shapes are not supported.
 """
 
@@ -21,7 +30,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-ROUNDS = 4   # proposals per element drawn at once; P(an element rejects all 4) <= 0.05^4 ~ 6e-6
+ROUNDS = 3         # proposals for every element; P(an element rejects all 3) <= 0.05^3 ~ 1.2e-4
+EXTRA_ROUNDS = 9   # more proposals for each element that rejected all of its first ROUNDS
 
 
 def _proposals(key: jax.Array, d: jax.Array, c: jax.Array, rounds: int) -> tuple[jax.Array, jax.Array]:
@@ -35,27 +45,29 @@ def _proposals(key: jax.Array, d: jax.Array, c: jax.Array, rounds: int) -> tuple
     return d * safe_v, accept
 
 
-def _first_accepted(values: jax.Array, accept: jax.Array) -> tuple[jax.Array, jax.Array]:
-    index = jnp.argmax(accept, axis=0)
-    return jnp.take_along_axis(values, index[None], axis=0)[0], jnp.any(accept, axis=0)
+def _first_accepted(values: jax.Array, accept: jax.Array, fallback: jax.Array) -> tuple[jax.Array, jax.Array]:
+    first = jnp.take_along_axis(values, jnp.argmax(accept, axis=0)[None], axis=0)[0]
+    found = jnp.any(accept, axis=0)
+    return jnp.where(found, first, fallback), found
 
 
-def gamma_at_least_one(key: jax.Array, a: jax.Array, rounds: int = ROUNDS) -> jax.Array:
-    """Exact Gamma(a, 1) samples of a's shape, for every a >= 1."""
-    d = a - 1.0 / 3.0
+def gamma_at_least_one(key: jax.Array, a: jax.Array, rounds: int = ROUNDS, extra_rounds: int = EXTRA_ROUNDS,
+                       slots: int | None = None) -> jax.Array:
+    """Gamma(a, 1) samples of a's shape, for every a >= 1 (see the module docstring): `rounds`
+    proposals for every element, `extra_rounds` more for up to `slots` elements that had none
+    accepted (default: at least 32, and 1 in 512 of the batch), else d = a - 1/3."""
+    d = jnp.ravel(a) - 1.0 / 3.0
     c = 1.0 / jnp.sqrt(9.0 * d)
-    key, first_key = jax.random.split(key)
-    value, done = _first_accepted(*_proposals(first_key, d, c, rounds))
-
-    def redraw(carry):
-        key, value, done = carry
-        key, round_key = jax.random.split(key)
-        new, accept = _first_accepted(*_proposals(round_key, d, c, 1))
-        take = accept & ~done
-        return key, jnp.where(take, new, value), done | take
-
-    _, value, _ = jax.lax.while_loop(lambda carry: ~jnp.all(carry[2]), redraw, (key, value, done))
-    return value
+    n = d.shape[0]
+    slots = min(n, max(32, n // 512) if slots is None else slots)
+    first_key, extra_key = jax.random.split(key)
+    value, found = _first_accepted(*_proposals(first_key, d, c, rounds), d)
+    if slots and extra_rounds:
+        rows = jnp.nonzero(~found, size=slots, fill_value=n)[0]   # n: an unused slot, dropped below
+        safe = jnp.minimum(rows, n - 1)
+        extra, _ = _first_accepted(*_proposals(extra_key, d[safe], c[safe], extra_rounds), d[safe])
+        value = value.at[rows].set(extra, mode="drop")
+    return value.reshape(jnp.shape(a))
 
 
 def beta_at_least_one(key: jax.Array, alpha: jax.Array, beta: jax.Array) -> jax.Array:

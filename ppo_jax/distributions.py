@@ -170,7 +170,8 @@ class Beta:
         return low + (high - low) * x
 
     def sample(self, params: Params, key: jax.Array) -> jax.Array:
-        # Not distrax's sampler (jax.random.beta): 6-10x slower here, see ppo_jax.beta_sampling.
+        # Not distrax's sampler (jax.random.beta): a per-element loop, 3x slower on a CPU and a
+        # host sync per step on a GPU; see ppo_jax.beta_sampling.
         alpha, beta = self.concentrations(params)
         return self._from_unit(beta_at_least_one(key, alpha, beta))
 
