@@ -1,4 +1,4 @@
-"""Exact Beta(alpha, beta) samples for alpha, beta >= 1, vectorised over the whole batch at once.
+"""Beta(alpha, beta) samples for alpha, beta >= 1, batch-wide and loop-free, exact but for an event of p ~ 2e-16.
 
 Written by hand because the library sampler is the bottleneck of a Beta policy: distrax's Beta
 draws through `jax.random.beta` -> `jax.random.gamma`, whose rejection loop runs per element (a

@@ -9,7 +9,9 @@ summary.json (per configuration: mean and 95% bootstrap CI; for discrete bandits
 stuck rates with Wilson CIs), report.md (the paper's claims beside the measured numbers), and the
 raw results (sweep.json, metrics/*.npz) from which `--replot DIR` redraws the figures and the
 report, e.g. after a run on a machine without matplotlib. Bad input ends in one line, exit 2,
-before anything is compiled.
+before anything is compiled. SIGINT or SIGTERM (a second one stops at once) lets the programs
+running finish their chunk in flight, skips the rest, writes what ran (MJX comparisons of runs cut
+short are made at the iterations both did) and exits 128 + the signal's number.
 """
 
 from __future__ import annotations
@@ -96,6 +98,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     try:
         if out.exists() and not out.is_dir():
             raise ConfigError(f"--out {str(out)!r} exists and is not a folder; allowed: a folder path")
+        created = not out.exists()
         out.mkdir(parents=True, exist_ok=True)
     except (OSError, ValueError) as err:
         raise ConfigError(f"--out {str(out)!r} cannot be created ({err}); allowed: a writable folder path") from None
@@ -114,7 +117,9 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         else:
             result = sweeps.run_sweep(sweep, log=print, should_stop=lambda: bool(received))
     result.command = _command(args, out)
-    if not result.sweep.configurations:
+    if received and not result.sweep.configurations:
+        if created:
+            out.rmdir()
         print(f"ppo-jax: experiment stopped by {signal.Signals(received[0]).name} before any configuration ran; "
               "nothing written", file=sys.stderr)
         return 128 + received[0]

@@ -221,7 +221,7 @@ def test_an_experiment_stopped_before_anything_ran_writes_nothing(tmp_path, monk
     assert run_cli("failure-discrete", "--quick", "--out", str(out)) == 128 + signal.SIGTERM
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "stopped by SIGTERM before any configuration ran; nothing written" in err
-    assert not (out / "sweep.json").exists()
+    assert not out.exists()   # the folder it had made is removed again
 
 
 def test_runs_cut_short_are_compared_at_the_iterations_both_did():
