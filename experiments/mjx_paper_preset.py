@@ -33,10 +33,10 @@ def main(argv=None) -> int:
 
     import envs
     from ppo_jax.results import write_json
-    from ppo_jax.runner import enable_compilation_cache, run_seeds
+    from ppo_jax.runner import configure_runtime, run_seeds
     from ppo_jax.stats import mean_ci
 
-    enable_compilation_cache()
+    configure_runtime()
     # SIGTERM (e.g. `timeout`) stops the run at the end of the chunk in flight; what was done is reported.
     received: list[int] = []
     signal.signal(signal.SIGTERM, lambda signum, frame: received.append(signum))

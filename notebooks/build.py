@@ -33,9 +33,9 @@ SEEDS = 5 if QUICK else 20
 ITERATIONS = 30 if QUICK else 100"""),
     new_code_cell("""import numpy as np
 import envs, ppo_jax
-from ppo_jax.runner import enable_compilation_cache, run_seeds
+from ppo_jax.runner import configure_runtime, run_seeds
 
-enable_compilation_cache()
+configure_runtime()
 env = envs.make("single-peak", noise=NOISE, low=LOW, high=HIGH)
 config = envs.get_spec("single-peak").default_config().replace(objective=OBJECTIVE, policy=POLICY,
                                                                  iterations=ITERATIONS)
@@ -106,9 +106,9 @@ SEEDS = [1, 8] if QUICK else [1, 4, 16, 64, 256]
 ENVS = [32, 128] if QUICK else [32, 128, 512]   # environments per seed (one step each per iteration for a bandit)
 ITERATIONS = 5 if QUICK else 20"""),
     new_code_cell("""import envs
-from ppo_jax.runner import enable_compilation_cache, run_seeds
+from ppo_jax.runner import configure_runtime, run_seeds
 
-enable_compilation_cache()
+configure_runtime()
 env = envs.make(ENV)
 base = envs.get_spec(ENV).default_config().replace(iterations=ITERATIONS, minibatches=1)
 rows = []

@@ -275,7 +275,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     from ppo_jax import results, runner
     from ppo_jax.plotting import plot_curves
 
-    runner.enable_compilation_cache()
+    runner.configure_runtime()
     from ppo_jax import sharding
 
     distributed = sharding.initialize_distributed()   # JAX_COORDINATOR_ADDRESS etc.; before any computation

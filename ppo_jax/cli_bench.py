@@ -92,9 +92,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
     sharding.check_devices(max(plan["devices"], default=None))
     from ppo_jax.cli import _print_table
-    from ppo_jax.runner import enable_compilation_cache
+    from ppo_jax.runner import configure_runtime
 
-    enable_compilation_cache()
+    configure_runtime()
     env, rows = plan["env"], []
 
     def record() -> dict[str, Any]:

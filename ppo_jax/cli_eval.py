@@ -116,7 +116,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     folders = run_folders(Path(args.dir))
     for folder in folders:  # every input error before the first compile
         policies.rebuild(policies.read_manifest(folder))
-    runner.enable_compilation_cache()
+    runner.configure_runtime()
     for folder in folders:
         report = evaluate_run(folder, args.episodes, args.deterministic, args.eval_seed)
         results.write_json(folder / "eval.json", report)

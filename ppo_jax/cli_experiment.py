@@ -104,9 +104,9 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         raise ConfigError(f"--out {str(out)!r} cannot be created ({err}); allowed: a writable folder path") from None
 
     from experiments import report, sweep as sweeps
-    from ppo_jax.runner import enable_compilation_cache
+    from ppo_jax.runner import configure_runtime
 
-    enable_compilation_cache()
+    configure_runtime()
     runs = sum(len(c.seeds) for c in sweep.configurations)
     print(f"{args.name}: {len(sweep.configurations)} configurations, {runs} runs")
     from ppo_jax.cli import _stop_on_signals

@@ -70,9 +70,9 @@ def cmd_render(args: argparse.Namespace) -> int:
                     (isinstance(camera, str) and camera not in names):
                 allowed = ", ".join(f"{i} ({n})" if n else str(i) for i, n in enumerate(names)) or "none (the model has no camera)"
                 raise ConfigError(f"--camera {args.camera!r} is not a camera of {manifest['env']}; allowed: {allowed}")
-        from ppo_jax.runner import enable_compilation_cache
+        from ppo_jax.runner import configure_runtime
 
-        enable_compilation_cache()
+        configure_runtime()
         info = render.render_rollout(run_dir, seed, out, steps=args.steps, width=args.width, height=args.height,
                                      camera=camera, deterministic=not args.stochastic, fps=args.fps)
         ended = "terminated" if info["terminated"] else "not terminated"

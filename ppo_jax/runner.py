@@ -102,6 +102,25 @@ def enable_compilation_cache(path: str | os.PathLike | None = None) -> None:
     jax.config.update("jax_compilation_cache_max_size", CACHE_MAX_BYTES)
 
 
+def run_cpu_computations_inline() -> None:
+    """XLA's CPU computations run in the calling thread rather than through async dispatch.
+
+    Runs on the CPU were seen to stop for good, rarely, with the main thread in
+    `jax::BlockUntilReadyWithCancel` and every Eigen and LLVM worker thread idle (gdb, on a hung
+    `ppo-jax experiment` MJX run): a completion that never arrives. It was never seen in processes
+    with this setting. What it costs is the overlap of host work with the CPU computation, which
+    these runs barely use. JAX reads it when it creates its CPU client, so this must run before
+    the first computation; GPU runs are unaffected."""
+    jax.config.update("jax_cpu_enable_async_dispatch", False)
+
+
+def configure_runtime() -> None:
+    """What every command that computes sets before its first computation: CPU computations
+    inline (run_cpu_computations_inline) and the persistent compilation cache."""
+    run_cpu_computations_inline()
+    enable_compilation_cache()
+
+
 def compiler_options() -> dict[str, Any] | None:
     """On the CPU, XLA's backend optimisation level 1 compiles these programs ~40% faster than the
     default with the same run time here (measured on the bandits); elsewhere XLA's defaults."""

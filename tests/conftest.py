@@ -8,9 +8,9 @@ on JAX's file lock for the cache; see runner.enable_compilation_cache). A PPO_JA
 user is kept. pytest-timeout (`timeout` in pyproject.toml) turns any hang into a failure.
 
 The hang was seen again with per-worker caches (an MJX init in block_until_ready, a pytest worker
-beside a busy one), so the test processes also run XLA's CPU computations inline in the calling thread
-(jax_cpu_enable_async_dispatch off) rather than through async dispatch: a guard against a lost
-completion, not a proven fix (JAX reads no environment variable for it, so subprocesses keep it on).
+beside a busy one), so the test processes also run XLA's CPU computations inline in the calling
+thread (runner.run_cpu_computations_inline); the CLI does the same for its own processes (the
+notebooks' subprocesses), after one of those, which lacked it, hung the same way under CI.
 """
 
 import os
@@ -22,6 +22,6 @@ if "PPO_JAX_CACHE" not in os.environ or os.environ.get(_OURS):
     os.environ["PPO_JAX_CACHE"] = tempfile.mkdtemp(prefix=f"ppo-jax-xla-{worker}-")
     os.environ[_OURS] = "1"
 
-import jax  # noqa: E402
+from ppo_jax.runner import run_cpu_computations_inline  # noqa: E402
 
-jax.config.update("jax_cpu_enable_async_dispatch", False)
+run_cpu_computations_inline()
