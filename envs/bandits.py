@@ -30,6 +30,15 @@ def _require(ok: bool, message: str) -> None:
         raise ConfigError(message)
 
 
+def _require_noise(noise: float) -> None:
+    _require(math.isfinite(noise) and noise >= 0, f"env.noise={noise} is invalid; allowed: a finite number >= 0")
+
+
+def _require_bounds(low: float, high: float) -> None:
+    _require(math.isfinite(low) and math.isfinite(high) and low < high,
+             f"env.low={low}, env.high={high} are invalid; allowed: finite low < high")
+
+
 def _one_step(state: State, reward: jax.Array, key: jax.Array) -> State:
     """Every bandit episode ends after its single action: terminated, never truncated."""
     return state.replace(
@@ -67,10 +76,8 @@ class SinglePeak(_ConstantObservationBandit):
     name = "single-peak"
 
     def __post_init__(self):
-        _require(math.isfinite(self.noise) and self.noise >= 0,
-                 f"env.noise={self.noise} is invalid; allowed: a finite number >= 0")
-        _require(math.isfinite(self.low) and math.isfinite(self.high) and self.low < self.high,
-                 f"env.low={self.low}, env.high={self.high} are invalid; allowed: finite low < high")
+        _require_noise(self.noise)
+        _require_bounds(self.low, self.high)
         _require(self.peak_low < self.peak_high, f"env.peak_low={self.peak_low}, env.peak_high={self.peak_high} "
                  "are invalid; allowed: peak_low < peak_high")
 
@@ -91,10 +98,8 @@ class DoublePeak(_ConstantObservationBandit):
     name = "double-peak"
 
     def __post_init__(self):
-        _require(math.isfinite(self.noise) and self.noise >= 0,
-                 f"env.noise={self.noise} is invalid; allowed: a finite number >= 0")
-        _require(math.isfinite(self.low) and math.isfinite(self.high) and self.low < self.high,
-                 f"env.low={self.low}, env.high={self.high} are invalid; allowed: finite low < high")
+        _require_noise(self.noise)
+        _require_bounds(self.low, self.high)
 
     @property
     def action_space(self) -> Box:
@@ -121,8 +126,7 @@ class DiscreteBandit(_ConstantObservationBandit):
 
     def __post_init__(self):
         _require(self.num_actions >= 2, f"env.num_actions={self.num_actions} is invalid; allowed: an integer >= 2")
-        _require(math.isfinite(self.noise) and self.noise >= 0,
-                 f"env.noise={self.noise} is invalid; allowed: a finite number >= 0")
+        _require_noise(self.noise)
 
     @property
     def action_space(self) -> Discrete:
@@ -176,8 +180,7 @@ class ContextualBandit(Env):
     def __post_init__(self):
         _require(self.num_contexts >= 1, f"env.num_contexts={self.num_contexts} is invalid; allowed: an integer >= 1")
         _require(self.num_actions >= 2, f"env.num_actions={self.num_actions} is invalid; allowed: an integer >= 2")
-        _require(math.isfinite(self.noise) and self.noise >= 0,
-                 f"env.noise={self.noise} is invalid; allowed: a finite number >= 0")
+        _require_noise(self.noise)
 
     @property
     def observation_size(self) -> int:
