@@ -70,8 +70,9 @@ ARGS += ["--quick"] if QUICK else ["--seeds", "10"]"""),
     new_code_cell("""import subprocess
 
 # As a command in a process of its own (what one would paste in a shell): the kernel stays
-# responsive during the long run, and an MJX run inside a notebook kernel was seen to hang in
-# XLA's CPU runtime under load (three times in CI-like runs; as a process of its own, not yet).
+# responsive during the long run. MJX runs on a CPU were seen to hang in XLA's CPU runtime, in a
+# kernel and once in such a process; the command now runs XLA's CPU computations inline
+# (ppo_jax.runner.configure_runtime), and has not hung since.
 run = subprocess.run([sys.executable, "-m", "ppo_jax.cli", "experiment", *ARGS], cwd=ROOT,
                      capture_output=True, text=True)
 print(run.stdout[-3000:])

@@ -29,7 +29,7 @@ import envs
 from ppo_jax import cli, runner, sharding
 from ppo_jax.config import ConfigError
 
-runner.enable_compilation_cache()   # PPO_JAX_CACHE: the CLI run below reuses the programs compiled here
+runner.configure_runtime()   # PPO_JAX_CACHE: the CLI run below reuses the programs compiled here
 out = {"devices": jax.local_device_count()}
 env = envs.make("discrete-bandit", num_actions=10)
 # 256 samples per iteration, so that every arm is sampled and rounding is not amplified (see
