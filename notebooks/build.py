@@ -71,8 +71,8 @@ ARGS += ["--quick"] if QUICK else ["--seeds", "10"]"""),
 
 # As a command in a process of its own (what one would paste in a shell): the kernel stays
 # responsive during the long run. MJX runs on a CPU were seen to hang in XLA's CPU runtime, in a
-# kernel and once in such a process; the command now runs XLA's CPU computations inline
-# (ppo_jax.runner.configure_runtime), and has not hung since.
+# kernel and once in such a process (a deadlock in jaxlib's batched QR: see
+# ppo_jax.runner.run_cpu_computations_inline).
 run = subprocess.run([sys.executable, "-m", "ppo_jax.cli", "experiment", *ARGS], cwd=ROOT,
                      capture_output=True, text=True)
 print(run.stdout[-3000:])

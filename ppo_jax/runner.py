@@ -106,11 +106,15 @@ def run_cpu_computations_inline() -> None:
     """XLA's CPU computations run in the calling thread rather than through async dispatch.
 
     Runs on the CPU were seen to stop for good, rarely, with the main thread in
-    `jax::BlockUntilReadyWithCancel` and every Eigen and LLVM worker thread idle (gdb, on a hung
-    `ppo-jax experiment` MJX run): a completion that never arrives. It was never seen in processes
-    with this setting. What it costs is the overlap of host work with the CPU computation, which
-    these runs barely use. JAX reads it when it creates its CPU client, so this must run before
-    the first computation; GPU runs are unaffected."""
+    `jax::BlockUntilReadyWithCancel` (gdb, on a hung `ppo-jax experiment` MJX run). This setting
+    does NOT prevent that hang: it recurred with it, and gdb then showed the cause, a deadlock in
+    jaxlib's LAPACK QR kernel (`lapack_sgeqrf_ffi` -> `jax::ParallelBatchMap` ->
+    `BlockingCounter::Wait`): two batched QRs (flax's orthogonal initialiser, vmapped over seeds)
+    each hold one of the 2 intra-op pool threads while waiting for sub-tasks queued on that same
+    pool. It is kept because it makes a hang show where it happens (inside `Execute`). What it
+    costs is the overlap of host work with the CPU computation, which these runs barely use. JAX
+    reads it when it creates its CPU client, so this must run before the first computation; GPU
+    runs are unaffected."""
     jax.config.update("jax_cpu_enable_async_dispatch", False)
 
 

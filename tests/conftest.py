@@ -9,8 +9,9 @@ user is kept. pytest-timeout (`timeout` in pyproject.toml) turns any hang into a
 
 The hang was seen again with per-worker caches (an MJX init in block_until_ready, a pytest worker
 beside a busy one), so the test processes also run XLA's CPU computations inline in the calling
-thread (runner.run_cpu_computations_inline); the CLI does the same for its own processes (the
-notebooks' subprocesses), after one of those, which lacked it, hung the same way under CI.
+thread (runner.run_cpu_computations_inline), as the CLI does. That does not prevent it: its cause,
+found later, is a deadlock in jaxlib's batched LAPACK QR on the 2-thread intra-op pool (see
+that function's docstring).
 """
 
 import os
