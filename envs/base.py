@@ -125,7 +125,7 @@ class AutoReset:
         done = jnp.logical_or(after.terminated, truncated)
 
         key, reset_key = jax.random.split(after.key)
-        fresh = self.env.reset(reset_key, after.task)
+        fresh = self.env.reset(_once_computed(reset_key, after.reward), after.task)
         pick = lambda new, old: jnp.where(done, new, old)  # noqa: E731
         return after.replace(
             obs=pick(fresh.obs, after.obs),
@@ -138,3 +138,19 @@ class AutoReset:
             completed_return=jnp.where(done, episode_return, 0.0).astype(jnp.float32),
             completed_length=jnp.where(done, episode_length, 0).astype(jnp.int32),
         )
+
+
+def _once_computed(key: jax.Array, value: jax.Array) -> jax.Array:
+    """`key` itself, made to depend on `value`, so that what is computed from it waits for `value`.
+
+    Why: the fresh reset needs nothing from the step, so XLA's CPU runtime may run the two at
+    once, and both hold batched LAPACK calls in MJX scenes (the mass matrix's Cholesky). jaxlib
+    0.10.2's CPU LAPACK kernels split a large batch into tasks on XLA's intra-op pool and block
+    their pool thread until those finish; two at once on a 2-core machine deadlock (reproduced
+    with two independent batched Choleskys; see ppo_jax.networks.init_one_at_a_time for the QR
+    case). `lax.optimization_barrier` does not order them there, so the dependency is real: the
+    key changes only where `value` is NaN, where the run has diverged anyway."""
+    data = jax.random.key_data(key)
+    data = jnp.where(jnp.isnan(jnp.sum(value)), data ^ jnp.uint32(1), data)
+    return jax.random.wrap_key_data(data, impl=jax.random.key_impl(key))
+

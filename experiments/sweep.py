@@ -175,10 +175,8 @@ def run_sweep(sweep: Sweep, log: Callable[[str], None] = print, command: str = "
     (each with the iterations it did: `timing[name]["iterations_done"]`).
 
     On a GPU two workers overlap one program's compilation on the host with another's run
-    on the device. On a CPU the default is one, in the calling thread: runs from worker threads
-    were seen to hang in XLA's CPU runtime on the 2-core machine (threads waiting in
-    block_until_ready, every thread idle; twice with two workers, once with one worker thread;
-    cause not found). A program's results do not depend on what runs beside it."""
+    on the device. On a CPU the default is one, in the calling thread: two programs would only
+    share its cores. A program's results do not depend on what runs beside it."""
     from concurrent.futures import ThreadPoolExecutor
 
     import jax

@@ -70,9 +70,7 @@ ARGS += ["--quick"] if QUICK else ["--seeds", "10"]"""),
     new_code_cell("""import subprocess
 
 # As a command in a process of its own (what one would paste in a shell): the kernel stays
-# responsive during the long run. MJX runs on a CPU were seen to hang in XLA's CPU runtime, in a
-# kernel and once in such a process (a deadlock in jaxlib's batched QR: see
-# ppo_jax.runner.run_cpu_computations_inline).
+# responsive during the long run.
 run = subprocess.run([sys.executable, "-m", "ppo_jax.cli", "experiment", *ARGS], cwd=ROOT,
                      capture_output=True, text=True)
 print(run.stdout[-3000:])
@@ -136,6 +134,8 @@ assert all(sps > 0 for *_, sps, _ in rows)"""),
 
 def main() -> None:
     for name, cells in (("failure_modes", FAILURE_MODES), ("mjx_training", MJX_TRAINING), ("throughput", THROUGHPUT)):
+        for i, cell in enumerate(cells):
+            cell.id = f"{name}-{i}"   # stable ids: a rebuild changes only the cells that changed
         notebook = new_notebook(cells=cells, metadata={"kernelspec": {"name": "python3", "display_name": "Python 3",
                                                                       "language": "python"}})
         nbformat.write(notebook, HERE / f"{name}.ipynb")

@@ -4,7 +4,8 @@ Every policy module maps observations [..., obs_size] to the family's parameter 
 shape [...]; the value module maps them to [...] scalars. Initialisation follows the paper's code:
 orthogonal hidden layers (gain sqrt 2), policy heads with gain 0.01 (so the initial policy is
 nearly state-independent), value head gain 1; the Gaussian's raw scale (log-std, or the softplus
-argument) a learned vector initialised at 0.
+argument) a learned vector initialised at 0. Under `jax.vmap` the initialisation runs one seed at
+a time (`init_one_at_a_time`), so no orthogonal initialiser's QR is ever batched.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from typing import Any, Callable, Sequence
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+from jax.custom_batching import custom_vmap
 
 from ppo_jax.config import PPOConfig
 from ppo_jax.distributions import Family, Gaussian, initial_fill
@@ -101,12 +103,41 @@ class Networks:
     value: nn.Module | None   # None when the baseline is the batch mean (no critic)
 
     def init(self, key: jax.Array, obs_size: int) -> dict[str, Any]:
-        policy_key, value_key = jax.random.split(key)
-        dummy = jnp.zeros((1, obs_size), jnp.float32)
-        params = {"policy": self.policy.init(policy_key, dummy)}
-        if self.value is not None:
-            params["value"] = self.value.init(value_key, dummy)
-        return params
+        def init_one(key: jax.Array) -> dict[str, Any]:
+            policy_key, value_key = jax.random.split(key)
+            dummy = jnp.zeros((1, obs_size), jnp.float32)
+            params = {"policy": self.policy.init(policy_key, dummy)}
+            if self.value is not None:
+                params["value"] = self.value.init(value_key, dummy)
+            return params
+
+        return init_one_at_a_time(init_one)(key)
+
+
+def init_one_at_a_time(init: Callable[[jax.Array], Any]) -> Callable[[jax.Array], Any]:
+    """`init(key)` that, under `jax.vmap` over keys, loops over them (`lax.map`) instead of batching.
+
+    Why: flax's orthogonal initialiser takes a QR, and jaxlib 0.10.2's CPU LAPACK kernels split a
+    large enough batch into tasks on XLA's intra-op pool and block the calling pool thread until
+    they finish. Several independent batched QRs (one per layer) run concurrently, so on a 2-core
+    machine both pool threads can end up waiting for tasks queued behind them: the program never
+    finishes (seen with gdb: `lapack_sgeqrf_ffi` -> `jax::ParallelBatchMap` ->
+    `BlockingCounter::Wait`, hanging ~1 in 3 CI runs). An unbatched call runs inline, and the
+    parameters are bit-for-bit those of the batched form (tests/test_networks.py). It costs a short
+    loop over seeds in the one-off init; jaxlib 0.11 builds no longer have the parallel path.
+    Written by hand because no library offers it; `custom_vmap` is JAX's own hook for it."""
+    looped = custom_vmap(init)
+
+    @looped.def_vmap
+    def _loop_over_keys(axis_size: int, in_batched: Sequence[Any], key: jax.Array):
+        del axis_size
+        if not in_batched[0]:   # the same key for every member: one init, broadcast by vmap
+            params = looped(key)
+            return params, jax.tree.map(lambda _: False, params)
+        params = jax.lax.map(looped, key)
+        return params, jax.tree.map(lambda _: True, params)
+
+    return looped
 
 
 def make_networks(config: PPOConfig, family: Family) -> Networks:

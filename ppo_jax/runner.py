@@ -106,15 +106,12 @@ def run_cpu_computations_inline() -> None:
     """XLA's CPU computations run in the calling thread rather than through async dispatch.
 
     Runs on the CPU were seen to stop for good, rarely, with the main thread in
-    `jax::BlockUntilReadyWithCancel` (gdb, on a hung `ppo-jax experiment` MJX run). This setting
-    does NOT prevent that hang: it recurred with it, and gdb then showed the cause, a deadlock in
-    jaxlib's LAPACK QR kernel (`lapack_sgeqrf_ffi` -> `jax::ParallelBatchMap` ->
-    `BlockingCounter::Wait`): two batched QRs (flax's orthogonal initialiser, vmapped over seeds)
-    each hold one of the 2 intra-op pool threads while waiting for sub-tasks queued on that same
-    pool. It is kept because it makes a hang show where it happens (inside `Execute`). What it
-    costs is the overlap of host work with the CPU computation, which these runs barely use. JAX
-    reads it when it creates its CPU client, so this must run before the first computation; GPU
-    runs are unaffected."""
+    `jax::BlockUntilReadyWithCancel`. This setting did not prevent that: the cause was a deadlock
+    in jaxlib's batched LAPACK QR, now avoided where it arose (ppo_jax.networks.init_one_at_a_time).
+    It is kept because a computation that never ends then shows where it is, inside `Execute` on
+    the main thread, rather than behind a wait on another thread. What it costs is the overlap of
+    host work with the CPU computation, which these runs barely use. JAX reads it when it creates
+    its CPU client, so this must run before the first computation; GPU runs are unaffected."""
     jax.config.update("jax_cpu_enable_async_dispatch", False)
 
 
@@ -293,7 +290,7 @@ def run_seeds(config: PPOConfig, env: Any, seeds: Sequence[int], hparams: Hyperp
         chunk = chunk or chunk_length(config.iterations, dividing=every)
         init = jax.jit(vinit, out_shardings=shardings).lower(keys, hparams).compile(options)
         # Waited for before the other programs compile, so that compiling never overlaps running
-        # (a rare hang in XLA's CPU runtime was first seen with the two overlapping).
+        # on the CPU's two cores.
         state = jax.block_until_ready(init(keys, hparams))
     # Lowered from the abstract state, so a fresh and a restored run use the same program.
     step = jax.jit(jax.vmap(lambda s: trainer.run(s, chunk)),

@@ -7,11 +7,10 @@ block_until_ready here were seen beside other processes sharing a folder (the li
 on JAX's file lock for the cache; see runner.enable_compilation_cache). A PPO_JAX_CACHE set by the
 user is kept. pytest-timeout (`timeout` in pyproject.toml) turns any hang into a failure.
 
-The hang was seen again with per-worker caches (an MJX init in block_until_ready, a pytest worker
-beside a busy one), so the test processes also run XLA's CPU computations inline in the calling
-thread (runner.run_cpu_computations_inline), as the CLI does. That does not prevent it: its cause,
-found later, is a deadlock in jaxlib's batched LAPACK QR on the 2-thread intra-op pool (see
-that function's docstring).
+The test processes also run XLA's CPU computations inline in the calling thread
+(runner.run_cpu_computations_inline), as the CLI does. The hang itself, seen again with all that,
+was a deadlock in jaxlib's batched LAPACK QR on the 2-thread intra-op pool, now avoided in the
+network initialisation (ppo_jax.networks.init_one_at_a_time; tests/test_networks.py).
 """
 
 import os

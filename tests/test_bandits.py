@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import re
 
 import jax
 import jax.numpy as jnp
@@ -306,3 +307,18 @@ def test_env_parameter_validation():
     env = envs.make("discrete-bandit", num_actions=7, noise=0.0)
     assert env.action_space.n == 7 and env.noise == 0.0
     assert dataclasses.replace(env, num_actions=2).action_space.n == 2
+
+
+def test_the_reset_key_waits_for_the_step_but_is_the_same_key_unless_the_reward_is_nan():
+    from envs.base import _once_computed
+
+    key = jax.random.key(7)
+    same = _once_computed(key, jnp.float32(-3.5))
+    np.testing.assert_array_equal(jax.random.key_data(same), jax.random.key_data(key))
+    nan = _once_computed(key, jnp.float32(jnp.nan))
+    assert not np.array_equal(jax.random.key_data(nan), jax.random.key_data(key))
+    # In the program the reset is computed from the step's reward (a real data dependency), so
+    # XLA cannot run the two side by side (see envs.base._once_computed).
+    env = AutoReset(envs.make("discrete-bandit", num_actions=4))
+    jaxpr = str(jax.make_jaxpr(env.step)(env.reset(jax.random.key(0)), jnp.int32(1)))
+    assert re.search(r"= ne (\w+) \1\b", jaxpr) and " xor " in jaxpr, jaxpr
