@@ -25,3 +25,15 @@ if "PPO_JAX_CACHE" not in os.environ or os.environ.get(_OURS):
 from ppo_jax.runner import run_cpu_computations_inline  # noqa: E402
 
 run_cpu_computations_inline()
+
+# The files that take longest on 2 cores (MJX compiles, notebooks, child processes), longest first.
+# pytest-xdist's `--dist loadfile` hands files to workers in collection order, so starting these
+# first keeps a worker from picking up a two-minute file while the other has run out of work.
+SLOWEST_FIRST = ("test_notebooks.py", "test_mjx.py", "test_playground.py", "test_bench.py",
+                 "test_experiments.py", "test_checkpoint.py", "test_distributed.py", "test_sharding.py",
+                 "test_policies.py", "test_train.py", "test_cli.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(SLOWEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))   # stable: files stay whole

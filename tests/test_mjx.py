@@ -1,6 +1,6 @@
 """A tiny MJX scene trained on the CPU: the plumbing of envs.mjx through the trainer (two seeds vmapped).
 
-Slow on a CPU (XLA compiles MJX's physics: about a minute), so one compiled program serves every check.
+Slow on a CPU (XLA compiles MJX's physics: about a minute), so one init and one training program serve every check.
 """
 
 import numpy as np
@@ -12,6 +12,7 @@ import jax  # noqa: E402
 
 import envs  # noqa: E402
 import ppo_jax  # noqa: E402
+from ppo_jax.runner import compiler_options  # noqa: E402
 
 ITERATIONS = 3
 
@@ -23,8 +24,11 @@ def run():
         policy="beta", iterations=ITERATIONS, batch_size=32, num_envs=4, minibatches=2, epochs=2)
     trainer = ppo_jax.make_trainer(config, env)
     keys = ppo_jax.seed_keys([0, 1])
-    state, metrics = jax.jit(jax.vmap(trainer.train))(keys)
-    initial = jax.vmap(trainer.init)(keys)
+    # Jitted with the runner's CPU options: an un-jitted vmap(init) alone took ~45 s op by op.
+    options = compiler_options()
+    initial = jax.jit(jax.vmap(trainer.init)).lower(keys).compile(options)(keys)
+    run = jax.jit(jax.vmap(lambda s: trainer.run(s, ITERATIONS))).lower(initial).compile(options)
+    state, metrics = run(initial)
     return initial, config, state, jax.device_get(metrics)
 
 
