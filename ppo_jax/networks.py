@@ -122,9 +122,10 @@ def init_one_at_a_time(init: Callable[[jax.Array], Any]) -> Callable[[jax.Array]
     they finish. Several independent batched QRs (one per layer) run concurrently, so on a 2-core
     machine both pool threads can end up waiting for tasks queued behind them: the program never
     finishes (seen with gdb: `lapack_sgeqrf_ffi` -> `jax::ParallelBatchMap` ->
-    `BlockingCounter::Wait`, hanging ~1 in 3 CI runs). An unbatched call runs inline, and the
+    `BlockingCounter::Wait`; it hung 3 of the last 6 CI runs). An unbatched call runs inline, and the
     parameters are bit-for-bit those of the batched form (tests/test_networks.py). It costs a short
-    loop over seeds in the one-off init; jaxlib 0.11 builds no longer have the parallel path.
+    loop over seeds in the one-off init. (jax's tag v0.11.0 still has the parallel path; a later
+    commit, 859992407d, leaves it out of open-source builds.)
     Written by hand because no library offers it; `custom_vmap` is JAX's own hook for it."""
     looped = custom_vmap(init)
 

@@ -27,8 +27,9 @@ from ppo_jax.runner import run_cpu_computations_inline  # noqa: E402
 run_cpu_computations_inline()
 
 # The files that take longest on 2 cores (MJX compiles, notebooks, child processes), longest first.
-# pytest-xdist's `--dist loadfile` hands files to workers in collection order, so starting these
-# first keeps a worker from picking up a two-minute file while the other has run out of work.
+# pytest-xdist's `--dist loadfile` hands files to workers in collection order once its own
+# reordering (by the number of tests in a file, which put the 3-test notebooks file last) is off,
+# so starting these first keeps a worker from picking up a two-minute file at the end.
 SLOWEST_FIRST = ("test_notebooks.py", "test_mjx.py", "test_playground.py", "test_bench.py",
                  "test_experiments.py", "test_checkpoint.py", "test_distributed.py", "test_sharding.py",
                  "test_policies.py", "test_train.py", "test_cli.py")
@@ -37,3 +38,9 @@ SLOWEST_FIRST = ("test_notebooks.py", "test_mjx.py", "test_playground.py", "test
 def pytest_collection_modifyitems(config, items):
     rank = {name: i for i, name in enumerate(SLOWEST_FIRST)}
     items.sort(key=lambda item: rank.get(item.path.name, len(rank)))   # stable: files stay whole
+
+
+def pytest_configure(config):
+    if hasattr(config.option, "loadscopereorder"):   # pytest-xdist's --loadscope-reorder, on by default
+        config.option.loadscopereorder = False
+
