@@ -153,4 +153,3 @@ def _once_computed(key: jax.Array, value: jax.Array) -> jax.Array:
     data = jax.random.key_data(key)
     data = jnp.where(jnp.isnan(jnp.sum(value)), data ^ jnp.uint32(1), data)
     return jax.random.wrap_key_data(data, impl=jax.random.key_impl(key))
-

@@ -43,4 +43,3 @@ def pytest_collection_modifyitems(config, items):
 def pytest_configure(config):
     if hasattr(config.option, "loadscopereorder"):   # pytest-xdist's --loadscope-reorder, on by default
         config.option.loadscopereorder = False
-

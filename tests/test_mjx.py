@@ -27,8 +27,8 @@ def run():
     # Jitted with the runner's CPU options: an un-jitted vmap(init) alone took ~45 s op by op.
     options = compiler_options()
     initial = jax.jit(jax.vmap(trainer.init)).lower(keys).compile(options)(keys)
-    run = jax.jit(jax.vmap(lambda s: trainer.run(s, ITERATIONS))).lower(initial).compile(options)
-    state, metrics = run(initial)
+    train_chunk = jax.jit(jax.vmap(lambda s: trainer.run(s, ITERATIONS))).lower(initial).compile(options)
+    state, metrics = train_chunk(initial)
     return initial, config, state, jax.device_get(metrics)
 
 
