@@ -58,8 +58,8 @@ def tasks_of(result: SweepResult) -> list[str]:
 
 def final_ci(result: SweepResult, c: Configuration, upto: int | None = None) -> tuple[float, float, float]:
     """Mean final return with its 95% CI; `upto`: as it stood after that many iterations."""
-    metrics = {k: (v[:, :upto] if v.ndim >= 2 else v)
-               for k, v in ((k, np.asarray(v)) for k, v in result.metrics[c.name].items())}
+    metrics = {k: np.asarray(v) for k, v in result.metrics[c.name].items()}
+    metrics = {k: v[:, :upto] if v.ndim >= 2 else v for k, v in metrics.items()}
     return bootstrap_ci(final_values(metrics, result.sweep.final_window)["final_return"])
 
 

@@ -15,14 +15,15 @@ proposals per element for the whole batch accept all but ~1e-4 of the elements; 
 proposals each. An element still without one (all 12 rejected: probability <= 0.05^12 ~ 2e-16;
 or more than `slots` needing the second tier: far rarer at these sizes) takes d, the proposal at
 x = 0, near the Gamma's median. So the samples are exact but for an event of probability about
-2e-16 per element, far below float32's resolution of any probability.
-
-There is deliberately no redraw loop: a data-dependent `lax.while_loop` inside the rollout's scan
-makes XLA:GPU copy its predicate to the host and wait, every env step (dynamic control flow runs
-on the host; jax-ml/jax#2491). With one (an earlier version), the paper preset's Humanoid ran
-Beta's iterations several times slower than Gaussian's on an H100; on a CPU the loop was cheap.
-Then Beta(alpha, beta) = X / (X + Y) with X ~ Gamma(alpha), Y ~ Gamma(beta). The Beta policy's
+2e-16 per element, far below float32's resolution of any probability. Then
+Beta(alpha, beta) = X / (X + Y) with X ~ Gamma(alpha), Y ~ Gamma(beta). The Beta policy's
 parameterisation (softplus + 1) guarantees alpha, beta >= 1; smaller shapes are not supported.
+
+There is deliberately no redraw loop. With one (an earlier version: a data-dependent
+`lax.while_loop` inside the rollout's scan), the paper preset's Humanoid ran Beta's iterations
+about 6x slower than Gaussian's on an H100 shared by the two runs, while on a CPU the loop was
+cheap. The likely cause, not measured: XLA:GPU evaluates such a loop's predicate on the host and
+waits for it at every env step (jax-ml/jax#2491). This version's GPU speed is not measured yet.
 """
 
 from __future__ import annotations
