@@ -1,16 +1,21 @@
 """Beta vs Gaussian on an MJX task with the paper's preset: all seeds of a policy vmapped in one program.
 
     python -m experiments.mjx_paper_preset humanoid --seeds 10 [--iterations K] [--out DIR]
+    python -m experiments.mjx_paper_preset --plot DIR [--with LABEL=CURVES.npz ...]
 
 Prints, per policy, the final return (mean of the last 10 iterations' episode returns, per seed)
 with a 95% interval, wall, compile and run time and steps/s, and writes `mjx_paper_preset.json`
 and the per-seed curves `curves_<policy>.npz` to DIR. Needs only jax, flax, optax, distrax and brax
-(no matplotlib or tqdm, so that it runs on a bare GPU image).
+(no matplotlib or tqdm, so that it runs on a bare GPU image). `--plot DIR` draws, on a machine with
+matplotlib, the training and deterministic-eval return curves (mean over seeds, 95% t-band) of every
+`curves_<policy>.npz` in DIR, and of any other run's curves given with `--with` (e.g. a policy run in
+another call, or the metrics of a `ppo-jax experiment` folder), to DIR/returns.png and .svg.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import signal
 import sys
 import time
@@ -18,16 +23,26 @@ from pathlib import Path
 
 import numpy as np
 
+from ppo_jax.config import PRESETS
+
+STEPS_PER_ITERATION = PRESETS["paper"]["batch_size"]   # env steps per seed per iteration
+
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("env")
+    parser.add_argument("env", nargs="?")
+    parser.add_argument("--plot", metavar="DIR", help="draw the curves in DIR instead of training")
+    parser.add_argument("--with", dest="extra", action="append", default=[], metavar="LABEL=CURVES.npz")
     parser.add_argument("--seeds", type=int, default=10)
     parser.add_argument("--iterations", type=int)
     parser.add_argument("--policies", default="beta,gaussian")
     parser.add_argument("--objective", default="clip")
     parser.add_argument("--out", default=".")
     args = parser.parse_args(argv)
+    if args.plot:
+        return plot(Path(args.plot), args.extra, parser)
+    if args.env is None:
+        parser.error("an env is needed (or --plot DIR)")
 
     import jax
 
@@ -79,6 +94,38 @@ def main(argv=None) -> int:
               f"{args.seeds} seeds; wall {wall:.0f}s, compile {result.compile_seconds:.0f}s, "
               f"{result.steps_per_second:,.0f} steps/s", flush=True)
     write_json(out / "mjx_paper_preset.json", report)
+    return 0
+
+
+def plot(out: Path, extra: list[str], parser: argparse.ArgumentParser) -> int:
+    from experiments.bandit_plots import POLICY_COLORS, band, pyplot, save
+
+    curves = {path.stem.removeprefix("curves_"): path for path in sorted(out.glob("curves_*.npz"))}
+    for item in extra:
+        label, sep, path = item.partition("=")
+        if not sep or not Path(path).is_file():
+            parser.error(f"--with {item!r} is invalid; allowed: LABEL=PATH of an existing .npz of metrics")
+        curves[label] = Path(path)
+    if not curves:
+        parser.error(f"--plot {str(out)!r} holds no curves_<policy>.npz; allowed: an --out folder of this script")
+    report = out / "mjx_paper_preset.json"
+    env = json.loads(report.read_text())["env"] if report.is_file() else ""
+    plt = pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), sharey=True)
+    for label, path in curves.items():
+        with np.load(path) as data:
+            metrics = {k: data[k] for k in data.files}
+        color = POLICY_COLORS.get(label.split(" ")[0].lower())
+        steps = np.arange(1, metrics["episode_return"].shape[1] + 1) * STEPS_PER_ITERATION
+        band(axes[0], steps, metrics["episode_return"], label, color)
+        evaluated = np.all(np.isfinite(metrics["eval_return"]), axis=0)
+        band(axes[1], steps[evaluated], metrics["eval_return"][:, evaluated], label, color)
+    axes[0].set(xlabel="environment steps per seed", ylabel="episode return", title=f"{env}: training episodes")
+    axes[1].set(xlabel="environment steps per seed", title=f"{env}: deterministic evaluation")
+    for ax in axes:
+        ax.legend(frameon=False, fontsize=8)
+    save(fig, out / "returns.png")
+    print(f"wrote {out / 'returns.png'} (and .svg)")
     return 0
 
 

@@ -102,7 +102,7 @@ THROUGHPUT = [
     new_code_cell(SETUP),
     new_code_cell("""ENV = "discrete-bandit"
 SEEDS = [1, 8] if QUICK else [1, 4, 16, 64, 256]
-ENVS = [32, 128] if QUICK else [32, 128, 512]   # environments per seed (one step each per iteration for a bandit)
+ENVS = [32] if QUICK else [32, 128, 512]   # environments per seed (one step each per iteration for a bandit)
 ITERATIONS = 5 if QUICK else 20"""),
     new_code_cell("""import envs
 from ppo_jax.runner import configure_runtime, run_seeds

@@ -22,8 +22,9 @@ parameterisation (softplus + 1) guarantees alpha, beta >= 1; smaller shapes are 
 There is deliberately no redraw loop. With one (an earlier version: a data-dependent
 `lax.while_loop` inside the rollout's scan), the paper preset's Humanoid ran Beta's iterations
 about 6x slower than Gaussian's on an H100 shared by the two runs, while on a CPU the loop was
-cheap. The likely cause, not measured: XLA:GPU evaluates such a loop's predicate on the host and
-waits for it at every env step (jax-ml/jax#2491). This version's GPU speed is not measured yet.
+cheap. The likely cause: XLA:GPU evaluates such a loop's predicate on the host and waits for it
+at every env step (jax-ml/jax#2491). With this version, the same Humanoid run (10 seeds, 1M steps)
+took 0.40 s per iteration alone on an H100 (README, "Results").
 """
 
 from __future__ import annotations

@@ -7,8 +7,10 @@ block_until_ready here were seen beside other processes sharing a folder (the li
 on JAX's file lock for the cache; see runner.enable_compilation_cache). A PPO_JAX_CACHE set by the
 user is kept. pytest-timeout (`timeout` in pyproject.toml) turns any hang into a failure.
 
-The test processes also run XLA's CPU computations inline in the calling thread
-(runner.run_cpu_computations_inline), as the CLI does. The hang itself, seen again with all that,
+The test processes also use that cache themselves and run XLA's CPU computations inline in the
+calling thread (runner.configure_runtime), as the CLI does: a program compiled by one test (or by a
+CLI run inside it) is then loaded, not compiled, by the next test on that worker that needs it
+(tests/test_mjx.py relies on this). The hang itself, seen again with all that,
 was a deadlock in jaxlib's batched LAPACK QR on the 2-thread intra-op pool, now avoided in the
 network initialisation (ppo_jax.networks.init_one_at_a_time; tests/test_networks.py).
 """
@@ -22,15 +24,15 @@ if "PPO_JAX_CACHE" not in os.environ or os.environ.get(_OURS):
     os.environ["PPO_JAX_CACHE"] = tempfile.mkdtemp(prefix=f"ppo-jax-xla-{worker}-")
     os.environ[_OURS] = "1"
 
-from ppo_jax.runner import run_cpu_computations_inline  # noqa: E402
+from ppo_jax.runner import configure_runtime  # noqa: E402
 
-run_cpu_computations_inline()
+configure_runtime()
 
 # The files that take longest on 2 cores (MJX compiles, notebooks, child processes), longest first.
 # pytest-xdist's `--dist loadfile` hands files to workers in collection order once its own
 # reordering (by the number of tests in a file, which put the 3-test notebooks file last) is off,
 # so starting these first keeps a worker from picking up a two-minute file at the end.
-SLOWEST_FIRST = ("test_notebooks.py", "test_mjx.py", "test_playground.py", "test_bench.py",
+SLOWEST_FIRST = ("test_mjx.py", "test_notebooks.py", "test_playground.py", "test_bench.py",
                  "test_experiments.py", "test_checkpoint.py", "test_distributed.py", "test_sharding.py",
                  "test_policies.py", "test_train.py", "test_cli.py")
 

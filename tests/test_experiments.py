@@ -238,3 +238,22 @@ def test_runs_cut_short_are_compared_at_the_iterations_both_did():
     assert claims[0].what.endswith("(at iteration 2 of 3: cut short)")
     assert claims[0].measured.startswith("5") and " vs 1" in claims[0].measured   # not Gaussian's 34 over 3
     assert claims[1].measured == "1 of 1"
+
+
+def test_paper_preset_plot_draws_every_curve_and_rejects_a_bad_with(tmp_path):
+    from experiments import mjx_paper_preset
+
+    nan = np.full((3, 4), np.nan, np.float32)
+    evaluated = nan.copy()
+    evaluated[:, [1, 3]] = 5.0
+    np.savez(tmp_path / "curves_beta.npz", episode_return=np.ones((3, 4), np.float32), eval_return=evaluated)
+    other = tmp_path / "gaussian.npz"
+    np.savez(other, episode_return=np.zeros((3, 2), np.float32), eval_return=nan[:, :2])   # never evaluated
+    assert mjx_paper_preset.main(["--plot", str(tmp_path), "--with", f"Gaussian run={other}"]) == 0
+    assert (tmp_path / "returns.png").stat().st_size > 0 and (tmp_path / "returns.svg").exists()
+    with pytest.raises(SystemExit) as bad:
+        mjx_paper_preset.main(["--plot", str(tmp_path), "--with", "no-equals-sign"])
+    assert bad.value.code == 2
+    with pytest.raises(SystemExit) as empty:
+        mjx_paper_preset.main(["--plot", str(tmp_path / "none")])
+    assert empty.value.code == 2

@@ -1,7 +1,14 @@
-"""A tiny MJX scene trained on the CPU: the plumbing of envs.mjx through the trainer (two seeds vmapped).
+"""A tiny MJX scene trained on the CPU: the plumbing of envs.mjx through the trainer (two seeds vmapped),
+and the mjx_training notebook, which trains the same scene through `ppo-jax experiment`.
 
-Slow on a CPU (XLA compiles MJX's physics: about a minute), so one init and one training program serve every check.
+Slow on a CPU (XLA compiles MJX's physics: tens of seconds a program). The fixture trains exactly
+the Beta run of `ppo-jax experiment beta-vs-gaussian --quick` (its config, env and seeds, through
+`run_seeds`), so the notebook's experiment, run last in this file's process (the same worker, so
+the same per-worker compilation cache: tests/conftest.py), loads that program from the cache
+instead of compiling it again.
 """
+
+import json
 
 import numpy as np
 import pytest
@@ -12,24 +19,22 @@ import jax  # noqa: E402
 
 import envs  # noqa: E402
 import ppo_jax  # noqa: E402
-from ppo_jax.runner import compiler_options  # noqa: E402
+from experiments.mjx_sweep import QUICK_CONFIG, QUICK_ENV, QUICK_TASK  # noqa: E402
+from ppo_jax.runner import compiler_options, run_seeds  # noqa: E402
 
-ITERATIONS = 3
+ITERATIONS = QUICK_CONFIG["iterations"]
+SEEDS = [0, 1]   # the experiment's `--quick` seeds (range(2))
 
 
 @pytest.fixture(scope="module")
 def run():
-    env = envs.make("inverted-pendulum", episode_length=8)
-    config = envs.get_spec("inverted-pendulum").default_config().replace(
-        policy="beta", iterations=ITERATIONS, batch_size=32, num_envs=4, minibatches=2, epochs=2)
-    trainer = ppo_jax.make_trainer(config, env)
-    keys = ppo_jax.seed_keys([0, 1])
-    # Jitted with the runner's CPU options: an un-jitted vmap(init) alone took ~45 s op by op.
-    options = compiler_options()
-    initial = jax.jit(jax.vmap(trainer.init)).lower(keys).compile(options)(keys)
-    train_chunk = jax.jit(jax.vmap(lambda s: trainer.run(s, ITERATIONS))).lower(initial).compile(options)
-    state, metrics = train_chunk(initial)
-    return initial, config, state, jax.device_get(metrics)
+    env = envs.make(QUICK_TASK, **QUICK_ENV)
+    config = envs.get_spec(QUICK_TASK).default_config("paper").replace(policy="beta", objective="clip", **QUICK_CONFIG)
+    result = run_seeds(config, env, SEEDS)
+    # The initial parameters, from a program of the test's own (run_seeds keeps only the final state).
+    keys = ppo_jax.seed_keys(SEEDS)
+    initial = jax.jit(jax.vmap(ppo_jax.make_trainer(config, env).init)).lower(keys).compile(compiler_options())(keys)
+    return initial, config, result.state, result.metrics
 
 
 def test_action_space_comes_from_the_model_control_range():
@@ -51,9 +56,11 @@ def test_training_changes_the_policy_and_episodes_end(run):
     assert all(v > 0 for v in jax.tree_util.tree_leaves(moved))  # every layer, policy and value, learned
     assert np.max(np.abs(metrics["kl_old_new"])) > 1e-6
     assert np.all(metrics["value_loss"] > 0)
-    # 8 steps per episode at most (the limit), 8 steps per env per iteration: every env ends one.
+    # The episode limit equals the steps per env per iteration, so every env ends an episode.
+    limit = QUICK_ENV["episode_length"]
+    assert config.batch_size // config.num_envs == limit
     assert np.all(metrics["episodes"] >= config.num_envs)
-    assert np.all(metrics["episode_return"] <= 8.0 + 1e-6)  # inverted pendulum pays 1 per step
+    assert np.all(metrics["episode_return"] <= limit + 1e-6)  # inverted pendulum pays 1 per step
     assert not np.allclose(metrics["episode_return"][0], metrics["episode_return"][1])
 
 
@@ -75,3 +82,27 @@ def test_a_step_keeps_the_state_signature_though_brax_writes_floats_into_its_met
     assert jax.tree_util.tree_structure(after) == jax.tree_util.tree_structure(state)
     same = jax.tree_util.tree_map(lambda a, b: (a.shape, a.dtype) == (b.shape, b.dtype), after, state)
     assert all(jax.tree_util.tree_leaves(same))
+
+
+def test_mjx_training_notebook_trains_beta_and_gaussian(run, tmp_path):
+    # Uses `run` so that it comes after the fixture's compile (whose Beta program it then loads from
+    # the cache); its own checks are on what the notebook's experiment wrote.
+    from run_notebook import execute
+
+    execute("mjx_training", tmp_path)
+    out = tmp_path / "mjx_training"
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["experiment"] == "beta-vs-gaussian"
+    assert [c["name"] for c in summary["configurations"]] == [f"{QUICK_TASK}_beta", f"{QUICK_TASK}_gaussian"]
+    for c in summary["configurations"]:
+        returns = np.load(out / "metrics" / f"{c['name']}.npz")["episode_return"]
+        assert returns.shape == (len(SEEDS), ITERATIONS) and np.all(np.isfinite(returns)) and np.all(returns > 0)
+    # The experiment's Beta run is the fixture's run: the same programs, seeds and keys.
+    beta = np.load(out / "metrics" / f"{QUICK_TASK}_beta.npz")["episode_return"]
+    np.testing.assert_array_equal(beta, run[3]["episode_return"])
+    # Run without figures (as on the GPU machine); drawn afterwards from the folder.
+    assert not (out / "beta_vs_gaussian.png").exists()
+    from ppo_jax import cli_experiment
+
+    assert cli_experiment.main(["--replot", str(out)]) == 0
+    assert (out / "beta_vs_gaussian.png").exists() and f"{QUICK_TASK}: final return" in (out / "report.md").read_text()
