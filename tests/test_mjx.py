@@ -5,7 +5,8 @@ Slow on a CPU (XLA compiles MJX's physics: tens of seconds a program). The fixtu
 the Beta run of `ppo-jax experiment beta-vs-gaussian --quick` (its config, env and seeds, through
 `run_seeds`), so the notebook's experiment, run last in this file's process (the same worker, so
 the same per-worker compilation cache: tests/conftest.py), loads that program from the cache
-instead of compiling it again.
+instead of compiling it again (measured here: that experiment's Beta "compile" then took 17 s, of
+which tracing is most, against 37 s with an empty cache).
 """
 
 import json
