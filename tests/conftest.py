@@ -42,6 +42,14 @@ def pytest_collection_modifyitems(config, items):
     items.sort(key=lambda item: rank.get(item.path.name, len(rank)))   # stable: files stay whole
 
 
+def pytest_xdist_auto_num_workers(config):
+    """`-n auto`: one worker more than the cores this process may use. The suite is XLA compiling
+    nearly throughout, but each worker also waits (child processes and notebook kernels starting,
+    results pulled to the host), and a third worker fills those gaps: on this project's 2 cores the
+    whole suite took 596 s with 3 workers against 677-704 s with 2 (one run against three)."""
+    return len(os.sched_getaffinity(0)) + 1 if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1) + 1
+
+
 def pytest_configure(config):
     if hasattr(config.option, "loadscopereorder"):   # pytest-xdist's --loadscope-reorder, on by default
         config.option.loadscopereorder = False
