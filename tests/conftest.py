@@ -30,7 +30,7 @@ configure_runtime()
 
 # The files that take longest on 2 cores (MJX compiles, notebooks, child processes), longest first.
 # pytest-xdist's `--dist loadfile` hands files to workers in collection order once its own
-# reordering (by the number of tests in a file, which put the 3-test notebooks file last) is off,
+# reordering (by the number of tests in a file, which put the few-test notebook files last) is off,
 # so starting these first keeps a worker from picking up a two-minute file at the end.
 SLOWEST_FIRST = ("test_mjx.py", "test_notebooks.py", "test_playground.py", "test_bench.py",
                  "test_experiments.py", "test_checkpoint.py", "test_distributed.py", "test_sharding.py",
