@@ -18,6 +18,8 @@ network initialisation (ppo_jax.networks.init_one_at_a_time; tests/test_networks
 import os
 import tempfile
 
+import pytest
+
 _OURS = "PPO_JAX_CACHE_BY_TESTS"   # marks a folder set here (the xdist controller runs this file too)
 if "PPO_JAX_CACHE" not in os.environ or os.environ.get(_OURS):
     worker = os.environ.get("PYTEST_XDIST_WORKER", "main")
@@ -42,6 +44,7 @@ def pytest_collection_modifyitems(config, items):
     items.sort(key=lambda item: rank.get(item.path.name, len(rank)))   # stable: files stay whole
 
 
+@pytest.hookimpl(optionalhook=True)   # an xdist hook: pytest without xdist (-p no:xdist) must still run
 def pytest_xdist_auto_num_workers(config):
     """`-n auto`: one worker more than the cores this process may use. The suite is XLA compiling
     nearly throughout, but each worker also waits (child processes and notebook kernels starting,
