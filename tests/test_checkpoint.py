@@ -225,7 +225,6 @@ class SickBandit(DiscreteBandit):
 
 
 def test_divergence_guard_stops_names_seeds_and_keeps_last_good_checkpoint(monkeypatch, tmp_path, capsys):
-    monkeypatch.setenv("PPO_JAX_CACHE", "0")
     monkeypatch.setitem(ENVS, "sick-bandit", EnvSpec("sick-bandit", f"{__name__}:SickBandit", "test only",
                                                      ENVS["discrete-bandit"].ppo_defaults))
     out = tmp_path / "run"

@@ -20,12 +20,6 @@ from ppo_jax.config import PPOConfig
 ENV = dict(os.environ, PPO_JAX_CACHE="0")
 
 
-@pytest.fixture(autouse=True)
-def no_persistent_cache(monkeypatch):
-    # The CLI turns on JAX's persistent compilation cache under ~/.cache unless told not to.
-    monkeypatch.setenv("PPO_JAX_CACHE", "0")
-
-
 def run_cli(capsys, argv):
     rc = cli.main(list(argv))
     out, err = capsys.readouterr()
@@ -190,16 +184,8 @@ SUMMARY_KEYS = {"env", "objective", "policy", "seeds", "iterations", "env_steps"
 @pytest.fixture(scope="module")
 def two_config_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("run") / "out"
-    proc_env = os.environ.get("PPO_JAX_CACHE")
-    os.environ["PPO_JAX_CACHE"] = "0"
-    try:
-        rc = cli.main(["train", "discrete-bandit", "--objective", "clip,kl-reverse", "--seeds", "3",
-                       "--iterations", "4", "--set", "env.num_actions=10", "--out", str(out), "--no-progress"])
-    finally:
-        if proc_env is None:
-            del os.environ["PPO_JAX_CACHE"]
-        else:
-            os.environ["PPO_JAX_CACHE"] = proc_env
+    rc = cli.main(["train", "discrete-bandit", "--objective", "clip,kl-reverse", "--seeds", "3",
+                   "--iterations", "4", "--set", "env.num_actions=10", "--out", str(out), "--no-progress"])
     return rc, out
 
 

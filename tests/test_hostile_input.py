@@ -44,7 +44,6 @@ def no_training(monkeypatch):
     import ppo_jax.plotting
     import ppo_jax.runner
 
-    monkeypatch.setenv("PPO_JAX_CACHE", "0")
     monkeypatch.setattr(ppo_jax.runner, "run_seeds", fake_run_seeds)
     monkeypatch.setattr(ppo_jax.plotting, "plot_curves", lambda curves, path, *a, **k: path)
 
@@ -255,8 +254,7 @@ def test_resume_of_a_mangled_config_is_a_clean_error_or_a_run(run_folder, tmp_pa
 
 # ---- a real run whose rewards overflow float32 --------------------------------------------------
 
-def test_a_nan_run_is_not_presented_as_success(tmp_path, capsys, monkeypatch):
-    monkeypatch.setenv("PPO_JAX_CACHE", "0")
+def test_a_nan_run_is_not_presented_as_success(tmp_path, capsys):
     out = tmp_path / "run"
     rc = cli.main(["train", "discrete-bandit", "--seeds", "2", "--iterations", "2", "--set", "env.num_actions=3",
                    "--set", "env.noise=3e38", "--set", "epochs=1", "--out", str(out), "--no-progress"])

@@ -40,10 +40,8 @@ def assert_one_line_error(rc, err, *names):
 def run(tmp_path_factory):
     pytest.importorskip("mujoco_playground")
     out = tmp_path_factory.mktemp("playground") / "cartpole"
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("PPO_JAX_CACHE", "0")
-        rc = cli.main(["train", TASK, *TRAIN, "--checkpoint-every", "2", "--tensorboard", "--out", str(out),
-                       "--no-progress"])
+    rc = cli.main(["train", TASK, *TRAIN, "--checkpoint-every", "2", "--tensorboard", "--out", str(out),
+                   "--no-progress"])
     assert rc == 0
     return out
 

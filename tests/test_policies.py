@@ -21,11 +21,6 @@ from ppo_jax.normalization import normalize_obs
 from ppo_jax.tensorboard import read_scalars
 
 
-@pytest.fixture(autouse=True)
-def no_persistent_cache(monkeypatch):
-    monkeypatch.setenv("PPO_JAX_CACHE", "0")
-
-
 def run_cli(capsys, argv):
     rc = cli.main([str(a) for a in argv])
     out, err = capsys.readouterr()
@@ -157,10 +152,8 @@ def test_eval_of_a_discrete_bandit_pays_the_mean_of_the_trained_arm(tmp_path):
 def double_peak(tmp_path_factory):
     """A CLI run (policies and TensorBoard written by `ppo-jax train`)."""
     out = tmp_path_factory.mktemp("double-peak") / "run"
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("PPO_JAX_CACHE", "0")
-        assert cli.main(["train", "double-peak", "--seeds", "3", "--iterations", "6", "--tensorboard",
-                         "--out", str(out), "--no-progress"]) == 0
+    assert cli.main(["train", "double-peak", "--seeds", "3", "--iterations", "6", "--tensorboard",
+                     "--out", str(out), "--no-progress"]) == 0
     return out
 
 
