@@ -7,6 +7,13 @@ control range themselves, so for those two the action is mapped back to [-1, 1] 
 Episodes end by brax's own termination (`terminated`) or after `episode_length` steps (`truncated`,
 applied by `envs.base.AutoReset`).
 
+`solver_iterations` and `ls_iterations` (`--set env.ls_iterations=8`) override the MJX solver's
+iteration caps (None keeps brax's own: Ant and Humanoid 1 and 4, the rest the model's, e.g. Hopper
+4 and MuJoCo's default 50). Under vmap a solver loop runs until the slowest env has converged, so
+the line-search cap sets much of a contact-rich step's cost: Hopper's 64 steps x 320 envs from reset
+took 11.9 s on a CPU with brax's settings and 3.6 s with ls_iterations=8, its torso height
+unchanged to 1e-4 over 20 steps.
+
 brax's swimmer supports only its 'generalized' backend; `MJXSwimmer` builds the same task (brax's
 swimmer model, Gym's Swimmer reward: forward velocity minus 1e-4 |a|^2) on the 'mjx' backend.
 """
@@ -30,6 +37,8 @@ class MJXTask(Env):
     """A brax MJX environment; subclasses name the brax task."""
 
     episode_length: int = 1000
+    solver_iterations: int | None = None    # MJX solver's iteration cap; None: brax's
+    ls_iterations: int | None = None        # its line-search cap; None: brax's
     brax_name: ClassVar[str] = ""
     asset: ClassVar[str] = ""                 # the model file in brax/envs/assets
     rescales_actions: ClassVar[bool] = False  # brax's step maps [-1, 1] to the control range itself
@@ -37,6 +46,10 @@ class MJXTask(Env):
     def __post_init__(self):
         if self.episode_length < 1:
             raise ConfigError(f"env.episode_length={self.episode_length} is invalid; allowed: an integer >= 1")
+        for key in ("solver_iterations", "ls_iterations"):
+            value = getattr(self, key)
+            if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
+                raise ConfigError(f"env.{key}={value!r} is invalid; allowed: an integer >= 1, or none (brax's)")
 
     @property
     def max_episode_steps(self) -> int:
@@ -47,7 +60,12 @@ class MJXTask(Env):
         # Built eagerly even when first touched inside a jit trace: otherwise the model's arrays
         # would be staged as tracers and cached here, leaking into the next trace.
         with jax.ensure_compile_time_eval():
-            return self._build()
+            env = self._build()
+            caps = {field: value for field, value in (("opt.iterations", self.solver_iterations),
+                                                      ("opt.ls_iterations", self.ls_iterations)) if value is not None}
+            if caps:
+                env.sys = env.sys.tree_replace(caps)
+            return env
 
     def _build(self) -> Any:
         from brax import envs as brax_envs

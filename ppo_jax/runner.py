@@ -100,6 +100,33 @@ def enable_compilation_cache(path: str | os.PathLike | None = None) -> None:
     # an entry another one is still writing. Runs that hung in block_until_ready were all seen beside
     # other processes sharing this folder.
     jax.config.update("jax_compilation_cache_max_size", CACHE_MAX_BYTES)
+    stamp_unstamped_cache_entries(Path(path))
+
+
+def stamp_unstamped_cache_entries(path: Path) -> int:
+    """Give every entry in the cache folder that lacks one its last-use stamp (its mtime); returns
+    how many were stamped.
+
+    With a size limit JAX keeps a `KEY-atime` file beside each `KEY-cache` and reads all of them
+    before each write, so one entry without its stamp makes every later write fail (a warning per
+    compile, and nothing cached): entries written without a limit (JAX's default, or this project
+    before it set one) have none, and a process killed between the two writes leaves one without.
+    Written by hand, after jax._src.lru_cache (8 bytes, little-endian nanoseconds), as JAX has no
+    public repair."""
+    stamped = 0
+    try:
+        entries = list(path.glob("*-cache"))
+    except OSError:
+        return 0
+    for entry in entries:
+        stamp = entry.with_name(entry.name[: -len("-cache")] + "-atime")
+        try:
+            if not stamp.exists():
+                stamp.write_bytes(entry.stat().st_mtime_ns.to_bytes(8, "little"))
+                stamped += 1
+        except OSError:   # removed meanwhile by another process's eviction, or a read-only folder
+            continue
+    return stamped
 
 
 def run_cpu_computations_inline() -> None:

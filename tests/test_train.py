@@ -301,3 +301,21 @@ def test_brax_gaussian_trains_two_finite_iterations_on_a_bandit(network):
     if network == "tabular":
         raw = np.asarray(metrics["policy/scale_raw"])[:, 0]
         np.testing.assert_allclose(np.asarray(metrics["policy_std"]), np.logaddexp(0.0, raw) + 1e-3, rtol=1e-5)
+
+
+def test_unstamped_cache_entries_are_stamped_so_that_jax_can_write_again(tmp_path):
+    # JAX's size-limited cache reads every entry's last-use stamp before a write: one entry
+    # written without a limit (no stamp) makes every later write fail.
+    lru_cache = pytest.importorskip("jax._src.lru_cache")
+    from ppo_jax.runner import stamp_unstamped_cache_entries
+
+    (tmp_path / "old-cache").write_bytes(b"x" * 600)
+    cache = lru_cache.LRUCache(str(tmp_path), max_size=1000)
+    with pytest.raises(FileNotFoundError):
+        cache.put("new", b"y" * 600)
+    assert stamp_unstamped_cache_entries(tmp_path) == 1
+    assert stamp_unstamped_cache_entries(tmp_path) == 0
+    cache.put("new", b"y" * 600)
+    # The stamp is the entry's mtime, so the old entry is the least recently used and goes first.
+    assert cache.get("new") == b"y" * 600
+    assert not (tmp_path / "old-cache").exists()
