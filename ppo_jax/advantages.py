@@ -3,6 +3,8 @@
 Arrays are time-major, [T, N]. `next_values[t]` is V of the observation step t reached (its
 `final_obs`, before any auto-reset), so a truncated step bootstraps from where it really ended
 while a terminated one does not bootstrap at all; either way the recursion stops at an episode end.
+With `segment=L` the recursion also restarts every L steps, bootstrapping from the value there:
+Brax's PPO computes GAE over each unroll of `unroll_length` steps, and `--preset brax` matches it.
 """
 
 from __future__ import annotations
@@ -14,10 +16,15 @@ from ppo_jax.scan import scan
 
 
 def gae(rewards: jax.Array, values: jax.Array, next_values: jax.Array, terminated: jax.Array,
-        truncated: jax.Array, gamma: float, gae_lambda: float) -> tuple[jax.Array, jax.Array]:
+        truncated: jax.Array, gamma: float, gae_lambda: float,
+        segment: int | None = None) -> tuple[jax.Array, jax.Array]:
     """Returns (advantages, value targets), each [T, N]."""
     not_terminal = 1.0 - terminated.astype(rewards.dtype)
-    continues = 1.0 - jnp.logical_or(terminated, truncated).astype(rewards.dtype)
+    stops = jnp.logical_or(terminated, truncated)
+    if segment is not None:
+        segment_ends = (jnp.arange(rewards.shape[0]) + 1) % segment == 0
+        stops = jnp.logical_or(stops, segment_ends.reshape((-1,) + (1,) * (rewards.ndim - 1)))
+    continues = 1.0 - stops.astype(rewards.dtype)
     deltas = rewards + gamma * not_terminal * next_values - values
 
     def backward(carry, x):

@@ -47,7 +47,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         beta_bias_init=0.0, eval_envs=128),
     "brax": dict(
         network="mlp", baseline="value", iterations=31, batch_size=4096 * 80, num_envs=4096, minibatches=32,
-        epochs=4, gamma=0.97, gae_lambda=0.95, lr=3e-4, adam_eps=1e-8, anneal_lr=False, clip_eps=0.3,
+        epochs=4, gamma=0.97, gae_lambda=0.95, unroll_length=5, lr=3e-4, adam_eps=1e-8, anneal_lr=False, clip_eps=0.3,
         entropy_coef=1e-2, hidden_sizes=(32, 32, 32, 32), value_hidden_sizes=(256, 256, 256, 256, 256),
         activation="swish", normalize_observations=True, reward_scaling="constant", reward_scale=10.0,
         normalize_advantages=True, beta_bias_init=0.0, eval_envs=128,
@@ -84,6 +84,9 @@ class PPOConfig:
     # Returns and advantages.
     gamma: float = 0.99
     gae_lambda: float = 0.95
+    # GAE restarts every this many steps of an env's rollout, as Brax's does per unroll (a last
+    # segment may be shorter; None: only at episode ends).
+    unroll_length: int | None = None
     baseline: str = "value"
     normalize_advantages: bool = True
     # Losses and optimiser.
@@ -185,6 +188,8 @@ class PPOConfig:
                 raise ConfigError(
                     f"batch_size={self.batch_size} is not divisible by num_envs={self.num_envs}; "
                     "allowed: batch_size a multiple of num_envs")
+        if self.unroll_length is not None:
+            _at_least("unroll_length", self.unroll_length, 1)
         if self.batch_size % self.minibatches:
             raise ConfigError(
                 f"batch_size={self.batch_size} is not divisible into minibatches={self.minibatches}; "

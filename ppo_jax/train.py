@@ -170,7 +170,7 @@ class Trainer:
             values = nets.value.apply(params["value"], tr.obs)
             next_values = nets.value.apply(params["value"], tr.next_obs)
             advantages, returns = gae(tr.reward, values, next_values, tr.terminated, tr.truncated,
-                                      config.gamma, config.gae_lambda)
+                                      config.gamma, config.gae_lambda, config.unroll_length)
         else:
             values = returns = jnp.zeros_like(tr.reward)
             advantages = batch_mean_advantages(tr.reward, tr.terminated, tr.truncated, config.gamma)

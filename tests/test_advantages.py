@@ -54,6 +54,22 @@ def test_gae_matches_numpy_loop():
     np.testing.assert_allclose(np.asarray(got_ret), ref_ret, rtol=1e-5, atol=1e-5)
 
 
+@pytest.mark.parametrize("segment", [1, 2, 4])
+def test_gae_in_segments_is_gae_of_each_segment_on_its_own(segment):
+    """Brax's GAE over unrolls: each segment of `segment` steps is its own rollout, bootstrapped
+    from the value after its last step (the reference runs on each slice separately)."""
+    rewards, values, next_values, terminated, truncated = _random_rollout()
+    got_a, got_ret = adv.gae(jnp.asarray(rewards, jnp.float32), jnp.asarray(values, jnp.float32),
+                             jnp.asarray(next_values, jnp.float32), jnp.asarray(terminated),
+                             jnp.asarray(truncated), GAMMA, LAMBDA, segment=segment)
+    pieces = [_gae_reference(*(x[t:t + segment] for x in (rewards, values, next_values, terminated, truncated)),
+                             GAMMA, LAMBDA) for t in range(0, T, segment)]
+    np.testing.assert_allclose(np.asarray(got_a), np.concatenate([a for a, _ in pieces]), rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(got_ret), np.concatenate([r for _, r in pieces]), rtol=1e-5, atol=1e-5)
+    whole, _ = _gae_reference(rewards, values, next_values, terminated, truncated, GAMMA, LAMBDA)
+    assert np.abs(np.asarray(got_a) - whole).max() > 1e-2   # the cut changes the estimate
+
+
 def test_gae_reference_is_not_trivial():
     """Guard for the test above: the episode ends change the answer (so ignoring them would fail)."""
     rewards, values, next_values, terminated, truncated = _random_rollout()
