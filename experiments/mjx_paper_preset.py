@@ -109,7 +109,9 @@ def plot(out: Path, extra: list[str], parser: argparse.ArgumentParser) -> int:
     if not curves:
         parser.error(f"--plot {str(out)!r} holds no curves_<policy>.npz; allowed: an --out folder of this script")
     report = out / "mjx_paper_preset.json"
-    env = json.loads(report.read_text())["env"] if report.is_file() else ""
+    # The task's name: from this script's report, else from a `ppo-jax train` run folder's config.json.
+    sources = [report] + [path.parent / "config.json" for path in curves.values()]
+    env = next((json.loads(f.read_text()).get("env", "") for f in sources if f.is_file()), "")
     plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), sharey=True)
     for label, path in curves.items():
