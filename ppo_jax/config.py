@@ -87,6 +87,9 @@ class PPOConfig:
     # GAE restarts every this many steps of an env's rollout, as Brax's does per unroll (a last
     # segment may be shorter; None: only at episode ends).
     unroll_length: int | None = None
+    # Brax's PPO computes each minibatch's GAE in its loss, with the value net of that moment: a
+    # minibatch is then whole unrolls (needs unroll_length dividing batch_size // num_envs).
+    recompute_advantages: bool = False
     baseline: str = "value"
     normalize_advantages: bool = True
     # Losses and optimiser.
@@ -190,6 +193,18 @@ class PPOConfig:
                     "allowed: batch_size a multiple of num_envs")
         if self.unroll_length is not None:
             _at_least("unroll_length", self.unroll_length, 1)
+        if self.recompute_advantages:
+            if self.baseline != "value":
+                raise ConfigError(f"recompute_advantages=true needs baseline='value' (got {self.baseline!r}); "
+                                  "allowed: recompute_advantages=false")
+            if self.unroll_length is None or self.steps_per_env % self.unroll_length:
+                raise ConfigError(
+                    f"recompute_advantages=true needs unroll_length dividing the {self.steps_per_env} steps each "
+                    f"env runs per iteration (got unroll_length={self.unroll_length}); allowed: a divisor of it")
+            if (self.batch_size // self.unroll_length) % self.minibatches:
+                raise ConfigError(
+                    f"recompute_advantages=true splits the {self.batch_size // self.unroll_length} unrolls of a "
+                    f"batch into minibatches={self.minibatches}; allowed: a minibatches that divides them")
         if self.batch_size % self.minibatches:
             raise ConfigError(
                 f"batch_size={self.batch_size} is not divisible into minibatches={self.minibatches}; "

@@ -60,6 +60,13 @@ class TrainState:
     last_return: jax.Array    # latest mean episode return (carried while no episode ends)
 
 
+def split_into_unrolls(x: jax.Array, length: int) -> jax.Array:
+    """[T, N, ...] -> [T/length * N, length, ...]: each row one env's `length` consecutive steps."""
+    x = x.reshape((x.shape[0] // length, length) + x.shape[1:])
+    x = jnp.swapaxes(x, 1, 2)
+    return x.reshape((-1, length) + x.shape[3:])
+
+
 @dataclasses.dataclass(frozen=True)
 class Trainer:
     """The pieces of one compiled PPO program; `init`, `run` and `train` are pure functions."""
@@ -117,7 +124,12 @@ class Trainer:
         config, family = self.config, self.family
         new = self.networks.policy.apply(params["policy"], mb["obs"])
         log_ratio = family.log_prob(new, mb["sample"]) - mb["log_prob"]
-        advantages = normalize(mb["advantages"]) if config.normalize_advantages else mb["advantages"]
+        returns = mb["returns"]
+        if config.recompute_advantages:   # mb holds whole unrolls [B, L, ...]
+            advantages, returns = self._unroll_gae(params["value"], mb)
+        else:
+            advantages = mb["advantages"]
+        advantages = normalize(advantages) if config.normalize_advantages else advantages
         inputs = SurrogateInputs(
             log_ratio=log_ratio,
             advantages=advantages,
@@ -130,16 +142,27 @@ class Trainer:
         v_loss = jnp.zeros(())
         if self.networks.value is not None:
             values = self.networks.value.apply(params["value"], mb["obs"])
-            v_loss = value_loss(values, mb["values"], mb["returns"], config.clip_value, config.value_clip_eps)
+            v_loss = value_loss(values, mb["values"], returns, config.clip_value, config.value_clip_eps)
             loss = loss + config.value_coef * v_loss
         aux = {"policy_loss": policy_loss, "value_loss": v_loss, "entropy": entropy,
                "clip_fraction": clip_fraction(log_ratio, hp.clip_eps)}
         return loss, aux
 
+    def _unroll_gae(self, value_params: Any, mb: dict[str, Any]) -> tuple[jax.Array, jax.Array]:
+        """GAE and value targets of a minibatch of unrolls ([B, L]) under the current value net,
+        held constant for the gradient (as Brax's loss does)."""
+        config = self.config
+        values = self.networks.value.apply(value_params, mb["obs"])
+        next_values = self.networks.value.apply(value_params, mb["next_obs"])
+        time_major = lambda x: jnp.swapaxes(x, 0, 1)  # noqa: E731
+        advantages, returns = gae(*(time_major(x) for x in (mb["reward"], values, next_values, mb["terminated"],
+                                                             mb["truncated"])), config.gamma, config.gae_lambda)
+        return jax.lax.stop_gradient((time_major(advantages), time_major(returns)))
+
     def _update(self, params, opt_state, batch: dict[str, Any], hp: Hyperparams, key: jax.Array):
         config = self.config
         tx = self.optimizer(hp)
-        size = config.batch_size
+        size = jax.tree_util.tree_leaves(batch)[0].shape[0]   # samples, or unrolls
 
         def minibatch_step(carry, mb):
             params, opt_state = carry
@@ -151,7 +174,7 @@ class Trainer:
         def epoch(carry, epoch_key):
             order = jax.random.permutation(epoch_key, size)
             shuffled = jax.tree_util.tree_map(
-                lambda x: x[order].reshape((config.minibatches, config.minibatch_size) + x.shape[1:]), batch)
+                lambda x: x[order].reshape((config.minibatches, size // config.minibatches) + x.shape[1:]), batch)
             return scan(minibatch_step, carry, shuffled)
 
         (params, opt_state), aux = scan(epoch, (params, opt_state), jax.random.split(key, config.epochs))
@@ -175,10 +198,14 @@ class Trainer:
             values = returns = jnp.zeros_like(tr.reward)
             advantages = batch_mean_advantages(tr.reward, tr.terminated, tr.truncated, config.gamma)
 
-        flat = lambda x: x.reshape((config.batch_size,) + x.shape[2:])  # noqa: E731  [T, N, ...] -> [T*N, ...]
-        batch = jax.tree_util.tree_map(flat, {
-            "obs": tr.obs, "sample": tr.sample, "log_prob": tr.log_prob, "dist_params": tr.dist_params,
-            "advantages": advantages, "returns": returns, "values": values})
+        batch = {"obs": tr.obs, "sample": tr.sample, "log_prob": tr.log_prob, "dist_params": tr.dist_params,
+                 "advantages": advantages, "returns": returns, "values": values}
+        if config.recompute_advantages:   # whole unrolls, so that each minibatch's loss can run GAE over them
+            batch.update(reward=tr.reward, terminated=tr.terminated, truncated=tr.truncated, next_obs=tr.next_obs)
+            batch = jax.tree_util.tree_map(lambda x: split_into_unrolls(x, config.unroll_length), batch)
+        else:
+            flat = lambda x: x.reshape((config.batch_size,) + x.shape[2:])  # noqa: E731  [T, N, ...] -> [T*N, ...]
+            batch = jax.tree_util.tree_map(flat, batch)
         new_params, opt_state, losses = self._update(params, state.opt_state, batch, hp, update_key)
 
         new_dist = nets.policy.apply(new_params["policy"], batch["obs"])

@@ -319,3 +319,43 @@ def test_unstamped_cache_entries_are_stamped_so_that_jax_can_write_again(tmp_pat
     # The stamp is the entry's mtime, so the old entry is the least recently used and goes first.
     assert cache.get("new") == b"y" * 600
     assert not (tmp_path / "old-cache").exists()
+
+
+def test_unrolls_keep_each_envs_steps_in_order_so_their_gae_is_the_segmented_gae():
+    from ppo_jax.advantages import gae
+    from ppo_jax.train import split_into_unrolls
+
+    steps, n, length = 12, 3, 4
+    rng = np.random.default_rng(1)
+    rollout = [jnp.asarray(rng.normal(size=(steps, n)), jnp.float32) for _ in range(3)]
+    terminated, truncated = jnp.asarray(rng.random((steps, n)) < 0.15), jnp.asarray(rng.random((steps, n)) < 0.1)
+    whole, _ = gae(*rollout, terminated, truncated, 0.9, 0.8, segment=length)
+    pieces = [split_into_unrolls(x, length) for x in (*rollout, terminated, truncated)]
+    assert pieces[0].shape == (steps // length * n, length)
+    np.testing.assert_array_equal(np.asarray(pieces[0][1]), np.asarray(rollout[0][:length, 1]))  # env 1, steps 0..3
+    per_unroll, _ = gae(*(jnp.swapaxes(x, 0, 1) for x in pieces), 0.9, 0.8)
+    np.testing.assert_allclose(np.asarray(jnp.swapaxes(per_unroll, 0, 1)), np.asarray(split_into_unrolls(whole, length)),
+                               rtol=1e-6, atol=1e-6)
+
+
+@pytest.mark.parametrize("minibatches", [1, 4])
+def test_recomputed_advantages_match_the_rollouts_until_the_value_net_moves(minibatches):
+    """One epoch of one minibatch: the value net in the loss is the rollout's, so recomputing the
+    advantages there changes nothing; with four minibatches the later ones see a newer value net."""
+    from ppo_jax.config import PPOConfig
+
+    env = envs.make("double-peak")
+    config = PPOConfig(**envs.get_spec("double-peak").ppo_defaults).replace(
+        iterations=1, batch_size=64, num_envs=8, epochs=1, minibatches=minibatches, unroll_length=4,
+        network="mlp", baseline="value")
+    key = seed_keys([0])[0]
+    params = {}
+    for recompute in (False, True):
+        trainer = ppo_jax.make_trainer(config.replace(recompute_advantages=recompute), env)
+        state, _ = jax.device_get(compile_(trainer.train, key)(key))
+        params[recompute] = jax.tree_util.tree_leaves(state.params)
+    gaps = [float(np.abs(a - b).max()) for a, b in zip(params[False], params[True])]
+    if minibatches == 1:
+        assert max(gaps) < 1e-5
+    else:
+        assert max(gaps) > 1e-4
