@@ -47,7 +47,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         beta_bias_init=0.0, eval_envs=128),
     "brax": dict(
         network="mlp", baseline="value", iterations=31, batch_size=4096 * 80, num_envs=4096, minibatches=32,
-        epochs=4, gamma=0.97, gae_lambda=0.95, unroll_length=5, lr=3e-4, adam_eps=1e-8, anneal_lr=False, clip_eps=0.3,
+        epochs=4, gamma=0.97, gae_lambda=0.95, unroll_length=5, recompute_advantages=True, lr=3e-4,
+        adam_eps=1e-8, anneal_lr=False, clip_eps=0.3,
         entropy_coef=1e-2, hidden_sizes=(32, 32, 32, 32), value_hidden_sizes=(256, 256, 256, 256, 256),
         activation="swish", normalize_observations=True, reward_scaling="constant", reward_scale=10.0,
         normalize_advantages=True, beta_bias_init=0.0, eval_envs=128,

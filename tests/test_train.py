@@ -290,9 +290,9 @@ def test_brax_gaussian_trains_two_finite_iterations_on_a_bandit(network):
     env = envs.make("double-peak")
     spec = envs.get_spec("double-peak")
     config = PPOConfig(**dict(spec.ppo_defaults, **PRESETS["brax"])).replace(
-        iterations=2, batch_size=64, num_envs=16, minibatches=4, eval_envs=0)
+        iterations=2, batch_size=80, num_envs=16, minibatches=4, eval_envs=0)   # one unroll of 5 per env
     if network == "tabular":   # exercises the tabular diagnostics (policy_std from the family's scale)
-        config = config.replace(network="tabular", baseline="batch-mean")
+        config = config.replace(network="tabular", baseline="batch-mean", recompute_advantages=False)
     trainer = ppo_jax.make_trainer(config, env)
     state, metrics = jax.device_get(compile_(trainer.train, seed_keys([0])[0])(seed_keys([0])[0]))
     for name, value in metrics.items():
