@@ -85,6 +85,19 @@ def test_a_step_keeps_the_state_signature_though_brax_writes_floats_into_its_met
     assert all(jax.tree_util.tree_leaves(same))
 
 
+def test_solver_caps_reach_the_model_brax_steps_and_default_to_brax_own():
+    from ppo_jax.config import ConfigError
+
+    default = envs.make("hopper").brax_env.sys.opt
+    assert (default.iterations, default.ls_iterations) == (4, 50)        # hopper.xml and MuJoCo's default
+    capped = envs.make("hopper", solver_iterations=2, ls_iterations=8).brax_env.sys.opt
+    assert (capped.iterations, capped.ls_iterations) == (2, 8)
+    ant = envs.make("ant", ls_iterations=6).brax_env.sys.opt
+    assert (ant.iterations, ant.ls_iterations) == (1, 6)                 # brax's own Ant iterations kept
+    with pytest.raises(ConfigError, match="env.ls_iterations=0 is invalid"):
+        envs.make("hopper", ls_iterations=0)
+
+
 def test_mjx_training_notebook_trains_beta_and_gaussian(run, tmp_path):
     # Uses `run` so that it comes after the fixture's compile (whose Beta program it then loads from
     # the cache); its own checks are on what the notebook's experiment wrote.
