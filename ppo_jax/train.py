@@ -124,11 +124,11 @@ class Trainer:
         config, family = self.config, self.family
         new = self.networks.policy.apply(params["policy"], mb["obs"])
         log_ratio = family.log_prob(new, mb["sample"]) - mb["log_prob"]
-        returns = mb["returns"]
+        values = None if self.networks.value is None else self.networks.value.apply(params["value"], mb["obs"])
         if config.recompute_advantages:   # mb holds whole unrolls [B, L, ...]
-            advantages, returns = self._unroll_gae(params["value"], mb)
+            advantages, returns = self._unroll_gae(params["value"], values, mb)
         else:
-            advantages = mb["advantages"]
+            advantages, returns = mb["advantages"], mb["returns"]
         advantages = normalize(advantages) if config.normalize_advantages else advantages
         inputs = SurrogateInputs(
             log_ratio=log_ratio,
@@ -140,19 +140,17 @@ class Trainer:
         entropy = jnp.mean(family.entropy(new))
         loss = policy_loss - hp.entropy_coef * entropy
         v_loss = jnp.zeros(())
-        if self.networks.value is not None:
-            values = self.networks.value.apply(params["value"], mb["obs"])
+        if values is not None:
             v_loss = value_loss(values, mb["values"], returns, config.clip_value, config.value_clip_eps)
             loss = loss + config.value_coef * v_loss
         aux = {"policy_loss": policy_loss, "value_loss": v_loss, "entropy": entropy,
                "clip_fraction": clip_fraction(log_ratio, hp.clip_eps)}
         return loss, aux
 
-    def _unroll_gae(self, value_params: Any, mb: dict[str, Any]) -> tuple[jax.Array, jax.Array]:
-        """GAE and value targets of a minibatch of unrolls ([B, L]) under the current value net,
-        held constant for the gradient (as Brax's loss does)."""
+    def _unroll_gae(self, value_params: Any, values: jax.Array, mb: dict[str, Any]) -> tuple[jax.Array, jax.Array]:
+        """GAE and value targets of a minibatch of unrolls ([B, L]) under the current value net
+        (`values` its V(obs)), held constant for the gradient (as Brax's loss does)."""
         config = self.config
-        values = self.networks.value.apply(value_params, mb["obs"])
         next_values = self.networks.value.apply(value_params, mb["next_obs"])
         time_major = lambda x: jnp.swapaxes(x, 0, 1)  # noqa: E731
         advantages, returns = gae(*(time_major(x) for x in (mb["reward"], values, next_values, mb["terminated"],
@@ -199,11 +197,12 @@ class Trainer:
             advantages = batch_mean_advantages(tr.reward, tr.terminated, tr.truncated, config.gamma)
 
         batch = {"obs": tr.obs, "sample": tr.sample, "log_prob": tr.log_prob, "dist_params": tr.dist_params,
-                 "advantages": advantages, "returns": returns, "values": values}
+                 "values": values}
         if config.recompute_advantages:   # whole unrolls, so that each minibatch's loss can run GAE over them
             batch.update(reward=tr.reward, terminated=tr.terminated, truncated=tr.truncated, next_obs=tr.next_obs)
             batch = jax.tree_util.tree_map(lambda x: split_into_unrolls(x, config.unroll_length), batch)
         else:
+            batch.update(advantages=advantages, returns=returns)
             flat = lambda x: x.reshape((config.batch_size,) + x.shape[2:])  # noqa: E731  [T, N, ...] -> [T*N, ...]
             batch = jax.tree_util.tree_map(flat, batch)
         new_params, opt_state, losses = self._update(params, state.opt_state, batch, hp, update_key)
