@@ -15,6 +15,9 @@ import jax.numpy as jnp
 from ppo_jax.scan import scan
 
 
+SHORT_RECURSION = 16   # steps up to which `gae` unrolls its recursion
+
+
 def gae(rewards: jax.Array, values: jax.Array, next_values: jax.Array, terminated: jax.Array,
         truncated: jax.Array, gamma: float, gae_lambda: float,
         segment: int | None = None) -> tuple[jax.Array, jax.Array]:
@@ -32,7 +35,10 @@ def gae(rewards: jax.Array, values: jax.Array, next_values: jax.Array, terminate
         advantage = delta + gamma * gae_lambda * cont * carry
         return advantage, advantage
 
-    _, advantages = scan(backward, jnp.zeros_like(deltas[0]), (deltas, continues), reverse=True)
+    # A short recursion (the per-minibatch GAE over unrolls of 5) runs unrolled: as a loop, each of
+    # its few steps would be separate small kernels, 128 minibatches x L times per iteration.
+    _, advantages = scan(backward, jnp.zeros_like(deltas[0]), (deltas, continues), reverse=True,
+                         unroll=rewards.shape[0] <= SHORT_RECURSION)
     return advantages, advantages + values
 
 

@@ -13,9 +13,9 @@ import jax
 
 
 def scan(f: Callable[[Any, Any], tuple[Any, Any]], init: Any, xs: Any = None, length: int | None = None,
-         reverse: bool = False) -> tuple[Any, Any]:
+         reverse: bool = False, unroll: int | bool = 1) -> tuple[Any, Any]:
     steps = length if length is not None else jax.tree_util.tree_leaves(xs)[0].shape[0]
     if steps != 1:
-        return jax.lax.scan(f, init, xs, length=length, reverse=reverse)
+        return jax.lax.scan(f, init, xs, length=length, reverse=reverse, unroll=unroll)
     carry, y = f(init, None if xs is None else jax.tree_util.tree_map(lambda a: a[0], xs))
     return carry, jax.tree_util.tree_map(lambda a: a[None], y)

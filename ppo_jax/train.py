@@ -129,6 +129,7 @@ class Trainer:
             advantages, returns = self._unroll_gae(params["value"], values, mb)
         else:
             advantages, returns = mb["advantages"], mb["returns"]
+        raw_advantages = advantages
         advantages = normalize(advantages) if config.normalize_advantages else advantages
         inputs = SurrogateInputs(
             log_ratio=log_ratio,
@@ -141,10 +142,12 @@ class Trainer:
         loss = policy_loss - hp.entropy_coef * entropy
         v_loss = jnp.zeros(())
         if values is not None:
-            v_loss = value_loss(values, mb["values"], returns, config.clip_value, config.value_clip_eps)
+            v_loss = value_loss(values, mb.get("values", values), returns, config.clip_value, config.value_clip_eps)
             loss = loss + config.value_coef * v_loss
         aux = {"policy_loss": policy_loss, "value_loss": v_loss, "entropy": entropy,
-               "clip_fraction": clip_fraction(log_ratio, hp.clip_eps)}
+               "clip_fraction": clip_fraction(log_ratio, hp.clip_eps),
+               "minibatch_advantage_mean": jnp.mean(raw_advantages),
+               "minibatch_advantage_std": jnp.std(raw_advantages)}
         return loss, aux
 
     def _unroll_gae(self, value_params: Any, values: jax.Array, mb: dict[str, Any]) -> tuple[jax.Array, jax.Array]:
@@ -187,25 +190,32 @@ class Trainer:
                                        state.env_state, state.obs_stats, state.return_scaler, unroll_key)
         tr: Transition
 
-        if nets.value is not None:
-            values = nets.value.apply(params["value"], tr.obs)
-            next_values = nets.value.apply(params["value"], tr.next_obs)
-            advantages, returns = gae(tr.reward, values, next_values, tr.terminated, tr.truncated,
-                                      config.gamma, config.gae_lambda, config.unroll_length)
-        else:
-            values = returns = jnp.zeros_like(tr.reward)
-            advantages = batch_mean_advantages(tr.reward, tr.terminated, tr.truncated, config.gamma)
-
-        batch = {"obs": tr.obs, "sample": tr.sample, "log_prob": tr.log_prob, "dist_params": tr.dist_params,
-                 "values": values}
+        batch = {"obs": tr.obs, "sample": tr.sample, "log_prob": tr.log_prob, "dist_params": tr.dist_params}
         if config.recompute_advantages:   # whole unrolls, so that each minibatch's loss can run GAE over them
+            # The losses compute every advantage; the rollout's own values would only feed metrics
+            # (and value clipping): two value-net passes over the whole batch saved per iteration.
+            if config.clip_value:
+                batch["values"] = nets.value.apply(params["value"], tr.obs)
             batch.update(reward=tr.reward, terminated=tr.terminated, truncated=tr.truncated, next_obs=tr.next_obs)
             batch = jax.tree_util.tree_map(lambda x: split_into_unrolls(x, config.unroll_length), batch)
         else:
-            batch.update(advantages=advantages, returns=returns)
+            if nets.value is not None:
+                values = nets.value.apply(params["value"], tr.obs)
+                next_values = nets.value.apply(params["value"], tr.next_obs)
+                advantages, returns = gae(tr.reward, values, next_values, tr.terminated, tr.truncated,
+                                          config.gamma, config.gae_lambda, config.unroll_length)
+            else:
+                values = returns = jnp.zeros_like(tr.reward)
+                advantages = batch_mean_advantages(tr.reward, tr.terminated, tr.truncated, config.gamma)
+            batch.update(values=values, advantages=advantages, returns=returns)
             flat = lambda x: x.reshape((config.batch_size,) + x.shape[2:])  # noqa: E731  [T, N, ...] -> [T*N, ...]
             batch = jax.tree_util.tree_map(flat, batch)
         new_params, opt_state, losses = self._update(params, state.opt_state, batch, hp, update_key)
+
+        minibatch_advantages = losses.pop("minibatch_advantage_mean"), losses.pop("minibatch_advantage_std")
+        # Recomputed: over the minibatches' own advantages (the value net of each moment).
+        advantage_mean, advantage_std = (minibatch_advantages if config.recompute_advantages
+                                         else (jnp.mean(advantages), jnp.std(advantages)))
 
         new_dist = nets.policy.apply(new_params["policy"], batch["obs"])
         episodes = jnp.sum(tr.done)
@@ -218,8 +228,8 @@ class Trainer:
             **losses,
             "kl_old_new": jnp.mean(D.kl(family, batch["dist_params"], new_dist)),
             "kl_new_old": jnp.mean(D.kl(family, new_dist, batch["dist_params"])),
-            "advantage_mean": jnp.mean(advantages),
-            "advantage_std": jnp.std(advantages),
+            "advantage_mean": advantage_mean,
+            "advantage_std": advantage_std,
             "lr": hp.lr * (jnp.maximum(1.0 - (state.iteration + 1) / config.iterations, 0.0)
                            if config.anneal_lr else 1.0),
         }

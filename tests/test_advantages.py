@@ -43,7 +43,10 @@ def _random_rollout():
     return rewards, values, next_values, terminated, truncated
 
 
-def test_gae_matches_numpy_loop():
+@pytest.mark.parametrize("short_recursion", [0, adv.SHORT_RECURSION])
+def test_gae_matches_numpy_loop(short_recursion, monkeypatch):
+    """Both ways `gae` runs its recursion: as a loop (0: never unrolled) and unrolled (T = 7 steps)."""
+    monkeypatch.setattr(adv, "SHORT_RECURSION", short_recursion)
     rewards, values, next_values, terminated, truncated = _random_rollout()
     got_a, got_ret = adv.gae(jnp.asarray(rewards, jnp.float32), jnp.asarray(values, jnp.float32),
                              jnp.asarray(next_values, jnp.float32), jnp.asarray(terminated),

@@ -120,3 +120,20 @@ def test_bench_times_the_trainer_on_each_device_count(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "ppo_jax.cli", "bench", "discrete-bandit", "--devices", "3"],
                          cwd=root, env=env, capture_output=True, text=True, timeout=300)
     assert bad.returncode == 2 and "--devices 3 is invalid" in bad.stderr
+
+
+def test_gae_recursion_bench_times_both_ways_and_restores_the_threshold(capsys):
+    """`python -m experiments.bench_gae_recursion` (the README's looped-vs-unrolled figure) runs both
+    variants of the same trainer and leaves `gae`'s threshold as it found it."""
+    import re
+
+    from experiments import bench_gae_recursion
+    from ppo_jax import advantages
+
+    default = advantages.SHORT_RECURSION
+    bench_gae_recursion.main(["--env", "double-peak", "--envs", "8", "--repeats", "2"])
+    lines = capsys.readouterr().out.splitlines()
+    rates = {m.group(1): float(m.group(2).replace(",", "")) for m in
+             (re.match(r"(looped|unrolled) GAE: .* = ([\d,]+) env steps/s", line) for line in lines) if m}
+    assert set(rates) == {"looped", "unrolled"} and min(rates.values()) > 0
+    assert advantages.SHORT_RECURSION == default

@@ -349,13 +349,20 @@ def test_recomputed_advantages_match_the_rollouts_until_the_value_net_moves(mini
         iterations=1, batch_size=64, num_envs=8, epochs=1, minibatches=minibatches, unroll_length=4,
         network="mlp", baseline="value")
     key = seed_keys([0])[0]
-    params = {}
+    params, metrics = {}, {}
     for recompute in (False, True):
         trainer = ppo_jax.make_trainer(config.replace(recompute_advantages=recompute), env)
-        state, _ = jax.device_get(compile_(trainer.train, key)(key))
+        state, metrics[recompute] = jax.device_get(compile_(trainer.train, key)(key))
         params[recompute] = jax.tree_util.tree_leaves(state.params)
     gaps = [float(np.abs(a - b).max()) for a, b in zip(params[False], params[True])]
+    # A recomputing run reports the minibatches' own advantages (before normalisation); with one
+    # minibatch of the whole batch they are the rollout's.
+    stats = {r: np.array([metrics[r]["advantage_mean"][0], metrics[r]["advantage_std"][0]]) for r in metrics}
+    assert stats[False][1] > 0.1   # not normalised (that would be mean 0, std 1)
     if minibatches == 1:
         assert max(gaps) < 1e-5
+        np.testing.assert_allclose(stats[True], stats[False], rtol=1e-5, atol=1e-6)
     else:
         assert max(gaps) > 1e-4
+        # Later minibatches' advantages come from a value net already fitted to the earlier ones.
+        assert np.abs(stats[True] - stats[False]).max() > 1e-3 and stats[True][1] > 0.1
