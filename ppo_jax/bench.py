@@ -95,31 +95,36 @@ def trainer_throughput(config: PPOConfig, env: Any, seeds: int, chunks: int = 4,
     step = jax.jit(jax.vmap(lambda s: trainer.run(s, length)), donate_argnums=0).lower(state).compile()
     compile_seconds = time.perf_counter() - start
 
-    times, returns = [], []
+    evaluate = make_evaluate(config, trainer.env, eval_envs)
+
+    def evaluate_seed(s, key):
+        return jnp.mean(evaluate_train_state(evaluate, s, key)["episode_return"])
+
+    evaluate_seeds = jax.jit(jax.vmap(evaluate_seed))
+    eval_keys = jax.random.split(jax.random.key(1), seeds)
+    # After every chunk, outside the timed region: the curve to set against Brax's own evaluations
+    # at the same env steps (its epochs and our chunks both end on whole iterations).
+    times, returns, eval_returns, eval_seconds = [], [], [], []
     for i in range(chunks):
         start = time.perf_counter()
         state, metrics = step(state)
         jax.block_until_ready((state, metrics))
         times.append(time.perf_counter() - start)
         returns.append(np.asarray(metrics["episode_return"])[:, -1])
+        start = time.perf_counter()
+        eval_returns.append(np.asarray(evaluate_seeds(state, eval_keys)).tolist())
+        eval_seconds.append(time.perf_counter() - start)
     median = statistics.median(times[1:])
     steps_per_chunk = seeds * length * config.batch_size
-
-    evaluate = make_evaluate(config, trainer.env, eval_envs)
-
-    def evaluate_seed(s, key):
-        return jnp.mean(evaluate_train_state(evaluate, s, key)["episode_return"])
-
-    start = time.perf_counter()
-    eval_return = np.asarray(jax.jit(jax.vmap(evaluate_seed))(state, jax.random.split(jax.random.key(1), seeds)))
-    eval_seconds = time.perf_counter() - start
     return {"what": "ppo-jax trainer", "seeds": seeds, "envs_per_seed": config.envs_per_seed,
             "steps_per_env_per_iteration": config.steps_per_env, "batch_per_seed": config.batch_size,
             "iterations": config.iterations, "env_steps_per_seed": config.env_steps,
             "steps_per_second": steps_per_chunk / median, "median_chunk_seconds": median,
             "chunk_seconds": times, "init_seconds": init_seconds, "compile_seconds": compile_seconds,
-            "episode_return_final": returns[-1].tolist(), "eval_return": eval_return.tolist(),
-            "eval_envs": eval_envs, "eval_seconds_with_compile": eval_seconds}
+            "episode_return_final": returns[-1].tolist(), "eval_return": eval_returns[-1],
+            "eval_steps": [(i + 1) * length * config.batch_size for i in range(chunks)],
+            "eval_returns": eval_returns, "eval_envs": eval_envs,
+            "eval_seconds_with_compile": eval_seconds[0], "eval_seconds": eval_seconds}
 
 
 def stand_in_device_put_replicated() -> None:
@@ -235,3 +240,31 @@ def format_table(rows: Sequence[dict[str, Any]]) -> list[tuple[str, ...]]:
 
 
 TABLE_HEADER = ("measured", "batch", "env steps/s", "/ raw", "/ brax", "eval return", "compile s")
+
+
+def equal_step_tables(rows: Sequence[dict[str, Any]]) -> list[tuple[tuple[str, ...], list[tuple[str, ...]]]]:
+    """Eval return along the run, one table per envs-per-seed: each of our evaluation points (after
+    every chunk) against Brax's evaluation, with as many envs, at the nearest env step (the same
+    step when its epochs and our chunks line up, as with the presets). [(header, rows), ...]"""
+    from ppo_jax.stats import format_ci, mean_ci
+
+    def text(returns: Sequence[float]) -> str:
+        return format_ci(*mean_ci(np.asarray(returns)), digits=1) if len(returns) > 1 else f"{returns[0]:.1f}"
+
+    trainer_rows = [r for r in rows if r["what"] == "ppo-jax trainer" and r.get("eval_steps")]
+    tables = []
+    for envs in dict.fromkeys(r["envs_per_seed"] for r in trainer_rows):
+        ours = [r for r in trainer_rows if r["envs_per_seed"] == envs]
+        brax = next((r for r in rows if r["what"].startswith("brax") and r.get("envs") == envs), None)
+        header = ("env steps per seed", *(f"ppo-jax {r['seeds']} seed{'s' if r['seeds'] > 1 else ''} x {envs} envs"
+                                          for r in ours), *(("brax",) if brax else ()))
+        body = []
+        for i, step in enumerate(ours[0]["eval_steps"]):
+            row = [f"{step:,}"] + [text(r["eval_returns"][i]) for r in ours]
+            if brax is not None:
+                j = int(np.argmin([abs(s - step) for s in brax["eval_steps"]]))
+                value = brax["eval_returns"][j]
+                row.append("" if value is None else f"{value:.1f} (at {brax['eval_steps'][j]:,})")
+            body.append(tuple(row))
+        tables.append((header, body))
+    return tables

@@ -102,7 +102,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
         return {"env": plan["env_name"], "preset": plan["preset"], "device": bench.device_info(),
                 "versions": bench.versions(), "python": sys.version.split()[0],
                 "configs": [c.to_dict() for c in plan["configs"]], "results": rows,
-                "table": [dict(zip(bench.TABLE_HEADER, r)) for r in table]}
+                "table": [dict(zip(bench.TABLE_HEADER, r)) for r in table],
+                "eval_at_equal_steps": [[dict(zip(header, r)) for r in body]
+                                        for header, body in bench.equal_step_tables(rows)]}
 
     def report(row: dict[str, Any]) -> None:
         rows.append(row)
@@ -133,6 +135,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
     print()
     _print_table(bench.TABLE_HEADER, bench.format_table(rows))
+    for header, body in bench.equal_step_tables(rows):
+        print("\neval return (deterministic) along the run, at equal env steps:")
+        _print_table(header, body)
     for r in rows:
         if r.get("scaling_efficiency") is not None:
             print(f"{r['seeds']} seeds on {r['devices']} device(s): scaling efficiency {r['scaling_efficiency']:.2f}")

@@ -40,8 +40,27 @@ def test_bench_json_records_device_versions_and_every_measurement(bandit_bench):
         assert len(t["eval_return"]) == t["seeds"]
         # Noiseless double peak: a deterministic evaluation pays r(mean) in (0, 1.1].
         assert all(0.0 < r <= 1.1 + 1e-6 for r in t["eval_return"])
+        # Evaluated after each chunk of 4 iterations x 16 samples.
+        assert t["eval_steps"] == [64, 128, 192, 256]
+        assert [len(e) for e in t["eval_returns"]] == [t["seeds"]] * 4 and t["eval_returns"][-1] == t["eval_return"]
     assert [row["measured"] for row in record["table"]] == whats
     assert record["table"][0]["/ raw"] == "1.00"
+    (table,) = record["eval_at_equal_steps"]
+    assert [row["env steps per seed"] for row in table] == ["64", "128", "192", "256"]
+    assert table[-1]["ppo-jax 1 seed x 16 envs"] == f"{trainer[0]['eval_return'][0]:.1f}"
+    assert table[-1]["ppo-jax 3 seeds x 16 envs"].startswith(f"{np.mean(trainer[1]['eval_return']):.1f} [")
+
+
+def test_equal_step_evals_pick_brax_evaluation_nearest_each_of_ours():
+    ours = {"what": "ppo-jax trainer", "seeds": 1, "envs_per_seed": 4, "eval_steps": [100, 200],
+            "eval_returns": [[1.0], [2.0]]}
+    other_envs = dict(ours, envs_per_seed=8, eval_returns=[[5.0], [6.0]])
+    brax = {"what": "brax.training.agents.ppo", "envs": 4, "eval_steps": [0, 90, 180, 270],
+            "eval_returns": [10.0, 11.0, 12.0, 13.0]}
+    (header, body), (header8, body8) = bench.equal_step_tables([ours, other_envs, brax])
+    assert header == ("env steps per seed", "ppo-jax 1 seed x 4 envs", "brax")
+    assert body == [("100", "1.0", "11.0 (at 90)"), ("200", "2.0", "12.0 (at 180)")]
+    assert header8 == ("env steps per seed", "ppo-jax 1 seed x 8 envs") and body8[1] == ("200", "6.0")
 
 
 def test_raw_stepping_counts_envs_times_steps():
