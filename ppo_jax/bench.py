@@ -165,6 +165,19 @@ class BraxSettings:
     def steps_per_iteration(self) -> int:
         return self.batch_size * self.num_minibatches * self.unroll_length
 
+    @classmethod
+    def matching(cls, config: PPOConfig, episode_length: int) -> "BraxSettings":
+        """Brax's batch shape for the same iteration as `config`'s: its envs, steps per env split
+        into unrolls, minibatches and epochs (at 4096 envs with the Brax preset: Brax's defaults;
+        at E envs: E/2 unrolls per minibatch, not a fixed 2048). The rest stays Brax's preset."""
+        unroll = config.unroll_length or config.steps_per_env
+        batch, rest = divmod(config.batch_size, unroll * config.minibatches)
+        if rest or config.steps_per_env % unroll:
+            raise ValueError(f"{config.envs_per_seed} envs x {config.steps_per_env} steps do not split into "
+                             f"{config.minibatches} minibatches of whole unrolls of {unroll}")
+        return cls(num_envs=config.envs_per_seed, episode_length=episode_length, unroll_length=unroll,
+                   batch_size=batch, num_minibatches=config.minibatches, num_updates_per_batch=config.epochs)
+
 
 def brax_throughput(brax_env: Any, num_timesteps: int, settings: BraxSettings = BraxSettings(),
                     num_evals: int = 6, seed: int = 0) -> dict[str, Any]:

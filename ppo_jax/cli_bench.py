@@ -76,6 +76,14 @@ def plan_bench(args: argparse.Namespace) -> dict[str, Any]:
         iterations = -(-iterations // CHUNKS) * CHUNKS
         config = base.replace(num_envs=envs_per_seed, batch_size=batch, iterations=iterations).validate()
         make_family(config, env.action_space)
+        if args.vs_brax:
+            from ppo_jax.bench import BraxSettings   # brax itself is imported only when it runs
+
+            try:
+                BraxSettings.matching(config, env.max_episode_steps)
+            except ValueError as error:
+                raise ConfigError(f"--vs-brax: {error}; allowed: --envs E with E x {config.steps_per_env} "
+                                  "divisible by the unroll length x minibatches")
         configs.append(config)
     devices = _counts(args.devices, [], "--devices") if args.devices else []
     out = Path(args.out) if args.out else Path("runs") / f"bench-{args.env}-{datetime.datetime.now():%Y%m%d-%H%M%S}"
@@ -130,7 +138,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
                                 envs_per_seed=envs_per_seed,
                                 scaling_efficiency=r["steps_per_second"] / (k * base) if base else None))
         if args.vs_brax:
-            settings = bench.BraxSettings(num_envs=envs_per_seed, episode_length=env.max_episode_steps)
+            settings = bench.BraxSettings.matching(config, env.max_episode_steps)
             report(bench.brax_throughput(env.brax_env, config.env_steps, settings))
 
     print()

@@ -101,7 +101,21 @@ def test_brax_trainer_is_timed_after_its_compiling_epochs():
     assert row["eval_return"] is not None
 
 
+def test_brax_settings_match_our_iteration_at_any_env_count():
+    from ppo_jax.config import PRESETS, PPOConfig
+
+    preset = PPOConfig(**PRESETS["brax"])
+    assert bench.BraxSettings.matching(preset, 1000) == bench.BraxSettings()   # 4096 envs: Brax's defaults
+    small = preset.replace(num_envs=256, batch_size=256 * 80)
+    settings = bench.BraxSettings.matching(small, 1000)
+    assert settings.num_envs == 256 and settings.batch_size == 128
+    assert settings.steps_per_iteration == small.batch_size   # not 2048 x 32 x 5 = 1280 steps per env
+    with pytest.raises(ValueError, match="do not split"):
+        bench.BraxSettings.matching(preset.replace(num_envs=255, batch_size=255 * 80), 1000)
+
+
 @pytest.mark.parametrize("argv, message", [
+    (["bench", "ant", "--preset", "paper", "--envs", "48", "--vs-brax"], "--vs-brax: 48 envs x 64 steps do not split"),
     (["bench", "double-peak", "--seeds", "0"], "--seeds 0 is invalid"),
     (["bench", "double-peak", "--envs", "x"], "--envs 'x' is not an integer"),
     (["bench", "double-peak", "--steps", "-5"], "--steps -5 is invalid"),
