@@ -21,6 +21,10 @@ class EnvSpec:
     description: str
     ppo_defaults: Mapping[str, Any]
     presets: tuple[str, ...] = ()   # names in ppo_jax.config.PRESETS that apply (MJX tasks)
+    # The task's own keys under every preset (the policy family). A preset starts from PPOConfig's
+    # defaults plus these, not from `ppo_defaults`: those are the paper preset's, and its keys that
+    # the Brax preset leaves unset (value_lr=2e-5) would otherwise leak into it.
+    preset_base: Mapping[str, Any] = dataclasses.field(default_factory=dict)
 
     def env_class(self) -> type:
         module, cls = self.target.split(":")
@@ -35,7 +39,7 @@ class EnvSpec:
         if preset not in self.presets:
             allowed = ", ".join(self.presets) if self.presets else "none (the defaults are the paper's set-up)"
             raise ConfigError(f"--preset {preset!r} does not apply to {self.name}; allowed: {allowed}")
-        return PPOConfig(**dict(self.ppo_defaults, **PRESETS[preset]))
+        return PPOConfig(**dict(self.preset_base, **PRESETS[preset]))
 
 
 ENVS: dict[str, EnvSpec] = {
@@ -70,7 +74,7 @@ for _name, _cls, _what in [
     ("ant", "Ant", "Ant, MJX (brax); not in the paper, Brax's speed benchmark"),
 ]:
     ENVS[_name] = EnvSpec(_name, f"envs.mjx:{_cls}", _what, dict(PRESETS["paper"], policy="gaussian"),
-                          presets=("paper", "brax"))
+                          presets=("paper", "brax"), preset_base=dict(policy="gaussian"))
 
 
 def get_spec(name: str) -> EnvSpec:
@@ -91,7 +95,8 @@ def _playground_spec(task: str) -> EnvSpec:
     # Playground's suite tasks are MJX scenes like the paper's: the same presets and defaults.
     return EnvSpec(f"playground:{task}", f"envs.playground:{task}",
                    f"MuJoCo Playground {task} (DeepMind Control Suite on MJX)",
-                   dict(PRESETS["paper"], policy="gaussian"), presets=("paper", "brax"))
+                   dict(PRESETS["paper"], policy="gaussian"), presets=("paper", "brax"),
+                   preset_base=dict(policy="gaussian"))
 
 
 def make(name: str, **params: Any) -> Any:

@@ -246,6 +246,19 @@ def test_single_peak_failure_mode_1(single_peak_runs):
 
 # ---- the Brax preset's Gaussian: tanh-squashed, std = softplus(head) + 1e-3 ------------------------
 
+@pytest.mark.parametrize("task", ["ant", "hopper"])
+def test_a_preset_is_that_preset_and_the_task_policy_with_nothing_of_the_other(task):
+    """The MJX tasks' defaults are the paper preset; `--preset brax` once started from them, so the
+    paper's value-net rate (value_lr=2e-5, 15x below Brax's 3e-4) ran in every Brax-preset run."""
+    from ppo_jax.config import PRESETS, PPOConfig
+
+    spec = envs.get_spec(task)
+    for preset in ("brax", "paper"):
+        assert spec.default_config(preset) == PPOConfig(policy="gaussian", **PRESETS[preset])
+    assert spec.default_config("brax").value_lr is None and spec.default_config("paper").value_lr == 2e-5
+    assert spec.default_config() == spec.default_config("paper")
+
+
 def test_brax_preset_policy_starts_near_std_0694_with_a_state_dependent_scale_head():
     from envs.spaces import Box
     from ppo_jax import distributions as D
