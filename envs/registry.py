@@ -62,6 +62,7 @@ ENVS: dict[str, EnvSpec] = {
 }
 
 # The paper's eight MuJoCo tasks (and ant) on MJX; defaults: the paper preset, Gaussian policy.
+_MJX_TASK = dict(policy="gaussian")   # what every preset of an MJX task adds to the preset itself
 for _name, _cls, _what in [
     ("walker2d", "Walker2d", "Walker2d, MJX (brax)"),
     ("humanoid", "Humanoid", "Humanoid, MJX (brax); actions [-0.4, 0.4]"),
@@ -73,8 +74,8 @@ for _name, _cls, _what in [
     ("inverted-double-pendulum", "InvertedDoublePendulum", "InvertedDoublePendulum, MJX (brax)"),
     ("ant", "Ant", "Ant, MJX (brax); not in the paper, Brax's speed benchmark"),
 ]:
-    ENVS[_name] = EnvSpec(_name, f"envs.mjx:{_cls}", _what, dict(PRESETS["paper"], policy="gaussian"),
-                          presets=("paper", "brax"), preset_base=dict(policy="gaussian"))
+    ENVS[_name] = EnvSpec(_name, f"envs.mjx:{_cls}", _what, dict(PRESETS["paper"], **_MJX_TASK),
+                          presets=("paper", "brax"), preset_base=_MJX_TASK)
 
 
 def get_spec(name: str) -> EnvSpec:
@@ -95,8 +96,7 @@ def _playground_spec(task: str) -> EnvSpec:
     # Playground's suite tasks are MJX scenes like the paper's: the same presets and defaults.
     return EnvSpec(f"playground:{task}", f"envs.playground:{task}",
                    f"MuJoCo Playground {task} (DeepMind Control Suite on MJX)",
-                   dict(PRESETS["paper"], policy="gaussian"), presets=("paper", "brax"),
-                   preset_base=dict(policy="gaussian"))
+                   dict(PRESETS["paper"], **_MJX_TASK), presets=("paper", "brax"), preset_base=_MJX_TASK)
 
 
 def make(name: str, **params: Any) -> Any:

@@ -228,6 +228,13 @@ def device_info() -> dict[str, Any]:
             "device_count": jax.device_count()}
 
 
+def _returns_text(returns: Sequence[float]) -> str:
+    """One seed's return, or the seeds' mean with its 95% CI."""
+    from ppo_jax.stats import format_ci, mean_ci
+
+    return format_ci(*mean_ci(np.asarray(returns)), digits=1) if len(returns) > 1 else f"{returns[0]:.1f}"
+
+
 def format_table(rows: Sequence[dict[str, Any]]) -> list[tuple[str, ...]]:
     """Table rows: what, batch, steps/s, ratio to raw stepping, ratio to Brax, eval return, compile s."""
     raw = next((r["steps_per_second"] for r in rows if r["what"] == "raw stepping"), None)
@@ -241,9 +248,7 @@ def format_table(rows: Sequence[dict[str, Any]]) -> list[tuple[str, ...]]:
             batch = f"{r['envs']} envs"
         eval_return = r.get("eval_return")
         if isinstance(eval_return, list):
-            from ppo_jax.stats import format_ci, mean_ci
-
-            eval_text = format_ci(*mean_ci(np.asarray(eval_return)), digits=1) if len(eval_return) > 1 else f"{eval_return[0]:.1f}"
+            eval_text = _returns_text(eval_return)
         else:
             eval_text = "" if eval_return is None else f"{eval_return:.1f}"
         out.append((r["what"], batch, f"{sps:,.0f}", f"{sps / raw:.2f}" if raw else "",
@@ -259,11 +264,6 @@ def equal_step_tables(rows: Sequence[dict[str, Any]]) -> list[tuple[tuple[str, .
     """Eval return along the run, one table per envs-per-seed: each of our evaluation points (after
     every chunk) against Brax's evaluation, with as many envs, at the nearest env step (the same
     step when its epochs and our chunks line up, as with the presets). [(header, rows), ...]"""
-    from ppo_jax.stats import format_ci, mean_ci
-
-    def text(returns: Sequence[float]) -> str:
-        return format_ci(*mean_ci(np.asarray(returns)), digits=1) if len(returns) > 1 else f"{returns[0]:.1f}"
-
     trainer_rows = [r for r in rows if r["what"] == "ppo-jax trainer" and r.get("eval_steps")]
     tables = []
     for envs in dict.fromkeys(r["envs_per_seed"] for r in trainer_rows):
@@ -273,7 +273,7 @@ def equal_step_tables(rows: Sequence[dict[str, Any]]) -> list[tuple[tuple[str, .
                                           for r in ours), *(("brax",) if brax else ()))
         body = []
         for i, step in enumerate(ours[0]["eval_steps"]):
-            row = [f"{step:,}"] + [text(r["eval_returns"][i]) for r in ours]
+            row = [f"{step:,}"] + [_returns_text(r["eval_returns"][i]) for r in ours]
             if brax is not None:
                 j = int(np.argmin([abs(s - step) for s in brax["eval_steps"]]))
                 value = brax["eval_returns"][j]

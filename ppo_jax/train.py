@@ -129,7 +129,7 @@ class Trainer:
             advantages, returns = self._unroll_gae(params["value"], values, mb)
         else:
             advantages, returns = mb["advantages"], mb["returns"]
-        raw_advantages = advantages
+        recomputed = advantages
         advantages = normalize(advantages) if config.normalize_advantages else advantages
         inputs = SurrogateInputs(
             log_ratio=log_ratio,
@@ -145,9 +145,9 @@ class Trainer:
             v_loss = value_loss(values, mb.get("values", values), returns, config.clip_value, config.value_clip_eps)
             loss = loss + config.value_coef * v_loss
         aux = {"policy_loss": policy_loss, "value_loss": v_loss, "entropy": entropy,
-               "clip_fraction": clip_fraction(log_ratio, hp.clip_eps),
-               "minibatch_advantage_mean": jnp.mean(raw_advantages),
-               "minibatch_advantage_std": jnp.std(raw_advantages)}
+               "clip_fraction": clip_fraction(log_ratio, hp.clip_eps)}
+        if config.recompute_advantages:   # the iteration's advantage metrics (before normalisation)
+            aux.update(advantage_mean=jnp.mean(recomputed), advantage_std=jnp.std(recomputed))
         return loss, aux
 
     def _unroll_gae(self, value_params: Any, values: jax.Array, mb: dict[str, Any]) -> tuple[jax.Array, jax.Array]:
@@ -212,10 +212,8 @@ class Trainer:
             batch = jax.tree_util.tree_map(flat, batch)
         new_params, opt_state, losses = self._update(params, state.opt_state, batch, hp, update_key)
 
-        minibatch_advantages = losses.pop("minibatch_advantage_mean"), losses.pop("minibatch_advantage_std")
-        # Recomputed: over the minibatches' own advantages (the value net of each moment).
-        advantage_mean, advantage_std = (minibatch_advantages if config.recompute_advantages
-                                         else (jnp.mean(advantages), jnp.std(advantages)))
+        if not config.recompute_advantages:   # else `losses` has them, from the minibatches' own
+            losses.update(advantage_mean=jnp.mean(advantages), advantage_std=jnp.std(advantages))
 
         new_dist = nets.policy.apply(new_params["policy"], batch["obs"])
         episodes = jnp.sum(tr.done)
@@ -228,8 +226,6 @@ class Trainer:
             **losses,
             "kl_old_new": jnp.mean(D.kl(family, batch["dist_params"], new_dist)),
             "kl_new_old": jnp.mean(D.kl(family, new_dist, batch["dist_params"])),
-            "advantage_mean": advantage_mean,
-            "advantage_std": advantage_std,
             "lr": hp.lr * (jnp.maximum(1.0 - (state.iteration + 1) / config.iterations, 0.0)
                            if config.anneal_lr else 1.0),
         }
