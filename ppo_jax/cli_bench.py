@@ -3,10 +3,10 @@
     ppo-jax bench ENV [--preset brax|paper] [--seeds S [S ...]] [--envs E [E ...]] [--steps T]
                   [--repeats R] [--vs-brax] [--set KEY=VALUE ...] [--out DIR]
 
-For every E in --envs: raw stepping of E envs (no policy, no learning; with and without the
-auto-reset) and this trainer with each S in --seeds vmapped (E envs per seed, T env steps per
-seed, the first quarter a warm-up); with --vs-brax, Brax's own trainer on the same env and
-preset for T steps. Prints a table (steps/s, ratios to raw stepping and to Brax, eval return at
+For every E in --envs, in this order: raw stepping of E envs (no policy, no learning; with and
+without the auto-reset); with --vs-brax, Brax's own trainer on the same env and preset for T
+steps; and this trainer with each S in --seeds vmapped (E envs per seed, T env steps per seed,
+the first quarter a warm-up). The baselines come first so that a run cut short keeps them. Prints a table (steps/s, ratios to raw stepping and to Brax, eval return at
 equal steps) and writes DIR/bench.json (device, versions, batch shapes, every timing).
 """
 
@@ -126,6 +126,11 @@ def cmd_bench(args: argparse.Namespace) -> int:
         report(bench.raw_stepping(env, envs_per_seed, RAW_STEPS, args.repeats))
         report(bench.raw_stepping(env, envs_per_seed, RAW_STEPS, args.repeats, auto_reset=True,
                                   episode_steps=config.max_episode_steps))
+        # The baselines before our rows: a call cut off by a device time limit keeps what ours is
+        # measured against (bench.json is rewritten after every row).
+        if args.vs_brax:
+            settings = bench.BraxSettings.matching(config, env.max_episode_steps)
+            report(bench.brax_throughput(env.brax_env, config.env_steps, settings))
         for seeds in plan["seeds"]:
             report(bench.trainer_throughput(config, env, seeds, CHUNKS, eval_envs=args.eval_envs))
         if plan["devices"]:
@@ -137,9 +142,6 @@ def cmd_bench(args: argparse.Namespace) -> int:
                     report(dict(r, what=f"ppo-jax trainer on {k} device{'s' if k > 1 else ''}", seeds=seeds,
                                 envs_per_seed=envs_per_seed,
                                 scaling_efficiency=r["steps_per_second"] / (k * base) if base else None))
-        if args.vs_brax:
-            settings = bench.BraxSettings.matching(config, env.max_episode_steps)
-            report(bench.brax_throughput(env.brax_env, config.env_steps, settings))
 
     print()
     _print_table(bench.TABLE_HEADER, bench.format_table(rows))

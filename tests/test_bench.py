@@ -10,6 +10,7 @@ import json
 import numpy as np
 import pytest
 
+import envs
 from ppo_jax import bench
 from ppo_jax.cli import main
 
@@ -170,3 +171,38 @@ def test_gae_recursion_bench_times_both_ways_and_restores_the_threshold(capsys):
              (re.match(r"(looped|unrolled) GAE: .* = ([\d,]+) env steps/s", line) for line in lines) if m}
     assert set(rates) == {"looped", "unrolled"} and min(rates.values()) > 0
     assert advantages.SHORT_RECURSION == default
+
+
+def test_the_baselines_are_measured_before_our_trainer_so_a_cut_short_run_keeps_them(monkeypatch, tmp_path):
+    """With --vs-brax the order is raw stepping, Brax's trainer, ours: bench.json is rewritten
+    after each row, so a call stopped by a device time limit in our rows still has Brax's.
+    (The three measurements are stood in for here; each has its own test above.)"""
+    calls = []
+
+    def raw(env, num_envs, steps, repeats, auto_reset=False, episode_steps=None):
+        calls.append("raw + reset" if auto_reset else "raw")
+        return {"what": "raw stepping" + (" + auto-reset" if auto_reset else ""), "envs": num_envs,
+                "steps_per_second": 2.0}
+
+    def brax(brax_env, env_steps, settings):
+        calls.append("brax")
+        # What a cut-short run's file holds when Brax's row is written: the raw rows and Brax's.
+        saved = json.loads((tmp_path / "bench.json").read_text())
+        assert [r["what"] for r in saved["results"]] == ["raw stepping", "raw stepping + auto-reset"]
+        return {"what": "brax.training.agents.ppo", "envs": settings.num_envs, "steps_per_second": 1.0,
+                "eval_steps": [0], "eval_returns": [0.0]}
+
+    def ours(config, env, seeds, chunks, eval_envs):
+        calls.append(f"ours x{seeds}")
+        return {"what": "ppo-jax trainer", "seeds": seeds, "envs_per_seed": config.envs_per_seed,
+                "steps_per_second": 1.5}
+
+    monkeypatch.setattr(bench, "raw_stepping", raw)
+    monkeypatch.setattr(bench, "brax_throughput", brax)
+    monkeypatch.setattr(bench, "trainer_throughput", ours)
+    monkeypatch.setattr(type(envs.make("inverted-pendulum")), "brax_env", None)  # never built here
+    assert main(["bench", "inverted-pendulum", "--seeds", "1", "2", "--envs", "64", "--steps", "64000",
+                 "--vs-brax", "--out", str(tmp_path)]) == 0
+    assert calls == ["raw", "raw + reset", "brax", "ours x1", "ours x2"]
+    saved = json.loads((tmp_path / "bench.json").read_text())
+    assert saved["complete"] is True and [r["what"] for r in saved["results"]][2] == "brax.training.agents.ppo"
