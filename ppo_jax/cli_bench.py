@@ -1,10 +1,10 @@
 """`ppo-jax bench`: raw env stepping, this trainer and (with --vs-brax) Brax's PPO, timed in one process.
 
     ppo-jax bench ENV [--preset brax|paper] [--seeds S [S ...]] [--envs E [E ...]] [--steps T]
-                  [--repeats R] [--vs-brax] [--set KEY=VALUE ...] [--out DIR]
+                  [--repeats R] [--no-raw] [--vs-brax] [--set KEY=VALUE ...] [--out DIR]
 
 For every E in --envs, in this order: raw stepping of E envs (no policy, no learning; with and
-without the auto-reset); with --vs-brax, Brax's own trainer on the same env and preset for T
+without the auto-reset; --no-raw leaves it out); with --vs-brax, Brax's own trainer on the same env and preset for T
 steps; and this trainer with each S in --seeds vmapped (E envs per seed, T env steps per seed,
 the first quarter a warm-up). The baselines come first, so that a run cut short keeps them.
 Prints a table (steps/s, ratios to raw stepping and to Brax, eval return at equal steps) and
@@ -124,9 +124,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
     for config in plan["configs"]:
         envs_per_seed = config.envs_per_seed
         print(f"{plan['env_name']}: {envs_per_seed} envs per seed", file=sys.stderr, flush=True)
-        report(bench.raw_stepping(env, envs_per_seed, RAW_STEPS, args.repeats))
-        report(bench.raw_stepping(env, envs_per_seed, RAW_STEPS, args.repeats, auto_reset=True,
-                                  episode_steps=config.max_episode_steps))
+        if not args.no_raw:
+            report(bench.raw_stepping(env, envs_per_seed, RAW_STEPS, args.repeats))
+            report(bench.raw_stepping(env, envs_per_seed, RAW_STEPS, args.repeats, auto_reset=True,
+                                      episode_steps=config.max_episode_steps))
         # The baselines before our rows: a call cut off by a device time limit keeps what ours is
         # measured against (bench.json is rewritten after every row).
         if args.vs_brax:
@@ -168,6 +169,9 @@ def add_parser(sub: Any) -> None:
                        help=f"env steps per seed of each trainer run (rounded up to {CHUNKS} equal chunks; "
                             f"default {2 * CHUNKS} iterations)")
     bench.add_argument("--repeats", type=int, default=5, help="timed repeats of raw stepping (default 5)")
+    bench.add_argument("--no-raw", action="store_true",
+                       help="leave out the raw-stepping rows (on the GPU about a minute of compilation per "
+                            "env count, for a short device window; the '/ raw' column is then empty)")
     bench.add_argument("--eval-envs", type=int, default=128, help="envs of the final evaluation (default 128)")
     bench.add_argument("--devices", nargs="+", metavar="N",
                        help="also time the trainer (ppo_jax.runner, seeds laid over a mesh) on N local devices "

@@ -206,3 +206,15 @@ def test_the_baselines_are_measured_before_our_trainer_so_a_cut_short_run_keeps_
     assert calls == ["raw", "raw + reset", "brax", "ours x1", "ours x2"]
     saved = json.loads((tmp_path / "bench.json").read_text())
     assert saved["complete"] is True and [r["what"] for r in saved["results"]][2] == "brax.training.agents.ppo"
+
+    # --no-raw (for a short device window) leaves out exactly the two raw rows, and the ratio to raw.
+    calls.clear()
+    monkeypatch.setattr(bench, "brax_throughput", lambda brax_env, env_steps, settings: (
+        calls.append("brax") or {"what": "brax.training.agents.ppo", "envs": settings.num_envs,
+                                 "steps_per_second": 1.0, "eval_steps": [0], "eval_returns": [0.0]}))
+    assert main(["bench", "inverted-pendulum", "--seeds", "2", "--envs", "64", "--steps", "64000",
+                 "--vs-brax", "--no-raw", "--out", str(tmp_path / "no-raw")]) == 0
+    assert calls == ["brax", "ours x2"]
+    table = json.loads((tmp_path / "no-raw" / "bench.json").read_text())["table"]
+    assert [(r["measured"], r["/ raw"], r["/ brax"]) for r in table] == [
+        ("brax.training.agents.ppo", "", "1.00"), ("ppo-jax trainer", "", "1.50")]
