@@ -142,7 +142,7 @@ def test_bench_times_the_trainer_on_each_device_count(tmp_path):
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu",
                PPO_JAX_CACHE="0")
     proc = subprocess.run([sys.executable, "-m", "ppo_jax.cli", "bench", "discrete-bandit", "--seeds", "4",
-                           "--steps", "128", "--repeats", "1", "--eval-envs", "2", "--devices", "1", "2",
+                           "--steps", "128", "--repeats", "1", "--eval-envs", "2", "--devices", "1", "2", "--no-raw",
                            "--out", str(tmp_path)], cwd=root, env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     rows = [r for r in json.loads((tmp_path / "bench.json").read_text())["results"] if "devices" in r]
