@@ -175,8 +175,8 @@ def test_gae_recursion_bench_times_both_ways_and_restores_the_threshold(capsys):
 
 def test_the_baselines_are_measured_before_our_trainer_so_a_cut_short_run_keeps_them(monkeypatch, tmp_path):
     """With --vs-brax the order is raw stepping, Brax's trainer, ours: bench.json is rewritten
-    after each row, so a call stopped by a device time limit in our rows still has Brax's.
-    (The three measurements are stood in for here; each has its own test above.)"""
+    after each row, so a call stopped by a device time limit in our rows still has Brax's;
+    --no-raw leaves out the raw rows and nothing else. (The three measurements are stood in for here; each has its own test above.)"""
     calls = []
 
     def raw(env, num_envs, steps, repeats, auto_reset=False, episode_steps=None):
@@ -185,10 +185,11 @@ def test_the_baselines_are_measured_before_our_trainer_so_a_cut_short_run_keeps_
                 "steps_per_second": 2.0}
 
     def brax(brax_env, env_steps, settings):
+        # What a cut-short run's file holds when Brax's row is written: the raw rows measured so far.
+        raw_rows = [{"raw": "raw stepping", "raw + reset": "raw stepping + auto-reset"}[c] for c in calls]
+        saved = json.loads(out.joinpath("bench.json").read_text()) if raw_rows else {"results": []}
+        assert [r["what"] for r in saved["results"]] == raw_rows
         calls.append("brax")
-        # What a cut-short run's file holds when Brax's row is written: the raw rows and Brax's.
-        saved = json.loads((tmp_path / "bench.json").read_text())
-        assert [r["what"] for r in saved["results"]] == ["raw stepping", "raw stepping + auto-reset"]
         return {"what": "brax.training.agents.ppo", "envs": settings.num_envs, "steps_per_second": 1.0,
                 "eval_steps": [0], "eval_returns": [0.0]}
 
@@ -201,20 +202,19 @@ def test_the_baselines_are_measured_before_our_trainer_so_a_cut_short_run_keeps_
     monkeypatch.setattr(bench, "brax_throughput", brax)
     monkeypatch.setattr(bench, "trainer_throughput", ours)
     monkeypatch.setattr(type(envs.make("inverted-pendulum")), "brax_env", None)  # never built here
+    out = tmp_path / "all"
     assert main(["bench", "inverted-pendulum", "--seeds", "1", "2", "--envs", "64", "--steps", "64000",
-                 "--vs-brax", "--out", str(tmp_path)]) == 0
+                 "--vs-brax", "--out", str(out)]) == 0
     assert calls == ["raw", "raw + reset", "brax", "ours x1", "ours x2"]
-    saved = json.loads((tmp_path / "bench.json").read_text())
+    saved = json.loads((out / "bench.json").read_text())
     assert saved["complete"] is True and [r["what"] for r in saved["results"]][2] == "brax.training.agents.ppo"
 
     # --no-raw (for a short device window) leaves out exactly the two raw rows, and the ratio to raw.
     calls.clear()
-    monkeypatch.setattr(bench, "brax_throughput", lambda brax_env, env_steps, settings: (
-        calls.append("brax") or {"what": "brax.training.agents.ppo", "envs": settings.num_envs,
-                                 "steps_per_second": 1.0, "eval_steps": [0], "eval_returns": [0.0]}))
+    out = tmp_path / "no-raw"
     assert main(["bench", "inverted-pendulum", "--seeds", "2", "--envs", "64", "--steps", "64000",
-                 "--vs-brax", "--no-raw", "--out", str(tmp_path / "no-raw")]) == 0
+                 "--vs-brax", "--no-raw", "--out", str(out)]) == 0
     assert calls == ["brax", "ours x2"]
-    table = json.loads((tmp_path / "no-raw" / "bench.json").read_text())["table"]
+    table = json.loads((out / "bench.json").read_text())["table"]
     assert [(r["measured"], r["/ raw"], r["/ brax"]) for r in table] == [
         ("brax.training.agents.ppo", "", "1.00"), ("ppo-jax trainer", "", "1.50")]
