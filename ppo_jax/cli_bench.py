@@ -6,9 +6,9 @@
 For every E in --envs, in this order: raw stepping of E envs (no policy, no learning; with and
 without the auto-reset; --no-raw leaves it out); with --vs-brax, Brax's own trainer on the same
 env and preset for T steps; and this trainer with each S in --seeds vmapped (E envs per seed, T
-env steps per seed, the first quarter a warm-up). The baselines come first, so that a run cut short keeps them.
-Prints a table (steps/s, ratios to raw stepping and to Brax, eval return at equal steps) and
-writes DIR/bench.json (device, versions, batch shapes, every timing).
+env steps per seed, the first quarter a warm-up). The baselines come first, so that a run cut
+short keeps them. Prints a table (steps/s, ratios to raw stepping and to Brax, eval return at
+equal steps) and writes DIR/bench.json (device, versions, batch shapes, every timing).
 """
 
 from __future__ import annotations

@@ -176,19 +176,18 @@ def test_gae_recursion_bench_times_both_ways_and_restores_the_threshold(capsys):
 def test_the_baselines_are_measured_before_our_trainer_so_a_cut_short_run_keeps_them(monkeypatch, tmp_path):
     """With --vs-brax the order is raw stepping, Brax's trainer, ours: bench.json is rewritten
     after each row, so a call stopped by a device time limit in our rows still has Brax's;
-    --no-raw leaves out the raw rows and nothing else. (The three measurements are stood in for here; each has its own test above.)"""
+    --no-raw leaves out the raw rows and nothing else. (The three measurements are stood in for
+    here; each has its own test above.)"""
     calls = []
 
     def raw(env, num_envs, steps, repeats, auto_reset=False, episode_steps=None):
-        calls.append("raw + reset" if auto_reset else "raw")
-        return {"what": "raw stepping" + (" + auto-reset" if auto_reset else ""), "envs": num_envs,
-                "steps_per_second": 2.0}
+        calls.append("raw stepping" + (" + auto-reset" if auto_reset else ""))
+        return {"what": calls[-1], "envs": num_envs, "steps_per_second": 2.0}
 
     def brax(brax_env, env_steps, settings):
         # What a cut-short run's file holds when Brax's row is written: the raw rows measured so far.
-        raw_rows = [{"raw": "raw stepping", "raw + reset": "raw stepping + auto-reset"}[c] for c in calls]
-        saved = json.loads(out.joinpath("bench.json").read_text()) if raw_rows else {"results": []}
-        assert [r["what"] for r in saved["results"]] == raw_rows
+        saved = json.loads(out.joinpath("bench.json").read_text()) if calls else {"results": []}
+        assert [r["what"] for r in saved["results"]] == calls
         calls.append("brax")
         return {"what": "brax.training.agents.ppo", "envs": settings.num_envs, "steps_per_second": 1.0,
                 "eval_steps": [0], "eval_returns": [0.0]}
@@ -205,7 +204,7 @@ def test_the_baselines_are_measured_before_our_trainer_so_a_cut_short_run_keeps_
     out = tmp_path / "all"
     assert main(["bench", "inverted-pendulum", "--seeds", "1", "2", "--envs", "64", "--steps", "64000",
                  "--vs-brax", "--out", str(out)]) == 0
-    assert calls == ["raw", "raw + reset", "brax", "ours x1", "ours x2"]
+    assert calls == ["raw stepping", "raw stepping + auto-reset", "brax", "ours x1", "ours x2"]
     saved = json.loads((out / "bench.json").read_text())
     assert saved["complete"] is True and [r["what"] for r in saved["results"]][2] == "brax.training.agents.ppo"
 
