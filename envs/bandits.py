@@ -22,7 +22,7 @@ import jax.numpy as jnp
 
 from envs.base import Env, State, initial_state
 from envs.spaces import Box, Discrete
-from ppo_jax.config import ConfigError
+from ppo_jax.core.config import ConfigError
 
 
 def _require(ok: bool, message: str) -> None:

@@ -147,7 +147,7 @@ def _once_computed(key: jax.Array, value: jax.Array) -> jax.Array:
     once, and both hold batched LAPACK calls in MJX scenes (the mass matrix's Cholesky). jaxlib
     0.10.2's CPU LAPACK kernels split a large batch into tasks on XLA's intra-op pool and block
     their pool thread until those finish; two at once on a 2-core machine deadlock (reproduced
-    with two independent batched Choleskys; see ppo_jax.networks.init_one_at_a_time for the QR
+    with two independent batched Choleskys; see ppo_jax.core.networks.init_one_at_a_time for the QR
     case). `lax.optimization_barrier` does not order them there, so the dependency is real: the
     key changes only where `value` is NaN, where the run has diverged anyway."""
     data = jax.random.key_data(key)

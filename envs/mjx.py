@@ -29,7 +29,7 @@ import jax.numpy as jnp
 
 from envs.base import Env, State, initial_state
 from envs.spaces import Box, box_from_ctrlrange
-from ppo_jax.config import ConfigError
+from ppo_jax.core.config import ConfigError
 
 
 @dataclasses.dataclass(frozen=True)

@@ -6,7 +6,7 @@ import dataclasses
 import importlib
 from typing import Any, Mapping
 
-from ppo_jax.config import PRESETS, ConfigError, PPOConfig, apply_overrides
+from ppo_jax.core.config import PRESETS, ConfigError, PPOConfig, apply_overrides
 
 # The paper's set-up for the constructed environments (appendix "Experimental setups" and the
 # authors' code): tabular policies, advantage = reward - batch mean, normalised per minibatch.
@@ -20,7 +20,7 @@ class EnvSpec:
     target: str                   # "module:Class"; the class's dataclass fields are the env parameters
     description: str
     ppo_defaults: Mapping[str, Any]
-    presets: tuple[str, ...] = ()   # names in ppo_jax.config.PRESETS that apply (MJX tasks)
+    presets: tuple[str, ...] = ()   # names in ppo_jax.core.config.PRESETS that apply (MJX tasks)
     # The task's own keys under every preset (the policy family). A preset starts from PPOConfig's
     # defaults plus these, not from `ppo_defaults`: those are the paper preset's, and its keys that
     # the Brax preset leaves unset (value_lr=2e-5) would otherwise leak into it.

@@ -13,20 +13,20 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 from scipy import special, stats
 
-from ppo_jax.stats import mean_ci_along, wilson_ci
+from ppo_jax.io.stats import mean_ci_along, wilson_ci
 
 OBJECTIVE_COLORS = {"clip": "#d62728", "kl-forward": "#1f77b4", "kl-reverse": "#2ca02c", "none": "#7f7f7f"}
 POLICY_COLORS = {"gaussian": "#d62728", "beta": "#2ca02c", "discretized": "#9467bd", "softmax": "#1f77b4"}
 
 
 def pyplot():
-    from ppo_jax.plotting import _pyplot
+    from ppo_jax.io.plotting import _pyplot
 
     return _pyplot()
 
 
 def save(fig: Any, path: Path) -> Path:
-    from ppo_jax.plotting import save_figure
+    from ppo_jax.io.plotting import save_figure
 
     fig.tight_layout()
     save_figure(fig, path)

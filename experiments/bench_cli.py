@@ -26,7 +26,7 @@ DEFAULT = ["discrete-bandit", "--objective", "all", "--seeds", "20"]
 def timed_run(args: list[str], cache: str, out: Path) -> float:
     env = dict(os.environ, PPO_JAX_CACHE=cache)
     start = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "ppo_jax.cli", "train", *args, "--out", str(out), "--no-progress"],
+    subprocess.run([sys.executable, "-m", "ppo_jax.cli.main", "train", *args, "--out", str(out), "--no-progress"],
                    env=env, check=True, stdout=subprocess.DEVNULL)
     return time.perf_counter() - start
 

@@ -2,7 +2,7 @@
 
     python -m experiments.bench_gae_recursion [--env ant] [--envs 4096] [--repeats 6]
 
-`ppo_jax.advantages.gae` unrolls recursions of up to `SHORT_RECURSION` steps (the Brax preset's
+`ppo_jax.core.advantages.gae` unrolls recursions of up to `SHORT_RECURSION` steps (the Brax preset's
 unrolls of 5, recomputed in each of 128 minibatch losses per iteration); this times one whole
 iteration (one seed, compiled ahead of time, the first call a warm-up, median of the rest) with
 that threshold at 0 (always a loop, the baseline) and at its default, in one process.
@@ -25,10 +25,10 @@ def main(argv: list[str] | None = None) -> None:
     import jax
 
     import envs
-    import ppo_jax.advantages as advantages
-    from ppo_jax.config import PRESETS, PPOConfig
-    from ppo_jax.runner import configure_runtime
-    from ppo_jax.train import make_trainer
+    import ppo_jax.core.advantages as advantages
+    from ppo_jax.core.config import PRESETS, PPOConfig
+    from ppo_jax.run.runner import configure_runtime
+    from ppo_jax.core.train import make_trainer
 
     configure_runtime()
     print(jax.devices()[0].device_kind, "jax", jax.__version__, flush=True)

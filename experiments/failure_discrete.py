@@ -19,8 +19,8 @@ import numpy as np
 from experiments.registry import Options, configure, seeds_of
 from experiments.report import Claim, fmt_ci
 from experiments.sweep import Configuration, Sweep, SweepResult
-from ppo_jax.config import ConfigError
-from ppo_jax.stats import wilson_ci
+from ppo_jax.core.config import ConfigError
+from ppo_jax.io.stats import wilson_ci
 
 NAME = "failure-discrete"
 KIND = "bandit"

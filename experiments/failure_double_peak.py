@@ -15,7 +15,7 @@ import numpy as np
 from experiments.registry import Options, configure, seeds_of
 from experiments.report import Claim, fmt_ci
 from experiments.sweep import Configuration, Sweep, SweepResult
-from ppo_jax.stats import bootstrap_ci
+from ppo_jax.io.stats import bootstrap_ci
 
 NAME = "failure-double-peak"
 KIND = "bandit"

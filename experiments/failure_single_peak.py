@@ -16,7 +16,7 @@ import numpy as np
 from experiments.registry import Options, configure, seeds_of
 from experiments.report import Claim, fmt_ci
 from experiments.sweep import Configuration, Sweep, SweepResult, final_values
-from ppo_jax.stats import bootstrap_ci
+from ppo_jax.io.stats import bootstrap_ci
 
 NAME = "failure-single-peak"
 KIND = "bandit"

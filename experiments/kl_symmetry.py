@@ -16,7 +16,7 @@ import numpy as np
 from experiments.registry import Options, configure, seeds_of
 from experiments.report import Claim
 from experiments.sweep import Configuration, Sweep, SweepResult
-from ppo_jax.stats import bootstrap_ci
+from ppo_jax.io.stats import bootstrap_ci
 
 NAME = "kl-symmetry"
 KIND = "bandit"

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ppo_jax.config import PRESETS
+from ppo_jax.core.config import PRESETS
 
 STEPS_PER_ITERATION = PRESETS["paper"]["batch_size"]   # env steps per seed per iteration
 
@@ -47,9 +47,9 @@ def main(argv=None) -> int:
     import jax
 
     import envs
-    from ppo_jax.results import write_json
-    from ppo_jax.runner import configure_runtime, run_seeds
-    from ppo_jax.stats import mean_ci
+    from ppo_jax.io.atomic import write_json
+    from ppo_jax.run.runner import configure_runtime, run_seeds
+    from ppo_jax.io.stats import mean_ci
 
     configure_runtime()
     # SIGTERM (e.g. `timeout`) stops the run at the end of the chunk in flight; what was done is reported.

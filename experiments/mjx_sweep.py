@@ -1,7 +1,7 @@
 """The MuJoCo (MJX) experiments' shared set-up and figure: tasks x variants x seeds with the paper's preset.
 
 Each MJX experiment names its variants (labels and the config changes that make them). The
-paper's preset (ppo_jax.config.PRESETS["paper"]: 1M steps, 10 seeds) is the default; `--quick`
+paper's preset (ppo_jax.core.config.PRESETS["paper"]: 1M steps, 10 seeds) is the default; `--quick`
 runs a tiny inverted pendulum (8-step episodes, 3 iterations of 32 samples, 2 seeds) that checks the
 plumbing on a CPU, where MJX compiles for about a minute per configuration. The final return of
 a run is the mean episode return of its last 10 iterations (the paper plots training returns).
@@ -17,8 +17,8 @@ import numpy as np
 from experiments.registry import Options, configure, seeds_of
 from experiments.report import Claim, fmt_ci
 from experiments.sweep import Configuration, Sweep, SweepResult, final_values
-from ppo_jax.config import ConfigError
-from ppo_jax.stats import bootstrap_ci, mean_ci_along
+from ppo_jax.core.config import ConfigError
+from ppo_jax.io.stats import bootstrap_ci, mean_ci_along
 
 PAPER_TASKS = ("walker2d", "humanoid", "swimmer", "hopper", "halfcheetah", "inverted-pendulum", "reacher",
                "inverted-double-pendulum")

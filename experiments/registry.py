@@ -17,7 +17,7 @@ import importlib
 from types import ModuleType
 from typing import Any, Mapping
 
-from ppo_jax.config import ConfigError, apply_overrides
+from ppo_jax.core.config import ConfigError, apply_overrides
 
 EXPERIMENTS: dict[str, str] = {
     "failure-single-peak": "experiments.failure_single_peak",
@@ -63,7 +63,7 @@ def configure(env_name: str, options: Options, swept: tuple[str, ...], config_ch
     experiment's `config_changes` and `env_params`, then the user's --set values on top. A --set of
     a key the experiment sweeps (`swept`) is refused: it would collapse the sweep."""
     from envs.registry import get_spec, make
-    from ppo_jax.distributions import make_family
+    from ppo_jax.core.distributions import make_family
 
     for key in list(options.config_sets) + [f"env.{k}" for k in options.env_sets]:
         if key in swept:

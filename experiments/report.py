@@ -52,7 +52,8 @@ def summaries(module: ModuleType, result: SweepResult) -> dict[str, dict[str, An
 def write_outputs(module: ModuleType, result: SweepResult, out: Path, figures: bool = True) -> list[Path]:
     """results.csv, summary.json, report.md and (with matplotlib, if `figures`) the figures; returns
     the figure paths."""
-    from ppo_jax.results import atomic_write, csv_text, write_json
+    from ppo_jax.io.atomic import atomic_write, write_json
+    from ppo_jax.io.results import csv_text
 
     out = Path(out)
     per_seed = seed_values(module, result)

@@ -23,7 +23,7 @@ import numpy as np
 from experiments.registry import Options, configure, seeds_of
 from experiments.report import Claim, fmt_ci
 from experiments.sweep import Configuration, Sweep, SweepResult
-from ppo_jax.stats import bootstrap_ci
+from ppo_jax.io.stats import bootstrap_ci
 
 NAME = "score-weighting"
 KIND = "bandit"
@@ -72,8 +72,8 @@ def one_iteration(configuration: Configuration):
     import jax
     import jax.numpy as jnp
 
-    from ppo_jax.advantages import normalize
-    from ppo_jax.distributions import make_family
+    from ppo_jax.core.advantages import normalize
+    from ppo_jax.core.distributions import make_family
 
     env = configuration.make_env()
     family = make_family(configuration.config, env.action_space)
@@ -103,7 +103,7 @@ def one_iteration(configuration: Configuration):
 def run(sweep: Sweep, log=print) -> SweepResult:
     import jax
 
-    from ppo_jax.runner import device_description, seed_keys
+    from ppo_jax.run.runner import device_description, seed_keys
 
     start = time.perf_counter()
     metrics, timing = {}, {}

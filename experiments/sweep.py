@@ -5,7 +5,7 @@ policy, an env parameter; the env; the PPO config; the seeds). `run_sweep` group
 into programs: configurations that differ only in a *vmappable* env parameter (the discrete
 bandit's arm count, see `VMAPPED_ENV_PARAMS`) share one program, with every run of every such
 configuration a row of the same vmapped batch; every other configuration is a program of its own.
-Each program goes through `ppo_jax.runner.run_seeds` (compiled once, seeds vmapped).
+Each program goes through `ppo_jax.run.runner.run_seeds` (compiled once, seeds vmapped).
 
 Results live in a folder: `sweep.json` (the set-up, timings, the command) and one
 `metrics/NAME.npz` per configuration ([seeds, iterations, ...] per metric), so that figures and
@@ -23,7 +23,7 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
-from ppo_jax.config import PPOConfig
+from ppo_jax.core.config import PPOConfig
 
 SWEEP_VERSION = 1
 PROGRESS_SECONDS = 30.0
@@ -181,7 +181,7 @@ def run_sweep(sweep: Sweep, log: Callable[[str], None] = print, command: str = "
 
     import jax
 
-    from ppo_jax.runner import device_description
+    from ppo_jax.run.runner import device_description
 
     if workers is None:
         workers = 1 if jax.default_backend() == "cpu" else PROGRAM_WORKERS
@@ -204,7 +204,7 @@ def _run_program(index: int, program: Program, count: int, log: Callable[[str], 
                  should_stop: Callable[[], bool]) -> tuple[dict[str, dict[str, np.ndarray]], dict[str, dict[str, Any]]]:
     """One program through run_seeds; its metrics and timing split back per configuration."""
     from envs.registry import make
-    from ppo_jax.runner import run_seeds
+    from ppo_jax.run.runner import run_seeds
 
     env = make(program.env_name, **program.env_params)
     label = ", ".join(c.name for c in program.configurations)
@@ -243,7 +243,7 @@ def _run_program(index: int, program: Program, count: int, log: Callable[[str], 
 
 def save_sweep(result: SweepResult, out: Path) -> None:
     """sweep.json and metrics/NAME.npz (each written atomically)."""
-    from ppo_jax.results import atomic_write, write_json
+    from ppo_jax.io.atomic import atomic_write, write_json
 
     out = Path(out)
     for name, metrics in result.metrics.items():
@@ -258,7 +258,7 @@ def save_sweep(result: SweepResult, out: Path) -> None:
 
 def load_sweep(out: Path) -> SweepResult:
     """The SweepResult saved in `out` by `save_sweep`; a ConfigError if `out` holds none."""
-    from ppo_jax.config import ConfigError
+    from ppo_jax.core.config import ConfigError
 
     out = Path(out)
     try:
@@ -288,7 +288,7 @@ def final_values(metrics: Mapping[str, np.ndarray], window: int) -> dict[str, np
     """Per-seed values [S] at the end of a run: the mean episode return over the last `window`
     iterations; for discrete bandits p(optimal arm) and whether the run converged (p >= 0.95) or
     got stuck (mass >= 0.95 on the ~0.5 arms); the last evaluation's return where one was made."""
-    from ppo_jax.results import CONVERGED_THRESHOLD
+    from ppo_jax.io.results import CONVERGED_THRESHOLD
 
     out: dict[str, np.ndarray] = {}
     if "episode_return" in metrics:
@@ -310,7 +310,7 @@ def final_values(metrics: Mapping[str, np.ndarray], window: int) -> dict[str, np
 
 def summarize(values: Mapping[str, np.ndarray]) -> dict[str, Any]:
     """Mean and 95% percentile-bootstrap CI of each per-seed value; rate and Wilson CI of each flag."""
-    from ppo_jax.stats import bootstrap_ci, wilson_ci
+    from ppo_jax.io.stats import bootstrap_ci, wilson_ci
 
     out: dict[str, Any] = {}
     for name, v in values.items():

@@ -33,7 +33,7 @@ SEEDS = 5 if QUICK else 20
 ITERATIONS = 30 if QUICK else 100"""),
     new_code_cell("""import numpy as np
 import envs, ppo_jax
-from ppo_jax.runner import configure_runtime, run_seeds
+from ppo_jax.run.runner import configure_runtime, run_seeds
 
 configure_runtime()
 env = envs.make("single-peak", noise=NOISE, low=LOW, high=HIGH)
@@ -71,7 +71,7 @@ ARGS += ["--quick"] if QUICK else ["--seeds", "10"]"""),
 
 # As a command in a process of its own (what one would paste in a shell): the kernel stays
 # responsive during the long run.
-run = subprocess.run([sys.executable, "-m", "ppo_jax.cli", "experiment", *ARGS], cwd=ROOT,
+run = subprocess.run([sys.executable, "-m", "ppo_jax.cli.main", "experiment", *ARGS], cwd=ROOT,
                      capture_output=True, text=True)
 print(run.stdout[-3000:])
 assert run.returncode == 0, run.stderr[-3000:]"""),
@@ -105,7 +105,7 @@ SEEDS = [1, 8] if QUICK else [1, 4, 16, 64, 256]
 ENVS = [32] if QUICK else [32, 128, 512]   # environments per seed (one step each per iteration for a bandit)
 ITERATIONS = 5 if QUICK else 20"""),
     new_code_cell("""import envs
-from ppo_jax.runner import configure_runtime, run_seeds
+from ppo_jax.run.runner import configure_runtime, run_seeds
 
 configure_runtime()
 env = envs.make(ENV)
@@ -117,7 +117,7 @@ for n_envs in ENVS:
         rows.append((n_envs, seeds, r.steps_per_second, r.compile_seconds))
         print(f"{n_envs:>5} envs x {seeds:>4} seeds: {r.steps_per_second:>12,.0f} steps/s (compile {r.compile_seconds:.1f} s)")"""),
     new_code_cell("""from experiments.bandit_plots import pyplot
-from ppo_jax.runner import device_description
+from ppo_jax.run.runner import device_description
 
 plt = pyplot()
 fig, ax = plt.subplots(figsize=(6, 3.8))

@@ -17,20 +17,20 @@ from typing import Any
 __version__ = "0.1.0"
 
 _EXPORTS = {
-    "ConfigError": "ppo_jax.config",
-    "PPOConfig": "ppo_jax.config",
-    "Hyperparams": "ppo_jax.train",
-    "TrainState": "ppo_jax.train",
-    "Trainer": "ppo_jax.train",
-    "make_train": "ppo_jax.train",
-    "make_trainer": "ppo_jax.train",
-    "RunResult": "ppo_jax.runner",
-    "run_seeds": "ppo_jax.runner",
-    "seed_keys": "ppo_jax.runner",
-    "load_run": "ppo_jax.results",
-    "Policy": "ppo_jax.policies",
-    "load_policy": "ppo_jax.policies",
-    "load_policies": "ppo_jax.policies",
+    "ConfigError": "ppo_jax.core.config",
+    "PPOConfig": "ppo_jax.core.config",
+    "Hyperparams": "ppo_jax.core.train",
+    "TrainState": "ppo_jax.core.train",
+    "Trainer": "ppo_jax.core.train",
+    "make_train": "ppo_jax.core.train",
+    "make_trainer": "ppo_jax.core.train",
+    "RunResult": "ppo_jax.run.runner",
+    "run_seeds": "ppo_jax.run.runner",
+    "seed_keys": "ppo_jax.run.runner",
+    "load_run": "ppo_jax.io.results",
+    "Policy": "ppo_jax.io.policies",
+    "load_policy": "ppo_jax.io.policies",
+    "load_policies": "ppo_jax.io.policies",
 }
 __all__ = sorted(_EXPORTS)
 

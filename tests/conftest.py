@@ -12,7 +12,7 @@ calling thread (runner.configure_runtime), as the CLI does: a program compiled b
 CLI run inside it) is then loaded, not compiled, by the next test on that worker that needs it
 (tests/test_mjx.py relies on this). The hang itself, seen again with all that,
 was a deadlock in jaxlib's batched LAPACK QR on the 2-thread intra-op pool, now avoided in the
-network initialisation (ppo_jax.networks.init_one_at_a_time; tests/test_networks.py).
+network initialisation (ppo_jax.core.networks.init_one_at_a_time; tests/test_networks.py).
 """
 
 import os
@@ -26,7 +26,7 @@ if "PPO_JAX_CACHE" not in os.environ or os.environ.get(_OURS):
     os.environ["PPO_JAX_CACHE"] = tempfile.mkdtemp(prefix=f"ppo-jax-xla-{worker}-")
     os.environ[_OURS] = "1"
 
-from ppo_jax.runner import configure_runtime  # noqa: E402
+from ppo_jax.run.runner import configure_runtime  # noqa: E402
 
 configure_runtime()
 

@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ppo_jax import advantages as adv
+from ppo_jax.core import advantages as adv
 
 T, N = 7, 3
 GAMMA, LAMBDA = 0.9, 0.8

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 import envs
-from ppo_jax import bench
-from ppo_jax.cli import main
+from ppo_jax.run import bench
+from ppo_jax.cli.main import main
 
 
 @pytest.fixture(scope="module")
@@ -103,7 +103,7 @@ def test_brax_trainer_is_timed_after_its_compiling_epochs():
 
 
 def test_brax_settings_match_our_iteration_at_any_env_count():
-    from ppo_jax.config import PRESETS, PPOConfig
+    from ppo_jax.core.config import PRESETS, PPOConfig
 
     preset = PPOConfig(**PRESETS["brax"])
     assert bench.BraxSettings.matching(preset, 1000) == bench.BraxSettings()   # 4096 envs: Brax's defaults
@@ -141,7 +141,7 @@ def test_bench_times_the_trainer_on_each_device_count(tmp_path):
     root = Path(__file__).resolve().parents[1]
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu",
                PPO_JAX_CACHE="0")
-    proc = subprocess.run([sys.executable, "-m", "ppo_jax.cli", "bench", "discrete-bandit", "--seeds", "4",
+    proc = subprocess.run([sys.executable, "-m", "ppo_jax.cli.main", "bench", "discrete-bandit", "--seeds", "4",
                            "--steps", "128", "--repeats", "1", "--eval-envs", "2", "--devices", "1", "2", "--no-raw",
                            "--out", str(tmp_path)], cwd=root, env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -151,7 +151,7 @@ def test_bench_times_the_trainer_on_each_device_count(tmp_path):
     assert rows[0]["scaling_efficiency"] == 1.0 and rows[1]["scaling_efficiency"] > 0
     assert "scaling efficiency" in proc.stdout
     # More devices than this process sees: one line, exit 2, before anything is timed.
-    bad = subprocess.run([sys.executable, "-m", "ppo_jax.cli", "bench", "discrete-bandit", "--devices", "3"],
+    bad = subprocess.run([sys.executable, "-m", "ppo_jax.cli.main", "bench", "discrete-bandit", "--devices", "3"],
                          cwd=root, env=env, capture_output=True, text=True, timeout=300)
     assert bad.returncode == 2 and "--devices 3 is invalid" in bad.stderr
 
@@ -162,7 +162,7 @@ def test_gae_recursion_bench_times_both_ways_and_restores_the_threshold(capsys):
     import re
 
     from experiments import bench_gae_recursion
-    from ppo_jax import advantages
+    from ppo_jax.core import advantages
 
     default = advantages.SHORT_RECURSION
     bench_gae_recursion.main(["--env", "double-peak", "--envs", "8", "--repeats", "2"])

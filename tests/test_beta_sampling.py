@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from ppo_jax.beta_sampling import beta_at_least_one, gamma_at_least_one
+from ppo_jax.core.beta_sampling import beta_at_least_one, gamma_at_least_one
 
 N = 100_000
 

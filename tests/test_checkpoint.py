@@ -27,9 +27,9 @@ import pytest
 import envs
 from envs.bandits import DiscreteBandit
 from envs.registry import ENVS, EnvSpec
-from ppo_jax import checkpoint as ckpt
-from ppo_jax import cli
-from ppo_jax.runner import CheckpointPlan, chunk_length, run_seeds
+from ppo_jax.run import checkpoint as ckpt
+from ppo_jax.cli import main as cli
+from ppo_jax.run.runner import CheckpointPlan, chunk_length, run_seeds
 
 ROOT = Path(__file__).resolve().parents[1]
 ITERATIONS = 6
@@ -266,7 +266,7 @@ RUN_ARGS = ["train", "discrete-bandit", "--seeds", "2", "--iterations", "400", "
 
 
 def cli_process(env: dict, *args: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "ppo_jax.cli", *args], cwd=ROOT, env=env,
+    return subprocess.Popen([sys.executable, "-m", "ppo_jax.cli.main", *args], cwd=ROOT, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 

@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ppo_jax import cli
-from ppo_jax.config import PPOConfig
+from ppo_jax.cli import main as cli
+from ppo_jax.core.config import PPOConfig
 
 ENV = dict(os.environ, PPO_JAX_CACHE="0")
 
@@ -77,14 +77,14 @@ ERRORS = {
 @pytest.fixture
 def no_compile(monkeypatch):
     """Training would fail the test: input errors must be found before anything is built or compiled."""
-    import ppo_jax.runner
-    import ppo_jax.train
+    import ppo_jax.run.runner
+    import ppo_jax.core.train
 
     def refuse(*args, **kwargs):
         raise AssertionError("training started for bad input")
 
-    monkeypatch.setattr(ppo_jax.runner, "run_seeds", refuse)
-    monkeypatch.setattr(ppo_jax.train, "make_trainer", refuse)
+    monkeypatch.setattr(ppo_jax.run.runner, "run_seeds", refuse)
+    monkeypatch.setattr(ppo_jax.core.train, "make_trainer", refuse)
 
 
 @pytest.mark.parametrize("argv,names", list(ERRORS.values()), ids=list(ERRORS))
@@ -104,7 +104,7 @@ def test_error_messages_quote_newlines_on_one_line(capsys, tmp_path, no_compile)
 
 
 def test_subprocess_error_is_one_line():
-    proc = subprocess.run([sys.executable, "-m", "ppo_jax.cli", "train", "discrete-bandit", "--set", "lr=abc"],
+    proc = subprocess.run([sys.executable, "-m", "ppo_jax.cli.main", "train", "discrete-bandit", "--set", "lr=abc"],
                           capture_output=True, text=True, env=ENV, timeout=120)
     assert proc.returncode == 2
     assert_one_line_error(proc.stderr, "lr=", "'abc'")

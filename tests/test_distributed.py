@@ -32,7 +32,7 @@ def _free_port() -> int:
 def _start(out: Path, **env_vars: str) -> subprocess.Popen:
     env = {k: v for k, v in os.environ.items() if not k.startswith(("JAX_", "XLA_FLAGS"))}
     env.update(PPO_JAX_CACHE="0", JAX_PLATFORMS="cpu", **env_vars)
-    return subprocess.Popen([sys.executable, "-m", "ppo_jax.cli", *ARGS, "--out", str(out)], cwd=ROOT, env=env,
+    return subprocess.Popen([sys.executable, "-m", "ppo_jax.cli.main", *ARGS, "--out", str(out)], cwd=ROOT, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 

@@ -14,8 +14,8 @@ import pytest
 from scipy import integrate, stats
 
 from envs.spaces import Box, Discrete
-from ppo_jax import distributions as D
-from ppo_jax.config import ConfigError, PPOConfig
+from ppo_jax.core import distributions as D
+from ppo_jax.core.config import ConfigError, PPOConfig
 
 MC_SAMPLES = 200_000
 

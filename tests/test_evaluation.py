@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 import envs
-from ppo_jax.evaluation import episode_limit, make_evaluate
-from ppo_jax.runner import run_seeds
+from ppo_jax.core.evaluation import episode_limit, make_evaluate
+from ppo_jax.run.runner import run_seeds
 
 SEEDS = [0, 1, 2]
 
@@ -68,7 +68,7 @@ def test_stochastic_eval_samples_and_deterministic_does_not():
     env = envs.make("double-peak", noise=0.0)
     config = _config("double-peak", iterations=1)
     params = {"params": {"loc": np.array([0.3], np.float32), "log_scale": np.array([0.0], np.float32)}}
-    from ppo_jax.normalization import init_stats
+    from ppo_jax.core.normalization import init_stats
 
     stats = init_stats((1,))
     det = make_evaluate(config, env, 256)(params, stats, (), jax.random.key(0))

@@ -20,7 +20,7 @@ import envs
 from envs.bandits import ARM_ABSENT, ARM_HALF, ARM_OPTIMAL, ARM_ZERO
 from experiments import registry
 from experiments.sweep import group_programs, load_sweep
-from ppo_jax import cli_experiment
+from ppo_jax.cli import experiment as cli_experiment
 
 
 def run_cli(*args: str) -> int:
@@ -129,8 +129,8 @@ def test_score_weighting_gaussian_tail_samples_weigh_more(tmp_path):
 @pytest.mark.parametrize("tanh_squash,gaussian_scale", [(False, "exp"), (True, "softplus"), (True, "exp")])
 def test_gaussian_mass_per_cell_matches_the_familys_own_samples(tanh_squash, gaussian_scale):
     from experiments.bandit_plots import mass_over_iterations
-    from ppo_jax import distributions as D
-    from ppo_jax.config import PPOConfig
+    from ppo_jax.core import distributions as D
+    from ppo_jax.core.config import PPOConfig
 
     low, high, cells = -1.5, 1.5, 12
     config = PPOConfig(policy="gaussian", tanh_squash=tanh_squash, gaussian_scale=gaussian_scale)
@@ -181,7 +181,7 @@ def test_bad_input_is_one_line_and_exit_2(args, words, capsys):
 
 
 def test_list_names_every_experiment(capsys):
-    from ppo_jax.cli import main
+    from ppo_jax.cli.main import main
 
     assert main(["experiment", "--list"]) == 0
     out = capsys.readouterr().out
@@ -214,9 +214,9 @@ def test_an_experiment_stopped_before_anything_ran_writes_nothing(tmp_path, monk
     import contextlib
     import signal
 
-    import ppo_jax.cli
+    import ppo_jax.cli.main
 
-    monkeypatch.setattr(ppo_jax.cli, "_stop_on_signals", lambda: contextlib.nullcontext([signal.SIGTERM]))
+    monkeypatch.setattr(ppo_jax.cli.main, "_stop_on_signals", lambda: contextlib.nullcontext([signal.SIGTERM]))
     out = tmp_path / "run"
     assert run_cli("failure-discrete", "--quick", "--out", str(out)) == 128 + signal.SIGTERM
     err = capsys.readouterr().err

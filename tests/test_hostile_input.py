@@ -2,7 +2,7 @@
 `ppo-jax: error: ...` (no traceback), or in a valid run (exit 0) — never a crash, a hang, or a
 NaN result presented as success.
 
-The property tests call `ppo_jax.cli.main(argv)` in this process with training replaced by a
+The property tests call `ppo_jax.cli.main.main(argv)` in this process with training replaced by a
 stand-in (so a valid input costs milliseconds, not a compile); one real, tiny run checks that a
 config that produces NaN ends in the divergence guard's exit code 3 rather than 0. `--resume` is
 fed folders that are not runs, runs of another config version, and damaged checkpoints.
@@ -22,9 +22,9 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from envs.registry import ENVS
-from ppo_jax import checkpoint as ckpt
-from ppo_jax import cli
-from ppo_jax.config import PPOConfig
+from ppo_jax.run import checkpoint as ckpt
+from ppo_jax.cli import main as cli
+from ppo_jax.core.config import PPOConfig
 
 BANDITS = [name for name, spec in ENVS.items() if not spec.presets]  # MJX tasks take seconds to build
 SETTINGS = settings(max_examples=200, deadline=None, derandomize=True, database=None,
@@ -33,7 +33,7 @@ SETTINGS = settings(max_examples=200, deadline=None, derandomize=True, database=
 
 def fake_run_seeds(config, env, seeds, hparams=None, progress=None, chunk=None, **kwargs):
     """What `runner.run_seeds` returns for a finished run, without building or compiling anything."""
-    from ppo_jax.runner import RunResult
+    from ppo_jax.run.runner import RunResult
 
     metrics = {"episode_return": np.zeros((len(seeds), 1), np.float32)}
     return RunResult(config, list(seeds), metrics, None, 0.0, 1.0, iterations_done=config.iterations)
@@ -41,11 +41,11 @@ def fake_run_seeds(config, env, seeds, hparams=None, progress=None, chunk=None, 
 
 @pytest.fixture
 def no_training(monkeypatch):
-    import ppo_jax.plotting
-    import ppo_jax.runner
+    import ppo_jax.io.plotting
+    import ppo_jax.run.runner
 
-    monkeypatch.setattr(ppo_jax.runner, "run_seeds", fake_run_seeds)
-    monkeypatch.setattr(ppo_jax.plotting, "plot_curves", lambda curves, path, *a, **k: path)
+    monkeypatch.setattr(ppo_jax.run.runner, "run_seeds", fake_run_seeds)
+    monkeypatch.setattr(ppo_jax.io.plotting, "plot_curves", lambda curves, path, *a, **k: path)
 
 
 def assert_one_line_error(err: str) -> None:
@@ -149,7 +149,7 @@ def run_folder(tmp_path_factory):
                                           "--checkpoint-every", "2", "--out", str(out)])
     plan = cli.plan_train(args)
     recorded = cli.run_config(plan, plan.configs[0])
-    from ppo_jax.results import write_json
+    from ppo_jax.io.results import write_json
 
     write_json(out / "config.json", recorded)
     ckpt.save(out / "checkpoints", {"w": np.zeros(3, np.float32)},

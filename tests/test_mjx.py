@@ -21,7 +21,7 @@ import jax  # noqa: E402
 import envs  # noqa: E402
 import ppo_jax  # noqa: E402
 from experiments.mjx_sweep import QUICK_CONFIG, QUICK_ENV, QUICK_TASK  # noqa: E402
-from ppo_jax.runner import compiler_options, run_seeds  # noqa: E402
+from ppo_jax.run.runner import compiler_options, run_seeds  # noqa: E402
 
 ITERATIONS = QUICK_CONFIG["iterations"]
 SEEDS = [0, 1]   # the experiment's `--quick` seeds (range(2))
@@ -86,7 +86,7 @@ def test_a_step_keeps_the_state_signature_though_brax_writes_floats_into_its_met
 
 
 def test_solver_caps_reach_the_model_brax_steps_and_default_to_brax_own():
-    from ppo_jax.config import ConfigError
+    from ppo_jax.core.config import ConfigError
 
     default = envs.make("hopper").brax_env.sys.opt
     assert (default.iterations, default.ls_iterations) == (4, 50)        # hopper.xml and MuJoCo's default
@@ -116,7 +116,7 @@ def test_mjx_training_notebook_trains_beta_and_gaussian(run, tmp_path):
     np.testing.assert_array_equal(beta, run[3]["episode_return"])
     # Run without figures (as on the GPU machine); drawn afterwards from the folder.
     assert not (out / "beta_vs_gaussian.png").exists()
-    from ppo_jax import cli_experiment
+    from ppo_jax.cli import experiment as cli_experiment
 
     assert cli_experiment.main(["--replot", str(out)]) == 0
     assert (out / "beta_vs_gaussian.png").exists() and f"{QUICK_TASK}: final return" in (out / "report.md").read_text()

@@ -2,7 +2,7 @@
 
 Why the second matters: jaxlib 0.10.2's CPU QR kernel splits a batch into tasks on XLA's 2-thread
 intra-op pool and blocks until they finish, and several concurrent batched QRs deadlocked CI
-(see ppo_jax.networks.init_one_at_a_time).
+(see ppo_jax.core.networks.init_one_at_a_time).
 """
 
 from __future__ import annotations
@@ -15,8 +15,8 @@ import numpy as np
 
 from envs.spaces import Box
 from ppo_jax import PPOConfig
-from ppo_jax.distributions import make_family
-from ppo_jax.networks import init_one_at_a_time, make_networks
+from ppo_jax.core.distributions import make_family
+from ppo_jax.core.networks import init_one_at_a_time, make_networks
 
 OBS = 11
 CONFIG = PPOConfig(network="mlp", baseline="value", hidden_sizes=(64, 64), policy="gaussian")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from ppo_jax import normalization as nz
+from ppo_jax.core import normalization as nz
 
 
 def test_update_stats_merged_equals_concatenation():

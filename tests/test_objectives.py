@@ -17,9 +17,9 @@ import numpy as np
 import pytest
 
 from envs.spaces import Discrete
-from ppo_jax import distributions as D
-from ppo_jax import objectives as O
-from ppo_jax.config import PPOConfig
+from ppo_jax.core import distributions as D
+from ppo_jax.core import objectives as O
+from ppo_jax.core.config import PPOConfig
 
 EPS = 0.2
 BETA = 0.7
@@ -107,7 +107,7 @@ def family():
 
 
 def _project_grad(family, objective: str, theta: np.ndarray) -> np.ndarray:
-    """jax.grad of the project's policy loss, assembled as ppo_jax/train.py `_loss` does
+    """jax.grad of the project's policy loss, assembled as ppo_jax/core/train.py `_loss` does
     (without advantage normalisation), w.r.t. the logits theta shared by all samples."""
     b = len(ARMS)
     old = {"logits": jnp.broadcast_to(jnp.asarray(THETA_OLD, jnp.float32), (b, K))}

@@ -16,12 +16,12 @@ import pytest
 
 import envs
 import ppo_jax
-from ppo_jax import checkpoint as ckpt
-from ppo_jax import cli
-from ppo_jax import distributions as D
-from ppo_jax.config import PPOConfig
-from ppo_jax.normalization import normalize_obs
-from ppo_jax.tensorboard import read_scalars
+from ppo_jax.run import checkpoint as ckpt
+from ppo_jax.cli import main as cli
+from ppo_jax.core import distributions as D
+from ppo_jax.core.config import PPOConfig
+from ppo_jax.core.normalization import normalize_obs
+from ppo_jax.io.tensorboard import read_scalars
 
 TASK = "playground:CartpoleBalance"
 STEPS = 8          # episode limit (env.episode_length) = steps per env per iteration
@@ -101,7 +101,7 @@ def test_eval_runs_whole_episodes_of_every_seed(run, capsys):
 
 
 def test_render_writes_a_video_with_one_frame_per_step_plus_the_first(run, capsys):
-    from ppo_jax.render import count_frames
+    from ppo_jax.io.render import count_frames
 
     video = run / "rollout.mp4"
     assert cli.main(["render", str(run), "--seed", "1", "--out", str(video)]) == 0
@@ -116,7 +116,7 @@ def test_render_writes_a_video_with_one_frame_per_step_plus_the_first(run, capsy
 
 
 def test_gif_frames_are_written_one_for_one(tmp_path):
-    from ppo_jax.render import caption, count_frames, write_video
+    from ppo_jax.io.render import caption, count_frames, write_video
 
     frames = [caption(np.full((48, 64, 3), 40 * t, np.uint8), f"step {t}") for t in range(5)]
     write_video(tmp_path / "a.gif", frames, fps=100.0)

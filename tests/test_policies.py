@@ -15,10 +15,11 @@ import pytest
 
 import envs
 import ppo_jax
-from ppo_jax import cli, policies
-from ppo_jax import distributions as D
-from ppo_jax.normalization import normalize_obs
-from ppo_jax.tensorboard import read_scalars
+from ppo_jax.cli import main as cli
+from ppo_jax.io import policies
+from ppo_jax.core import distributions as D
+from ppo_jax.core.normalization import normalize_obs
+from ppo_jax.io.tensorboard import read_scalars
 
 
 def run_cli(capsys, argv):
@@ -200,7 +201,7 @@ def test_render_of_a_bandit_draws_its_density_over_iterations(double_peak, capsy
     data = (double_peak / "heat.png").read_bytes()
     assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
     # The density it draws: one column per iteration, integrating to 1 where the policy is inside the box.
-    from ppo_jax import render
+    from ppo_jax.io import render
 
     batch = ppo_jax.load_policies(double_peak)
     with np.load(double_peak / "metrics.npz") as m:
@@ -212,7 +213,7 @@ def test_render_of_a_bandit_draws_its_density_over_iterations(double_peak, capsy
 
 
 def test_render_density_of_a_squashed_gaussian_is_the_action_density():
-    from ppo_jax import render
+    from ppo_jax.io import render
 
     family = D.make_family(ppo_jax.PPOConfig(policy="gaussian", tanh_squash=True, gaussian_scale="softplus"),
                            envs.make("double-peak").action_space)

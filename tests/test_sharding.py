@@ -1,4 +1,4 @@
-"""Seeds and envs over a device mesh (ppo_jax.sharding): 1 vs 4 devices give the same per-seed results.
+"""Seeds and envs over a device mesh (ppo_jax.run.sharding): 1 vs 4 devices give the same per-seed results.
 
 The four devices are XLA's forced CPU host devices, which must be set before JAX is imported, so
 the mesh runs happen in one child process (this pytest process has JAX with one device already);
@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ppo_jax.config import ConfigError
+from ppo_jax.core.config import ConfigError
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -26,8 +26,9 @@ import dataclasses, json, os, sys
 import numpy as np
 import jax
 import envs
-from ppo_jax import cli, runner, sharding
-from ppo_jax.config import ConfigError
+from ppo_jax.cli import main as cli
+from ppo_jax.run import runner, sharding
+from ppo_jax.core.config import ConfigError
 
 runner.configure_runtime()   # PPO_JAX_CACHE: the CLI run below reuses the programs compiled here
 out = {"devices": jax.local_device_count()}
@@ -154,7 +155,7 @@ def test_bench_scaling_rows(child):
 # ---- in this process (one device): the layout's arithmetic and validation --------------------------
 
 def test_padding_keeps_two_seeds_per_device_unless_the_run_has_one():
-    from ppo_jax import sharding
+    from ppo_jax.run import sharding
 
     assert sharding.make_layout(1, 32, 1).padded_seeds == 1
     assert sharding.make_layout(3, 32, 1).padded_seeds == 3
@@ -169,7 +170,7 @@ def test_padding_keeps_two_seeds_per_device_unless_the_run_has_one():
 def test_pad_and_unpad_and_host_part():
     import jax.numpy as jnp
 
-    from ppo_jax import sharding
+    from ppo_jax.run import sharding
 
     layout = sharding.Layout(sharding.make_layout(1, 4, 1).mesh, num_seeds=3, padded_seeds=5, envs_per_seed=4)
     padded = layout.pad({"x": jnp.arange(3.0)})
@@ -180,7 +181,7 @@ def test_pad_and_unpad_and_host_part():
 
 
 def test_devices_flag_is_checked_before_jax(capsys):
-    from ppo_jax import cli
+    from ppo_jax.cli import main as cli
 
     assert cli.main(["train", "discrete-bandit", "--devices", "0"]) == 2
     err = capsys.readouterr().err.strip().splitlines()

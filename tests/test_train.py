@@ -15,7 +15,7 @@ import pytest
 
 import envs
 import ppo_jax
-from ppo_jax.runner import compiler_options, seed_keys
+from ppo_jax.run.runner import compiler_options, seed_keys
 
 OPTIONS = compiler_options()
 ITERATIONS = 6
@@ -250,7 +250,7 @@ def test_single_peak_failure_mode_1(single_peak_runs):
 def test_a_preset_is_that_preset_and_the_task_policy_with_nothing_of_the_other(task):
     """The MJX tasks' defaults are the paper preset; `--preset brax` once started from them, so the
     paper's value-net rate (value_lr=2e-5, 15x below Brax's 3e-4) ran in every Brax-preset run."""
-    from ppo_jax.config import PRESETS, PPOConfig
+    from ppo_jax.core.config import PRESETS, PPOConfig
 
     spec = envs.get_spec(task)
     for preset in ("brax", "paper"):
@@ -261,9 +261,9 @@ def test_a_preset_is_that_preset_and_the_task_policy_with_nothing_of_the_other(t
 
 def test_brax_preset_policy_starts_near_std_0694_with_a_state_dependent_scale_head():
     from envs.spaces import Box
-    from ppo_jax import distributions as D
-    from ppo_jax.config import PRESETS, PPOConfig
-    from ppo_jax.networks import make_networks
+    from ppo_jax.core import distributions as D
+    from ppo_jax.core.config import PRESETS, PPOConfig
+    from ppo_jax.core.networks import make_networks
 
     config = PPOConfig(**PRESETS["brax"])
     assert (config.tanh_squash, config.gaussian_scale, config.state_dependent_std) == (True, "softplus", True)
@@ -298,7 +298,7 @@ def test_brax_preset_policy_starts_near_std_0694_with_a_state_dependent_scale_he
 
 @pytest.mark.parametrize("network", ["mlp", "tabular"])
 def test_brax_gaussian_trains_two_finite_iterations_on_a_bandit(network):
-    from ppo_jax.config import PRESETS, PPOConfig
+    from ppo_jax.core.config import PRESETS, PPOConfig
 
     env = envs.make("double-peak")
     spec = envs.get_spec("double-peak")
@@ -320,7 +320,7 @@ def test_unstamped_cache_entries_are_stamped_so_that_jax_can_write_again(tmp_pat
     # JAX's size-limited cache reads every entry's last-use stamp before a write: one entry
     # written without a limit (no stamp) makes every later write fail.
     lru_cache = pytest.importorskip("jax._src.lru_cache")
-    from ppo_jax.runner import stamp_unstamped_cache_entries
+    from ppo_jax.run.runner import stamp_unstamped_cache_entries
 
     (tmp_path / "old-cache").write_bytes(b"x" * 600)
     cache = lru_cache.LRUCache(str(tmp_path), max_size=1000)
@@ -335,8 +335,8 @@ def test_unstamped_cache_entries_are_stamped_so_that_jax_can_write_again(tmp_pat
 
 
 def test_unrolls_keep_each_envs_steps_in_order_so_their_gae_is_the_segmented_gae():
-    from ppo_jax.advantages import gae
-    from ppo_jax.train import split_into_unrolls
+    from ppo_jax.core.advantages import gae
+    from ppo_jax.core.train import split_into_unrolls
 
     steps, n, length = 12, 3, 4
     rng = np.random.default_rng(1)
@@ -355,7 +355,7 @@ def test_unrolls_keep_each_envs_steps_in_order_so_their_gae_is_the_segmented_gae
 def test_recomputed_advantages_match_the_rollouts_until_the_value_net_moves(minibatches):
     """One epoch of one minibatch: the value net in the loss is the rollout's, so recomputing the
     advantages there changes nothing; with four minibatches the later ones see a newer value net."""
-    from ppo_jax.config import PPOConfig
+    from ppo_jax.core.config import PPOConfig
 
     env = envs.make("double-peak")
     config = PPOConfig(**envs.get_spec("double-peak").ppo_defaults).replace(

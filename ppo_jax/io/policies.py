@@ -26,7 +26,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import os
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -35,10 +34,10 @@ import jax.numpy as jnp
 import numpy as np
 from flax import serialization, struct
 
-from ppo_jax import distributions as D
-from ppo_jax.config import ConfigError, PPOConfig
-from ppo_jax.networks import make_networks
-from ppo_jax.normalization import RunningStats, init_stats, normalize_obs
+from ppo_jax.core import distributions as D
+from ppo_jax.core.config import ConfigError, PPOConfig
+from ppo_jax.core.networks import make_networks
+from ppo_jax.core.normalization import RunningStats, init_stats, normalize_obs
 
 FORMAT_NAME = "ppo-jax-policies"
 FORMAT_VERSION = 1
@@ -133,11 +132,11 @@ def save_policies(run_dir: Path, env_name: str, env: Any, config: PPOConfig, sta
         "files": {PARAMS_FILE: hashlib.sha256(payload).hexdigest()},
         "jax_version": jax.__version__,
     }
-    from ppo_jax.results import _jsonable, atomic_folder
+    from ppo_jax.io.atomic import atomic_folder, jsonable, write_synced
 
     with atomic_folder(run_dir, FOLDER) as tmp:
-        _write_synced(tmp / PARAMS_FILE, payload)
-        _write_synced(tmp / MANIFEST_FILE, json.dumps(_jsonable(manifest), indent=2).encode())
+        write_synced(tmp / PARAMS_FILE, payload)
+        write_synced(tmp / MANIFEST_FILE, json.dumps(jsonable(manifest), indent=2).encode())
     return run_dir / FOLDER
 
 
@@ -152,14 +151,6 @@ def save_run_policies(run_dir: Path, env_name: str, env: Any, config: PPOConfig,
     if leading != {len(result.seeds)}:
         return None
     return save_policies(run_dir, env_name, env, config, result.state, result.seeds, result.done, result.completed)
-
-
-def _write_synced(path: Path, data: bytes) -> None:
-    with open(path, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.chmod(path, 0o644)
 
 
 # ---- loading ------------------------------------------------------------------------------------

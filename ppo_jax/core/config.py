@@ -123,7 +123,7 @@ class PPOConfig:
     gaussian_scale: str = "exp"
     # Episodes (None: the environment's own limit).
     max_episode_steps: int | None = None
-    # Evaluation after every chunk (ppo_jax.evaluation): one whole episode on each of `eval_envs`
+    # Evaluation after every chunk (ppo_jax.core.evaluation): one whole episode on each of `eval_envs`
     # envs of its own per seed (0: none), with the family's deterministic action unless told otherwise.
     eval_envs: int = 0
     eval_deterministic: bool = True

@@ -2,8 +2,8 @@
 
     ppo-jax eval DIR [--episodes N] [--deterministic | --stochastic] [--eval-seed S]
 
-Each seed's policy (DIR/policies/, see ppo_jax.policies) runs N fresh episodes (N eval envs, one
-episode each) on the environment and task it was trained on, with ppo_jax.evaluation; prints per
+Each seed's policy (DIR/policies/, see ppo_jax.io.policies) runs N fresh episodes (N eval envs, one
+episode each) on the environment and task it was trained on, with ppo_jax.core.evaluation; prints per
 seed the mean return with its 95% t-interval over the episodes, and over seeds the mean of the
 seed means with its 95% interval; writes DIR/eval.json. A folder of several configurations
 (`train --objective all`) is evaluated run by run. Actions are deterministic by default (the
@@ -20,7 +20,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from ppo_jax.config import ConfigError
+from ppo_jax.core.config import ConfigError
 
 MAX_EPISODES = 1 << 20
 
@@ -40,7 +40,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 def run_folders(directory: Path) -> list[Path]:
     """The run folders to evaluate: DIR itself, or its sub-runs (a multi-configuration run); raises PolicyError."""
-    from ppo_jax import policies
+    from ppo_jax.io import policies
 
     directory = Path(directory)
     try:
@@ -59,10 +59,10 @@ def evaluate_run(run_dir: Path, episodes: int, deterministic: bool, eval_seed: i
     import jax
     import numpy as np
 
-    from ppo_jax import policies
-    from ppo_jax.evaluation import make_evaluate
-    from ppo_jax.runner import compiler_options, device_description
-    from ppo_jax.stats import mean_ci
+    from ppo_jax.io import policies
+    from ppo_jax.core.evaluation import make_evaluate
+    from ppo_jax.run.runner import compiler_options, device_description
+    from ppo_jax.io.stats import mean_ci
 
     batch = policies.load_policies(run_dir)
     manifest = policies.read_manifest(run_dir)
@@ -106,8 +106,10 @@ def evaluate_run(run_dir: Path, episodes: int, deterministic: bool, eval_seed: i
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    from ppo_jax import cli, policies, results, runner
-    from ppo_jax.stats import format_ci
+    from ppo_jax.cli import main as cli
+    from ppo_jax.io import atomic, policies
+    from ppo_jax.run import runner
+    from ppo_jax.io.stats import format_ci
 
     if not 1 <= args.episodes <= MAX_EPISODES:
         raise ConfigError(f"--episodes {args.episodes} is invalid; allowed: an integer in [1, {MAX_EPISODES}]")
@@ -119,7 +121,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     runner.configure_runtime()
     for folder in folders:
         report = evaluate_run(folder, args.episodes, args.deterministic, args.eval_seed)
-        results.write_json(folder / "eval.json", report)
+        atomic.write_json(folder / "eval.json", report)
         mode = "deterministic" if args.deterministic else "stochastic"
         print(f"{folder}: {report['env']}, {report['objective']} / {report['policy']}, {args.episodes} "
               f"{mode} episode(s) per seed, after {report['iterations_done']} iterations"

@@ -7,7 +7,7 @@
 MJX and Playground tasks: one episode (up to its limit, or T steps) drawn with MuJoCo's own
 offscreen renderer (MUJOCO_GL: OSMesa on a CPU, EGL on a GPU; Debian's libosmesa6 / libegl1),
 the seed, step and return so far on every frame, the return also in FILE.json beside the video.
-Bandits with tabular policies: the policy's density at every iteration (ppo_jax.render).
+Bandits with tabular policies: the policy's density at every iteration (ppo_jax.io.render).
 Bad input ends in one line, exit 2, before anything is compiled.
 """
 
@@ -16,7 +16,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ppo_jax.config import ConfigError
+from ppo_jax.core.config import ConfigError
 
 MAX_SIDE = 4096
 
@@ -39,7 +39,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 def cmd_render(args: argparse.Namespace) -> int:
     from envs.registry import get_spec
-    from ppo_jax import policies, render
+    from ppo_jax.io import policies, render
 
     render.choose_gl()  # before MuJoCo is first imported (it reads MUJOCO_GL once)
     run_dir = Path(args.dir)
@@ -70,7 +70,7 @@ def cmd_render(args: argparse.Namespace) -> int:
                     (isinstance(camera, str) and camera not in names):
                 allowed = ", ".join(f"{i} ({n})" if n else str(i) for i, n in enumerate(names)) or "none (the model has no camera)"
                 raise ConfigError(f"--camera {args.camera!r} is not a camera of {manifest['env']}; allowed: {allowed}")
-        from ppo_jax.runner import configure_runtime
+        from ppo_jax.run.runner import configure_runtime
 
         configure_runtime()
         info = render.render_rollout(run_dir, seed, out, steps=args.steps, width=args.width, height=args.height,

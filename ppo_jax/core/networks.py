@@ -19,8 +19,8 @@ import jax
 import jax.numpy as jnp
 from jax.custom_batching import custom_vmap
 
-from ppo_jax.config import PPOConfig
-from ppo_jax.distributions import Family, Gaussian, initial_fill
+from ppo_jax.core.config import PPOConfig
+from ppo_jax.core.distributions import Family, Gaussian, initial_fill
 
 _ACTIVATIONS: dict[str, Callable[[jax.Array], jax.Array]] = {
     "tanh": nn.tanh, "relu": nn.relu, "swish": nn.swish,

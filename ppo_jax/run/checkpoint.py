@@ -28,7 +28,7 @@ import shutil
 from pathlib import Path
 from typing import Any, Mapping
 
-from ppo_jax.config import ConfigError
+from ppo_jax.core.config import ConfigError
 
 FORMAT_VERSION = 1    # of complete.json and the orbax tree beside it
 CONFIG_VERSION = 1    # of a run folder's config.json (what `--resume` reads)
@@ -169,7 +169,7 @@ def save(directory: Path, state: Any, metrics: Mapping[str, Any], *, iteration: 
     import jax
     import numpy as np
 
-    from ppo_jax.results import _jsonable, atomic_write
+    from ppo_jax.io.atomic import atomic_write, jsonable
 
     ocp = _orbax()
     directory = Path(directory).absolute()
@@ -211,7 +211,7 @@ def save(directory: Path, state: Any, metrics: Mapping[str, Any], *, iteration: 
         "jax_version": jax.__version__,
         "files": _file_digests(folder),
     }
-    atomic_write(folder / MARKER, lambda f: json.dump(_jsonable(manifest), f, indent=1))
+    atomic_write(folder / MARKER, lambda f: json.dump(jsonable(manifest), f, indent=1))
     _fsync_dir(directory)
     prune(directory, keep)
     return folder

@@ -31,9 +31,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ppo_jax import sharding
-from ppo_jax.config import PPOConfig
-from ppo_jax.train import Hyperparams, TrainState, make_trainer
+from ppo_jax.run import sharding
+from ppo_jax.core.config import PPOConfig
+from ppo_jax.core.train import Hyperparams, TrainState, make_trainer
 
 
 @dataclasses.dataclass
@@ -50,7 +50,7 @@ class RunResult:
     stop_reason: str | None = None                 # None, "interrupted" or "diverged"
     diverged: dict[int, int] = dataclasses.field(default_factory=dict)  # seed -> first bad iteration (1-based)
     checkpoint: Path | None = None                 # newest complete checkpoint written or resumed from
-    mesh: dict[str, Any] | None = None             # how seeds and envs lay on the devices (ppo_jax.sharding)
+    mesh: dict[str, Any] | None = None             # how seeds and envs lay on the devices (ppo_jax.run.sharding)
 
     @property
     def done(self) -> int:
@@ -134,7 +134,7 @@ def run_cpu_computations_inline() -> None:
 
     Runs on the CPU were seen to stop for good, rarely, with the main thread in
     `jax::BlockUntilReadyWithCancel`. This setting did not prevent that: the cause was a deadlock
-    in jaxlib's batched LAPACK QR, now avoided where it arose (ppo_jax.networks.init_one_at_a_time).
+    in jaxlib's batched LAPACK QR, now avoided where it arose (ppo_jax.core.networks.init_one_at_a_time).
     It is kept because a computation that never ends then shows where it is, inside `Execute` on
     the main thread, rather than behind a wait on another thread. What it costs is the overlap of
     host work with the CPU computation, which these runs barely use. JAX reads it when it creates
@@ -167,7 +167,7 @@ def chunk_length(iterations: int, chunks: int = 20, dividing: int | None = None)
 
 @dataclasses.dataclass(frozen=True)
 class CheckpointPlan:
-    """Where and when `run_seeds` checkpoints (see ppo_jax.checkpoint for the format)."""
+    """Where and when `run_seeds` checkpoints (see ppo_jax.run.checkpoint for the format)."""
 
     directory: Path                  # RUN/checkpoints
     run_config: dict[str, Any]       # the run's config.json, recorded in every checkpoint
@@ -218,8 +218,8 @@ _EVAL_STREAM = 0x65766131
 def _compile_evaluation(config: PPOConfig, trainer: Any, template: TrainState, keys: jax.Array,
                         options: dict[str, Any] | None) -> Callable:
     """`evaluate(states, seed_keys, iteration) -> {"eval_return": [S], "eval_length": [S]}`, compiled:
-    the mean over `config.eval_envs` episodes of each seed's current policy (ppo_jax.evaluation)."""
-    from ppo_jax.evaluation import evaluate_train_state, make_evaluate
+    the mean over `config.eval_envs` episodes of each seed's current policy (ppo_jax.core.evaluation)."""
+    from ppo_jax.core.evaluation import evaluate_train_state, make_evaluate
 
     evaluate_policy = make_evaluate(config, trainer.env, config.eval_envs, config.eval_deterministic)
 
@@ -275,7 +275,7 @@ def run_seeds(config: PPOConfig, env: Any, seeds: Sequence[int], hparams: Hyperp
     `should_stop()` is asked before each chunk is dispatched; once it says True the chunk in
     flight is finished, checkpointed (with `checkpoints`) and the run returns early.
     `devices` (default: all local ones) and `env_shards` lay the seeds and envs over a mesh
-    (ppo_jax.sharding); in a multi-process run the result holds this process's seeds.
+    (ppo_jax.run.sharding); in a multi-process run the result holds this process's seeds.
     `setup(states) -> states` (optional, pure) rewrites the batch of initial states (leading axis:
     seeds, padded to fill the devices) inside the compiled init, e.g. to give each seed its own
     task so that a sweep over an environment parameter runs in one program (experiments.sweep)."""
@@ -299,7 +299,7 @@ def run_seeds(config: PPOConfig, env: Any, seeds: Sequence[int], hparams: Hyperp
     template = layout.abstract(jax.eval_shape(vinit, keys, hparams), shardings)
     done0, pieces, checkpoint = 0, [], None
     if checkpoints is not None and checkpoints.resume:
-        from ppo_jax import checkpoint as ckpt
+        from ppo_jax.run import checkpoint as ckpt
 
         found = ckpt.latest(checkpoints.directory)
         if found is None:
@@ -330,7 +330,7 @@ def run_seeds(config: PPOConfig, env: Any, seeds: Sequence[int], hparams: Hyperp
     compile_seconds = time.perf_counter() - start
 
     def save(state: TrainState, done: int) -> Path:
-        from ppo_jax import checkpoint as ckpt
+        from ppo_jax.run import checkpoint as ckpt
 
         return ckpt.save(checkpoints.directory, layout.unpad(state), _joined(pieces), iteration=done, chunk=chunk,
                          run_config=checkpoints.run_config, keep=checkpoints.keep)

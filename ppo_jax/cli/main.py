@@ -31,7 +31,7 @@ import sys
 from pathlib import Path
 from typing import Any, Sequence
 
-from ppo_jax.config import OBJECTIVES, POLICIES, ConfigError, PPOConfig, apply_overrides, describe_fields
+from ppo_jax.core.config import OBJECTIVES, POLICIES, ConfigError, PPOConfig, apply_overrides, describe_fields
 
 EXIT_USAGE = 2
 EXIT_DIVERGED = 3
@@ -39,7 +39,7 @@ MAX_ITERATIONS = 2**31 - 1   # the iteration counter in TrainState is int32
 MAX_SEEDS = 2**20
 ALL_OBJECTIVES = ("clip", "kl-forward", "kl-reverse")  # what `--objective all` means (the paper's three)
 # Modules that each define `add_parser(subparsers)` for one more command (see build_parser).
-COMMAND_MODULES: tuple[str, ...] = ("ppo_jax.cli_bench", "ppo_jax.cli_experiment", "ppo_jax.cli_eval", "ppo_jax.cli_render")
+COMMAND_MODULES: tuple[str, ...] = ("ppo_jax.cli.bench", "ppo_jax.cli.experiment", "ppo_jax.cli.eval", "ppo_jax.cli.render")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -91,14 +91,14 @@ class TrainPlan:
     checkpoint_every: int | None = None
     keep_checkpoints: int = 3
     resume: bool = False          # continue the run recorded in `out` from its newest checkpoint
-    devices: int | None = None    # local devices the seeds are laid over (None: all; ppo_jax.sharding)
-    tensorboard: bool = False     # also write RUN/tensorboard/ (ppo_jax.tensorboard)
+    devices: int | None = None    # local devices the seeds are laid over (None: all; ppo_jax.run.sharding)
+    tensorboard: bool = False     # also write RUN/tensorboard/ (ppo_jax.io.tensorboard)
 
 
 def plan_train(args: argparse.Namespace) -> TrainPlan:
     """Everything `train` will run, validated; raises ConfigError naming the first bad value."""
     from envs.registry import get_spec, make_from_text
-    from ppo_jax.distributions import make_family
+    from ppo_jax.core.distributions import make_family
 
     if args.env is None:
         raise ConfigError("the environment is missing; allowed: ppo-jax train ENV ... (see `ppo-jax envs`), "
@@ -168,8 +168,8 @@ def plan_resume(args: argparse.Namespace) -> TrainPlan:
     """The run recorded in `--resume DIR`, checked without JAX: its config.json (version, env,
     config, seeds) and its newest complete checkpoint (manifest and file checksums)."""
     from envs.registry import get_spec, make
-    from ppo_jax import checkpoint as ckpt
-    from ppo_jax.distributions import make_family
+    from ppo_jax.run import checkpoint as ckpt
+    from ppo_jax.core.distributions import make_family
 
     for flag, name in (("ENV", "env"), ("--objective", "objective"), ("--policy", "policy"),
                        ("--preset", "preset"), ("--seeds", "seeds"), ("--seed0", "seed0"),
@@ -272,11 +272,12 @@ def cmd_train(args: argparse.Namespace) -> int:
     plan = plan_resume(args) if getattr(args, "resume", None) is not None else plan_train(args)
     plan = dataclasses.replace(plan, tensorboard=bool(getattr(args, "tensorboard", False)))
 
-    from ppo_jax import results, runner
-    from ppo_jax.plotting import plot_curves
+    from ppo_jax.io import atomic, results
+    from ppo_jax.run import runner
+    from ppo_jax.io.plotting import plot_curves
 
     runner.configure_runtime()
-    from ppo_jax import sharding
+    from ppo_jax.run import sharding
 
     distributed = sharding.initialize_distributed()   # JAX_COORDINATOR_ADDRESS etc.; before any computation
     sharding.check_devices(plan.devices)
@@ -297,7 +298,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             run_dir = plan.out / f"{config.objective}_{config.policy}" if multi else plan.out
             recorded = run_config(plan, config)
             if not plan.resume and lead:  # first of all, so that a run killed at any moment can be resumed
-                results.write_json(run_dir / "config.json", recorded)
+                atomic.write_json(run_dir / "config.json", recorded)
             checkpoints = runner.CheckpointPlan(run_dir / "checkpoints", recorded, plan.checkpoint_every,
                                                 plan.keep_checkpoints, plan.resume)
             if plan.resume:
@@ -332,8 +333,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     figure = plot_curves(curves, plan.out / "curves.png", metrics,
                          title=f"{plan.env_name}: mean and 95% CI over {len(plan.seeds)} seeds")
     if multi:
-        results.write_json(plan.out / "comparison.json", summaries)
-        results.atomic_write(plan.out / "comparison.csv", lambda f: f.write(results.csv_text(
+        atomic.write_json(plan.out / "comparison.json", summaries)
+        atomic.atomic_write(plan.out / "comparison.csv", lambda f: f.write(results.csv_text(
             [dict(zip(_SUMMARY_HEADER, r)) for r in rows])))
     print()
     _print_table(_SUMMARY_HEADER, rows)
@@ -344,11 +345,11 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 def run_config(plan: TrainPlan, config: PPOConfig) -> dict[str, Any]:
     """The run's config.json: everything `--resume` needs to rebuild the same program."""
-    from ppo_jax.checkpoint import CONFIG_VERSION
-    from ppo_jax.results import _jsonable
+    from ppo_jax.run.checkpoint import CONFIG_VERSION
+    from ppo_jax.io.atomic import jsonable
 
-    # Through _jsonable, as write_json stores it, so that the copy in each checkpoint compares equal.
-    return _jsonable({
+    # Through jsonable, as write_json stores it, so that the copy in each checkpoint compares equal.
+    return jsonable({
         "version": CONFIG_VERSION,
         "env": plan.env_name,
         "env_params": dataclasses.asdict(plan.env),
@@ -360,23 +361,23 @@ def run_config(plan: TrainPlan, config: PPOConfig) -> dict[str, Any]:
 
 
 def write_run_files(run_dir: Path, plan: TrainPlan, config: PPOConfig, result: Any, summary: dict) -> None:
-    """The metrics and summary, every seed's policy (ppo_jax.policies: none for a diverged run) and,
+    """The metrics and summary, every seed's policy (ppo_jax.io.policies: none for a diverged run) and,
     with --tensorboard, TensorBoard logs; config.json was written when the run started (or is the resumed run's)."""
-    from ppo_jax import results
-    from ppo_jax.policies import save_run_policies
+    from ppo_jax.io import atomic, results
+    from ppo_jax.io.policies import save_run_policies
 
     results.write_metrics(run_dir, result.metrics, list(plan.seeds), config.batch_size)
-    results.write_json(run_dir / "summary.json", summary)
+    atomic.write_json(run_dir / "summary.json", summary)
     save_run_policies(run_dir, plan.env_name, plan.env, config, result)
     if plan.tensorboard:
-        from ppo_jax.tensorboard import write_tensorboard
+        from ppo_jax.io.tensorboard import write_tensorboard
 
         write_tensorboard(run_dir, result.metrics, list(plan.seeds), config.batch_size)
 
 
 def _stopped(run_dir: Path, plan: TrainPlan, config: PPOConfig, result: Any, received: list[int]) -> int:
     """Writes the results of a run that stopped early and says, in one line, why and what next."""
-    from ppo_jax import results
+    from ppo_jax.io import results
 
     done = result.iterations_done
     where = f"stopped at iteration {done} of {config.iterations}"
@@ -432,7 +433,7 @@ _SUMMARY_HEADER = ("objective", "policy", "seeds", "final return (mean [95% CI])
 
 
 def _summary_row(summary: dict) -> tuple[str, ...]:
-    from ppo_jax.stats import format_ci
+    from ppo_jax.io.stats import format_ci
 
     converged = ""
     if "converged_fraction" in summary:

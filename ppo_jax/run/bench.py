@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs.base import AutoReset
-from ppo_jax.config import PPOConfig
+from ppo_jax.core.config import PPOConfig
 
 
 def _median_seconds(fn: Callable[[], Any], repeats: int, warmups: int = 2) -> tuple[float, list[float]]:
@@ -77,9 +77,9 @@ def trainer_throughput(config: PPOConfig, env: Any, seeds: int, chunks: int = 4,
                        eval_envs: int = 128) -> dict[str, Any]:
     """This trainer's env steps/s (all `seeds` vmapped): `config.iterations` split into `chunks`
     equal chunks; the first is a warm-up, the rest are timed (median per chunk)."""
-    from ppo_jax.evaluation import evaluate_train_state, make_evaluate
-    from ppo_jax.runner import seed_keys
-    from ppo_jax.train import make_trainer
+    from ppo_jax.core.evaluation import evaluate_train_state, make_evaluate
+    from ppo_jax.run.runner import seed_keys
+    from ppo_jax.core.train import make_trainer
 
     if config.iterations % chunks or chunks < 2:
         raise ValueError(f"iterations={config.iterations} must split into chunks={chunks} >= 2 equal chunks")
@@ -230,7 +230,7 @@ def device_info() -> dict[str, Any]:
 
 def _returns_text(returns: Sequence[float]) -> str:
     """One seed's return, or the seeds' mean with its 95% CI."""
-    from ppo_jax.stats import format_ci, mean_ci
+    from ppo_jax.io.stats import format_ci, mean_ci
 
     return format_ci(*mean_ci(np.asarray(returns)), digits=1) if len(returns) > 1 else f"{returns[0]:.1f}"
 

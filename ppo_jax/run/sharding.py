@@ -40,7 +40,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from ppo_jax.config import ConfigError
+from ppo_jax.core.config import ConfigError
 
 AXES = ("seeds", "envs")
 # Environment variables of a multi-process launch (JAX_COORDINATOR_ADDRESS is read by JAX itself).
@@ -334,7 +334,7 @@ def scaling(config: Any, env: Any, seeds: Sequence[int], counts: Sequence[int] |
             env_shards: int | None = None) -> list[dict[str, Any]]:
     """Steps/s of `run_seeds` on 1, 2, 4, ... local devices (`counts`): one row per count with
     `devices`, `steps_per_second` (compile excluded), `compile_seconds`, `run_seconds`, `mesh`."""
-    from ppo_jax.runner import run_seeds
+    from ppo_jax.run.runner import run_seeds
 
     rows = []
     for n in (device_counts() if counts is None else counts):
@@ -359,7 +359,7 @@ def gather_result(run_dir: Any, result: Any) -> Any:
     import json
     import shutil
 
-    from ppo_jax.results import atomic_write
+    from ppo_jax.io.atomic import atomic_write
 
     import jax
 

@@ -20,10 +20,10 @@ import jax
 import jax.numpy as jnp
 
 from envs.base import AutoReset, run_task
-from ppo_jax import distributions as D
-from ppo_jax.config import PPOConfig
-from ppo_jax.networks import make_networks
-from ppo_jax.normalization import RunningStats, normalize_obs
+from ppo_jax.core import distributions as D
+from ppo_jax.core.config import PPOConfig
+from ppo_jax.core.networks import make_networks
+from ppo_jax.core.normalization import RunningStats, normalize_obs
 
 Evaluate = Callable[[Any, RunningStats, Any, jax.Array], dict[str, jax.Array]]
 

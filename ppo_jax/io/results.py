@@ -6,83 +6,18 @@ reader sees either the whole previous file or the whole new one, never a half-wr
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import io
 import json
-import os
-import shutil
-import tempfile
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import Any, Mapping
 
 import numpy as np
 
-from ppo_jax.stats import mean_ci, wilson_ci
+from ppo_jax.io.atomic import atomic_write
+from ppo_jax.io.stats import mean_ci, wilson_ci
 
-_UMASK = os.umask(0)
-os.umask(_UMASK)
 CONVERGED_THRESHOLD = 0.95  # p(optimal arm) at the end of a run that counts as converged (the paper's)
-
-
-def atomic_write(path: Path, write: Callable[[Any], None], binary: bool = False) -> None:
-    """Calls `write(fileobj)` on a temporary file beside `path`, fsyncs it, then renames it to `path`."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600 files; results are for everyone to read
-    try:
-        with os.fdopen(fd, "wb" if binary else "w") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-@contextlib.contextmanager
-def atomic_folder(parent: Path, name: str):
-    """Yields a temporary folder beside `parent/name` to fill; when the block ends without an
-    error it takes the place of `parent/name` (two renames when one exists: a reader sees the old
-    folder, then none, then the new one, never a mix); on an error it is removed."""
-    parent = Path(parent)
-    parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{name}.", suffix=".tmp", dir=parent))
-    try:
-        yield tmp
-        os.chmod(tmp, 0o777 & ~_UMASK)
-        final = parent / name
-        if final.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{name}.", suffix=".old", dir=parent))
-            os.replace(final, old / name)
-            os.replace(tmp, final)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(tmp, final)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-
-
-def write_json(path: Path, data: Any) -> None:
-    atomic_write(path, lambda f: json.dump(_jsonable(data), f, indent=2, sort_keys=False))
-
-
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, Mapping):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    if isinstance(x, np.generic):
-        return x.item()
-    if isinstance(x, float) and not np.isfinite(x):
-        return None  # JSON has no NaN/Inf; null says "no value"
-    return x
 
 
 def scalar_metric_names(metrics: Mapping[str, np.ndarray]) -> list[str]:

@@ -12,7 +12,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from ppo_jax.scan import scan
+from ppo_jax.core.scan import scan
 
 
 SHORT_RECURSION = 16   # steps up to which `gae` unrolls its recursion

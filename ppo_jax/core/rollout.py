@@ -12,10 +12,10 @@ from typing import Any, Callable, NamedTuple
 import jax
 
 from envs.base import State
-from ppo_jax import distributions as D
-from ppo_jax.config import PPOConfig
-from ppo_jax.normalization import ReturnScaler, RunningStats, normalize_obs, scale_by_return_std
-from ppo_jax.scan import scan
+from ppo_jax.core import distributions as D
+from ppo_jax.core.config import PPOConfig
+from ppo_jax.core.normalization import ReturnScaler, RunningStats, normalize_obs, scale_by_return_std
+from ppo_jax.core.scan import scan
 
 
 class Transition(NamedTuple):

@@ -23,7 +23,7 @@ import signal
 import sys
 from pathlib import Path
 
-from ppo_jax.config import ConfigError
+from ppo_jax.core.config import ConfigError
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -53,7 +53,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 def _options(args: argparse.Namespace):
     from experiments.registry import Options
-    from ppo_jax.cli import _split_sets
+    from ppo_jax.cli.main import _split_sets
 
     config_sets, env_sets = _split_sets(args.set or [])
     tasks = None
@@ -104,12 +104,12 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         raise ConfigError(f"--out {str(out)!r} cannot be created ({err}); allowed: a writable folder path") from None
 
     from experiments import report, sweep as sweeps
-    from ppo_jax.runner import configure_runtime
+    from ppo_jax.run.runner import configure_runtime
 
     configure_runtime()
     runs = sum(len(c.seeds) for c in sweep.configurations)
     print(f"{args.name}: {len(sweep.configurations)} configurations, {runs} runs")
-    from ppo_jax.cli import _stop_on_signals
+    from ppo_jax.cli.main import _stop_on_signals
 
     with _stop_on_signals() as received:
         if hasattr(module, "run"):   # an experiment of one tiny program (score-weighting): no stopping
@@ -160,7 +160,7 @@ def _replot(args: argparse.Namespace) -> int:
 
 
 def _print_claims(module, result) -> None:
-    from ppo_jax.cli import _print_table
+    from ppo_jax.cli.main import _print_table
 
     rows = [(c.what, c.paper, c.measured, {True: "yes", False: "no", None: "-"}[c.agrees])
             for c in module.claims(result)]
@@ -169,9 +169,9 @@ def _print_claims(module, result) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """`python -m ppo_jax.cli_experiment ARGS` = `ppo-jax experiment ARGS`, without building the
+    """`python -m ppo_jax.cli.experiment ARGS` = `ppo-jax experiment ARGS`, without building the
     other commands' parsers (on a bare GPU image some of their extras may be missing)."""
-    from ppo_jax.cli import EXIT_USAGE, _Parser
+    from ppo_jax.cli.main import EXIT_USAGE, _Parser
 
     parser = _Parser(prog="ppo-jax")
     add_parser(parser.add_subparsers(dest="command", required=True, parser_class=_Parser))

@@ -28,8 +28,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs.spaces import Box, Discrete
-from ppo_jax.beta_sampling import beta_at_least_one
-from ppo_jax.config import ConfigError, CONTINUOUS_POLICIES, DISCRETE_POLICIES, PPOConfig
+from ppo_jax.core.beta_sampling import beta_at_least_one
+from ppo_jax.core.config import ConfigError, CONTINUOUS_POLICIES, DISCRETE_POLICIES, PPOConfig
 
 Params = dict[str, jax.Array]
 
@@ -171,7 +171,7 @@ class Beta:
 
     def sample(self, params: Params, key: jax.Array) -> jax.Array:
         # Not distrax's sampler (jax.random.beta): a per-element loop, 3x slower on a CPU and a
-        # host sync per step on a GPU; see ppo_jax.beta_sampling.
+        # host sync per step on a GPU; see ppo_jax.core.beta_sampling.
         alpha, beta = self.concentrations(params)
         return self._from_unit(beta_at_least_one(key, alpha, beta))
 

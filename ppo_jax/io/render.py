@@ -164,14 +164,10 @@ def caption(frame: np.ndarray, text: str) -> np.ndarray:
 
 def write_video(path: Path, frames: list[np.ndarray], fps: float) -> None:
     """mp4 (H.264, imageio-ffmpeg) or GIF (Pillow), under a temporary name renamed into place."""
-    import tempfile
+    from ppo_jax.io.atomic import atomic_path
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
-    try:
-        if path.suffix == ".gif":
+    with atomic_path(path) as tmp:
+        if Path(path).suffix == ".gif":
             from PIL import Image
 
             images = [Image.fromarray(f) for f in frames]
@@ -181,7 +177,7 @@ def write_video(path: Path, frames: list[np.ndarray], fps: float) -> None:
             try:
                 import imageio_ffmpeg
             except ImportError:
-                from ppo_jax.config import ConfigError
+                from ppo_jax.core.config import ConfigError
 
                 raise ConfigError("writing mp4 needs imageio-ffmpeg; allowed: pip install 'ppo-jax[render]', "
                                   "or --out FILE.gif") from None
@@ -189,18 +185,12 @@ def write_video(path: Path, frames: list[np.ndarray], fps: float) -> None:
             with warnings.catch_warnings():
                 # ffmpeg is started with fork+exec: the child runs no JAX, so JAX's fork warning does not apply.
                 warnings.filterwarnings("ignore", message="os.fork", category=RuntimeWarning)
-                writer = imageio_ffmpeg.write_frames(tmp, (width, height), fps=fps, codec="libx264",
+                writer = imageio_ffmpeg.write_frames(str(tmp), (width, height), fps=fps, codec="libx264",
                                                      macro_block_size=1, output_params=["-y"])
                 writer.send(None)
             for frame in frames:
                 writer.send(np.ascontiguousarray(frame))
             writer.close()
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def count_frames(path: Path) -> int:
@@ -224,9 +214,9 @@ def render_rollout(run_dir: Path, seed: int, out: Path, steps: int | None = None
     choose_gl()
     import jax
 
-    from ppo_jax import policies
-    from ppo_jax.evaluation import episode_limit
-    from ppo_jax.runner import compiler_options
+    from ppo_jax.io import policies
+    from ppo_jax.core.evaluation import episode_limit
+    from ppo_jax.run.runner import compiler_options
 
     policy = policies.load_policy(run_dir, seed=seed)
     env = policy.make_env()
@@ -249,7 +239,7 @@ def render_rollout(run_dir: Path, seed: int, out: Path, steps: int | None = None
             "terminated": bool(np.asarray(trace["done"][:taken]).any()), "episode_limit": limit,
             "deterministic": deterministic, "fps": fps, "seconds_per_step": dt, "width": width,
             "height": height, "video": str(out)}
-    from ppo_jax.results import write_json
+    from ppo_jax.io.atomic import write_json
 
     write_json(Path(f"{out}.json"), info)
     return info
@@ -263,7 +253,7 @@ def density_over_iterations(family: Any, tables: dict[str, np.ndarray], grid: np
     iteration (`tables[name]`: [iterations, ...], as in metrics.npz under policy/NAME)."""
     from scipy import stats as st
 
-    from ppo_jax import distributions as D
+    from ppo_jax.core import distributions as D
 
     if isinstance(family, D.Softmax):
         probs = _softmax(tables["logits"])                       # [I, n]
@@ -301,13 +291,13 @@ def render_bandit(run_dir: Path, seed: int, out: Path) -> dict[str, Any]:
     """The heat map of seed `seed`'s policy over iterations, beside the mean reward of each action."""
     import jax.numpy as jnp
 
-    from ppo_jax import distributions as D
-    from ppo_jax import policies
-    from ppo_jax.plotting import _pyplot
+    from ppo_jax.core import distributions as D
+    from ppo_jax.io import policies
+    from ppo_jax.io.plotting import _pyplot
 
     plt = _pyplot()
     from matplotlib.colors import PowerNorm
-    from ppo_jax.results import atomic_write
+    from ppo_jax.io.atomic import atomic_write
 
     run_dir = Path(run_dir)
     policy = policies.load_policy(run_dir, seed=seed)

@@ -30,7 +30,7 @@ def write_tensorboard(run_dir: Path, metrics: Mapping[str, np.ndarray], seeds: S
     from tensorboardX import FileWriter
     from tensorboardX.proto.summary_pb2 import Summary
 
-    from ppo_jax.results import atomic_folder
+    from ppo_jax.io.atomic import atomic_folder
 
     run_dir = Path(run_dir)
     with atomic_folder(run_dir, FOLDER) as tmp:

@@ -19,7 +19,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from ppo_jax.config import ConfigError
+from ppo_jax.core.config import ConfigError
 
 CHUNKS = 4          # the trainer's run is split into 4 equal chunks: 1 warm-up, 3 timed
 RAW_STEPS = 100     # steps per raw-stepping program (as in ../shared/device/README.md)
@@ -48,9 +48,9 @@ def _counts(values: list[str] | None, default: list[int], flag: str) -> list[int
 def plan_bench(args: argparse.Namespace) -> dict[str, Any]:
     """The configurations to time, validated without JAX; raises ConfigError on bad input."""
     from envs.registry import get_spec, make_from_text
-    from ppo_jax.cli import _split_sets
-    from ppo_jax.config import apply_overrides
-    from ppo_jax.distributions import make_family
+    from ppo_jax.cli.main import _split_sets
+    from ppo_jax.core.config import apply_overrides
+    from ppo_jax.core.distributions import make_family
 
     spec = get_spec(args.env)
     preset = args.preset or ("brax" if spec.presets else None)
@@ -78,7 +78,7 @@ def plan_bench(args: argparse.Namespace) -> dict[str, Any]:
         config = base.replace(num_envs=envs_per_seed, batch_size=batch, iterations=iterations).validate()
         make_family(config, env.action_space)
         if args.vs_brax:
-            from ppo_jax.bench import BraxSettings   # brax itself is imported only when it runs
+            from ppo_jax.run.bench import BraxSettings   # brax itself is imported only when it runs
 
             try:
                 BraxSettings.matching(config, env.max_episode_steps)
@@ -97,11 +97,12 @@ def plan_bench(args: argparse.Namespace) -> dict[str, Any]:
 def cmd_bench(args: argparse.Namespace) -> int:
     plan = plan_bench(args)
 
-    from ppo_jax import bench, results, sharding
+    from ppo_jax.run import bench, sharding
+    from ppo_jax.io import atomic
 
     sharding.check_devices(max(plan["devices"], default=None))
-    from ppo_jax.cli import _print_table
-    from ppo_jax.runner import configure_runtime
+    from ppo_jax.cli.main import _print_table
+    from ppo_jax.run.runner import configure_runtime
 
     configure_runtime()
     env, rows = plan["env"], []
@@ -119,7 +120,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         rows.append(row)
         print(f"  {row['what']}: {row['steps_per_second']:,.0f} env steps/s", file=sys.stderr, flush=True)
         # Rewritten (atomically) after every measurement, so a run cut short keeps what it measured.
-        results.write_json(plan["out"] / "bench.json", dict(record(), complete=False))
+        atomic.write_json(plan["out"] / "bench.json", dict(record(), complete=False))
 
     for config in plan["configs"]:
         envs_per_seed = config.envs_per_seed
@@ -153,7 +154,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     for r in rows:
         if r.get("scaling_efficiency") is not None:
             print(f"{r['seeds']} seeds on {r['devices']} device(s): scaling efficiency {r['scaling_efficiency']:.2f}")
-    results.write_json(plan["out"] / "bench.json", dict(record(), complete=True))
+    atomic.write_json(plan["out"] / "bench.json", dict(record(), complete=True))
     print(f"\nwrote {plan['out'] / 'bench.json'}")
     return 0
 
@@ -174,7 +175,7 @@ def add_parser(sub: Any) -> None:
                             "env count, for a short device window; the '/ raw' column is then empty)")
     bench.add_argument("--eval-envs", type=int, default=128, help="envs of the final evaluation (default 128)")
     bench.add_argument("--devices", nargs="+", metavar="N",
-                       help="also time the trainer (ppo_jax.runner, seeds laid over a mesh) on N local devices "
+                       help="also time the trainer (ppo_jax.run.runner, seeds laid over a mesh) on N local devices "
                             "for each N, with the scaling efficiency steps/s(N) / (N x steps/s(1))")
     bench.add_argument("--vs-brax", action="store_true", help="also time brax.training.agents.ppo.train")
     bench.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config or env.* key")
@@ -183,6 +184,6 @@ def add_parser(sub: Any) -> None:
 
 
 if __name__ == "__main__":
-    from ppo_jax.cli import main
+    from ppo_jax.cli.main import main
 
     sys.exit(main(["bench", *sys.argv[1:]]))

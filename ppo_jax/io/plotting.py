@@ -7,7 +7,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from ppo_jax.stats import mean_ci_along
+from ppo_jax.io.stats import mean_ci_along
 
 LABELS = {
     "episode_return": "mean episode return",
@@ -59,7 +59,7 @@ def plot_curves(runs: Sequence[tuple[str, Mapping[str, np.ndarray], int]], path:
 
 def save_figure(fig, path: Path) -> None:
     """Writes `path` (PNG) and the same name with .svg, each atomically."""
-    from ppo_jax.results import atomic_write
+    from ppo_jax.io.atomic import atomic_write
 
     path = Path(path)
     atomic_write(path, lambda f: fig.savefig(f, format="png"), binary=True)

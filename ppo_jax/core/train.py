@@ -22,15 +22,15 @@ import optax
 from flax import struct
 
 from envs.base import AutoReset, State, run_task
-from ppo_jax import distributions as D
-from ppo_jax.advantages import batch_mean_advantages, gae, normalize
-from ppo_jax.config import PPOConfig
-from ppo_jax.networks import Networks, make_networks
-from ppo_jax.normalization import (ReturnScaler, RunningStats, init_return_scaler, init_stats,
+from ppo_jax.core import distributions as D
+from ppo_jax.core.advantages import batch_mean_advantages, gae, normalize
+from ppo_jax.core.config import PPOConfig
+from ppo_jax.core.networks import Networks, make_networks
+from ppo_jax.core.normalization import (ReturnScaler, RunningStats, init_return_scaler, init_stats,
                                    update_stats)
-from ppo_jax.objectives import SurrogateInputs, clip_fraction, surrogate_loss, value_loss
-from ppo_jax.rollout import Transition, unroll
-from ppo_jax.scan import scan
+from ppo_jax.core.objectives import SurrogateInputs, clip_fraction, surrogate_loss, value_loss
+from ppo_jax.core.rollout import Transition, unroll
+from ppo_jax.core.scan import scan
 
 
 class Hyperparams(NamedTuple):
