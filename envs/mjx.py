@@ -10,9 +10,8 @@ applied by `envs.base.AutoReset`).
 `solver_iterations` and `ls_iterations` (`--set env.ls_iterations=8`) override the MJX solver's
 iteration caps (None keeps brax's own: Ant and Humanoid 1 and 4, the rest the model's, e.g. Hopper
 4 and MuJoCo's default 50). Under vmap a solver loop runs until the slowest env has converged, so
-the line-search cap sets much of a contact-rich step's cost: Hopper's 64 steps x 320 envs from reset
-took 11.9 s on a CPU with brax's settings and 3.6 s with ls_iterations=8, its torso height
-over the first 20 steps unchanged (README, "Solver caps").
+the line-search cap sets much of a contact-rich step's cost (docs/mujoco.md, "Solver caps", measures
+it on Hopper).
 
 brax's swimmer supports only its 'generalized' backend; `MJXSwimmer` builds the same task (brax's
 swimmer model, Gym's Swimmer reward: forward velocity minus 1e-4 |a|^2) on the 'mjx' backend.

@@ -27,7 +27,7 @@ def main(argv: list[str] | None = None) -> None:
     import envs
     import ppo_jax.core.advantages as advantages
     from ppo_jax.core.config import PRESETS, PPOConfig
-    from ppo_jax.run.runner import configure_runtime
+    from ppo_jax.run.runtime import configure_runtime
     from ppo_jax.core.train import make_trainer
 
     configure_runtime()

@@ -1,6 +1,6 @@
 """failure-discrete: failure mode 3, PPO on the n-armed bandit; P(converge to the optimal arm) against n, per objective.
 
-Set-up (the paper's, ../shared/spec/experiments.md): softmax x clip / kl-forward / kl-reverse;
+Set-up (the paper's failure mode 3): softmax x clip / kl-forward / kl-reverse;
 n = 10, 20, ..., 100 arms; 50 iterations of 32 samples, 1 minibatch, 10 epochs, lr 0.1; 20 seeds.
 A run converged if p(optimal arm) >= 0.95 after the last iteration, and is stuck if its mass on the
 ~0.5 arms is >= 0.95. All arm counts of one objective run in one program (the arms are padded to
@@ -29,7 +29,7 @@ DESCRIPTION = ("Failure mode 3: on a bandit with one optimal arm (1.0), ~n/2 arm
 OBJECTIVES = ("clip", "kl-forward", "kl-reverse")
 ARM_COUNTS = tuple(range(10, 101, 10))
 QUICK_ARM_COUNTS = (10, 100)
-# P(converge) from the authors' code at n = 100, lr 0.1 (the spec's "ref" numbers).
+# P(converge) at n = 100, lr 0.1 from the authors' code (the report marks such numbers "ref").
 PAPER_AT_100 = {"clip": 0.50, "kl-forward": 0.80, "kl-reverse": 1.0}
 
 

@@ -3,13 +3,14 @@
     python -m experiments.mjx_paper_preset humanoid --seeds 10 [--iterations K] [--out DIR]
     python -m experiments.mjx_paper_preset --plot DIR [--with LABEL=CURVES.npz ...]
 
-Prints, per policy, the final return (mean of the last 10 iterations' episode returns, per seed)
-with a 95% interval, wall, compile and run time and steps/s, and writes `mjx_paper_preset.json`
-and the per-seed curves `curves_<policy>.npz` to DIR. Needs only jax, flax, optax, distrax and brax
-(no matplotlib or tqdm, so that it runs on a bare GPU image). `--plot DIR` draws, on a machine with
-matplotlib, the training and deterministic-eval return curves (mean over seeds, 95% t-band) of every
-`curves_<policy>.npz` in DIR, and of any other run's curves given with `--with` (e.g. a policy run in
-another call, or the metrics of a `ppo-jax experiment` folder), to DIR/returns.png and .svg.
+Prints, per policy, the final return (ppo_jax.io.results.final_return: per seed, the mean episode
+return of the last FINAL_WINDOW = 10 iterations) with a 95% interval, wall, compile and run time and
+steps/s, and writes `mjx_paper_preset.json` and the per-seed curves `curves_<policy>.npz` to DIR.
+Needs only jax, flax, optax, distrax and brax (no matplotlib or tqdm, so that it runs on a bare GPU
+image). `--plot DIR` draws, on a machine with matplotlib, the training and deterministic-eval return
+curves (mean over seeds, 95% t-band) of every `curves_<policy>.npz` in DIR, and of any other run's
+curves given with `--with` (e.g. a policy run in another call, or the metrics of a `ppo-jax
+experiment` folder), to DIR/returns.png and .svg.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ import numpy as np
 from ppo_jax.core.config import PRESETS
 
 STEPS_PER_ITERATION = PRESETS["paper"]["batch_size"]   # env steps per seed per iteration
+FINAL_WINDOW = 10   # iterations the final return averages: MuJoCo training returns are noisy from one to the next
 
 
 def main(argv=None) -> int:
@@ -48,7 +50,9 @@ def main(argv=None) -> int:
 
     import envs
     from ppo_jax.io.atomic import write_json
-    from ppo_jax.run.runner import configure_runtime, run_seeds
+    from ppo_jax.io.results import final_return
+    from ppo_jax.run.runner import run_seeds
+    from ppo_jax.run.runtime import configure_runtime
     from ppo_jax.io.stats import mean_ci
 
     configure_runtime()
@@ -77,14 +81,14 @@ def main(argv=None) -> int:
             break
         result = run_seeds(config, env, range(args.seeds), progress=progress, should_stop=lambda: bool(received))
         wall = time.perf_counter() - start
-        returns = result.metrics["episode_return"]
-        final = returns[:, -10:].mean(axis=1)
+        final = final_return(result.metrics, FINAL_WINDOW)
         row = {"policy": policy, "objective": args.objective, "iterations": config.iterations,
                "iterations_done": result.done, "completed": result.completed,
                "final_eval_return": (result.metrics["eval_return"][:, -1].tolist()
                                      if "eval_return" in result.metrics else None),
                "env_steps_per_seed": config.env_steps, "final_return": final.tolist(),
-               "final_return_mean_ci95": list(mean_ci(final)), "wall_seconds": wall, **result.timing()}
+               "final_return_mean_ci95": list(mean_ci(final)), "final_return_window": FINAL_WINDOW,
+               "wall_seconds": wall, **result.timing()}
         report["runs"].append(row)
         np.savez_compressed(out / f"curves_{policy}.npz", **result.metrics)
         m, lo, hi = row["final_return_mean_ci95"]

@@ -4,7 +4,8 @@ Each MJX experiment names its variants (labels and the config changes that make 
 paper's preset (ppo_jax.core.config.PRESETS["paper"]: 1M steps, 10 seeds) is the default; `--quick`
 runs a tiny inverted pendulum (8-step episodes, 3 iterations of 32 samples, 2 seeds) that checks the
 plumbing on a CPU, where MJX compiles for about a minute per configuration. The final return of
-a run is the mean episode return of its last 10 iterations (the paper plots training returns).
+a run is ppo_jax.io.results.final_return over the last FINAL_WINDOW = 10 iterations: training
+returns, which the paper plots, are noisy from one iteration to the next.
 """
 
 from __future__ import annotations

@@ -72,6 +72,7 @@ def write_outputs(module: ModuleType, result: SweepResult, out: Path, figures: b
     atomic_write(out / "results.csv", lambda f: f.write(csv_text(rows)))
     write_json(out / "summary.json", {"experiment": result.sweep.experiment, "command": result.command,
                                       "device": result.device, "wall_seconds": result.wall_seconds,
+                                      "final_return_window": result.sweep.final_window,
                                       "configurations": configurations})
     drawn: list[Path] = []
     missing = None

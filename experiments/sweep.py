@@ -181,7 +181,7 @@ def run_sweep(sweep: Sweep, log: Callable[[str], None] = print, command: str = "
 
     import jax
 
-    from ppo_jax.run.runner import device_description
+    from ppo_jax.run.runtime import device_description
 
     if workers is None:
         workers = 1 if jax.default_backend() == "cpu" else PROGRAM_WORKERS
@@ -285,26 +285,24 @@ def load_sweep(out: Path) -> SweepResult:
 # ---- per-seed values and their summaries -------------------------------------------------------
 
 def final_values(metrics: Mapping[str, np.ndarray], window: int) -> dict[str, np.ndarray]:
-    """Per-seed values [S] at the end of a run: the mean episode return over the last `window`
-    iterations; for discrete bandits p(optimal arm) and whether the run converged (p >= 0.95) or
-    got stuck (mass >= 0.95 on the ~0.5 arms); the last evaluation's return where one was made."""
-    from ppo_jax.io.results import CONVERGED_THRESHOLD
+    """Per-seed values [S] at the end of a run: the final return (ppo_jax.io.results.final_return
+    over the last `window` iterations); for discrete bandits p(optimal arm) and whether the run
+    converged (p >= 0.95) or got stuck (mass >= 0.95 on the ~0.5 arms); the final eval return
+    (ppo_jax.io.results.final_eval_return) where the run was evaluated."""
+    from ppo_jax.io.results import CONVERGED_THRESHOLD, final_eval_return, final_return
 
     out: dict[str, np.ndarray] = {}
     if "episode_return" in metrics:
-        returns = np.asarray(metrics["episode_return"], np.float64)
-        out["final_return"] = returns[:, -window:].mean(axis=1)
+        out["final_return"] = final_return(metrics, window)
     if "p_optimal" in metrics:
         p = np.asarray(metrics["p_optimal"], np.float64)[:, -1]
         out["p_optimal"] = p
         out["converged"] = p >= CONVERGED_THRESHOLD
         if "p_half" in metrics:
             out["stuck"] = np.asarray(metrics["p_half"], np.float64)[:, -1] >= CONVERGED_THRESHOLD
-    if "eval_return" in metrics:
-        evals = np.asarray(metrics["eval_return"], np.float64)
-        measured = np.isfinite(evals).all(axis=0)
-        if measured.any():
-            out["final_eval_return"] = evals[:, np.flatnonzero(measured)[-1]]
+    evaluated = final_eval_return(metrics)
+    if evaluated is not None:
+        out["final_eval_return"] = evaluated[0]
     return out
 
 

@@ -2,17 +2,14 @@
 
 Each pytest-xdist worker gets a persistent compilation cache of its own (PPO_JAX_CACHE, inherited
 by the notebook kernels and CLI subprocesses it starts), so that no two test processes read and
-write one cache folder at once: JAX writes cache entries in place, and runs that hung in
-block_until_ready here were seen beside other processes sharing a folder (the library also turns
-on JAX's file lock for the cache; see runner.enable_compilation_cache). A PPO_JAX_CACHE set by the
-user is kept. pytest-timeout (`timeout` in pyproject.toml) turns any hang into a failure.
+write one cache folder at once (JAX writes cache entries in place; the library also turns on JAX's
+file lock for the cache). A PPO_JAX_CACHE set by the user is kept. pytest-timeout (`timeout` in
+pyproject.toml) turns any hang into a failure.
 
 The test processes also use that cache themselves and run XLA's CPU computations inline in the
-calling thread (runner.configure_runtime), as the CLI does: a program compiled by one test (or by a
-CLI run inside it) is then loaded, not compiled, by the next test on that worker that needs it
-(tests/test_mjx.py relies on this). The hang itself, seen again with all that,
-was a deadlock in jaxlib's batched LAPACK QR on the 2-thread intra-op pool, now avoided in the
-network initialisation (ppo_jax.core.networks.init_one_at_a_time; tests/test_networks.py).
+calling thread (`configure_runtime`), as the CLI does: a program compiled by one test (or by a CLI
+run inside it) is then loaded, not compiled, by the next test on that worker that needs it
+(tests/test_mjx.py relies on this).
 """
 
 import os
@@ -26,7 +23,7 @@ if "PPO_JAX_CACHE" not in os.environ or os.environ.get(_OURS):
     os.environ["PPO_JAX_CACHE"] = tempfile.mkdtemp(prefix=f"ppo-jax-xla-{worker}-")
     os.environ[_OURS] = "1"
 
-from ppo_jax.run.runner import configure_runtime  # noqa: E402
+from ppo_jax.run.runtime import configure_runtime  # noqa: E402
 
 configure_runtime()
 
@@ -48,8 +45,7 @@ def pytest_collection_modifyitems(config, items):
 def pytest_xdist_auto_num_workers(config):
     """`-n auto`: one worker more than the cores this process may use. The suite is XLA compiling
     nearly throughout, but each worker also waits (child processes and notebook kernels starting,
-    results pulled to the host), and a third worker fills those gaps: on this project's 2 cores the
-    whole suite took 596 s with 3 workers against 677-704 s with 2 (one run against three)."""
+    results pulled to the host), and the extra worker fills those gaps."""
     return len(os.sched_getaffinity(0)) + 1 if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1) + 1
 
 

@@ -5,14 +5,15 @@ that each measurement ran the work it claims (steps counted from the batch shape
 the evaluation) and that bench.json holds what a reader needs to compare runs.
 """
 
+import dataclasses
 import json
 
 import numpy as np
 import pytest
 
 import envs
-from ppo_jax.run import bench
 from ppo_jax.cli.main import main
+from ppo_jax.run import bench
 
 
 @pytest.fixture(scope="module")
@@ -93,8 +94,8 @@ def test_stand_in_for_device_put_replicated_stacks_one_copy_per_device():
 def test_brax_trainer_is_timed_after_its_compiling_epochs():
     from brax import envs as brax_envs
 
-    settings = bench.BraxSettings(num_envs=8, episode_length=50, batch_size=8, num_minibatches=2,
-                                  num_updates_per_batch=1)
+    settings = dataclasses.replace(bench.BraxSettings.from_preset(episode_length=50), num_envs=8, batch_size=8,
+                                   num_minibatches=2, num_updates_per_batch=1)
     row = bench.brax_throughput(brax_envs.get_environment("fast"), 5 * settings.steps_per_iteration, settings)
     assert row["eval_steps"][0] == 0 and row["eval_steps"][-1] == row["env_steps"] >= 5 * settings.steps_per_iteration
     assert len(row["steps_per_second_own_metric"]) == 5
@@ -106,7 +107,7 @@ def test_brax_settings_match_our_iteration_at_any_env_count():
     from ppo_jax.core.config import PRESETS, PPOConfig
 
     preset = PPOConfig(**PRESETS["brax"])
-    assert bench.BraxSettings.matching(preset, 1000) == bench.BraxSettings()   # 4096 envs: Brax's defaults
+    assert bench.BraxSettings.matching(preset, 1000) == bench.BraxSettings.from_preset()   # 4096 envs: Brax's own
     small = preset.replace(num_envs=256, batch_size=256 * 80)
     settings = bench.BraxSettings.matching(small, 1000)
     assert settings.num_envs == 256 and settings.batch_size == 128
@@ -114,6 +115,34 @@ def test_brax_settings_match_our_iteration_at_any_env_count():
     with pytest.raises(ValueError, match="do not split"):
         bench.BraxSettings.matching(preset.replace(num_envs=255, batch_size=255 * 80), 1000)
 
+
+
+# The settings Brax publishes for its PPO on the MuJoCo tasks (Ant in Brax's training notebook), which
+# the Brax preset (ppo_jax.core.config.PRESETS["brax"]) exists to match for side-by-side runs.
+BRAX_PUBLISHED = dict(num_envs=4096, episode_length=1000, unroll_length=5, batch_size=2048, num_minibatches=32,
+                      num_updates_per_batch=4, discounting=0.97, learning_rate=3e-4, entropy_cost=1e-2,
+                      reward_scaling=10.0, normalize_observations=True, action_repeat=1)
+
+
+def test_brax_settings_of_the_preset_are_braxs_published_ones():
+    # A change of the preset that breaks parity with Brax fails here.
+    assert dataclasses.asdict(bench.BraxSettings.from_preset()) == BRAX_PUBLISHED
+
+
+def test_brax_settings_take_the_batch_shape_of_the_config_and_the_rest_of_the_preset():
+    from ppo_jax.core.config import PRESETS, PPOConfig
+
+    paper = PPOConfig(**PRESETS["paper"])   # 32 envs x 64 steps, no unroll length, 10 epochs, gamma 0.99
+    settings = bench.BraxSettings.matching(paper, 500)
+    assert (settings.num_envs, settings.unroll_length, settings.batch_size, settings.num_minibatches,
+            settings.num_updates_per_batch, settings.episode_length) == (32, 64, 1, 32, 10, 500)
+    assert (settings.discounting, settings.learning_rate, settings.entropy_cost, settings.reward_scaling) == (
+        0.97, 3e-4, 1e-2, 10.0)
+    # from_config maps every field of the config itself.
+    own = bench.BraxSettings.from_config(paper.replace(gamma=0.9, lr=1e-3, entropy_coef=0.5, reward_scale=2.0,
+                                                       normalize_observations=False), 500)
+    assert (own.discounting, own.learning_rate, own.entropy_cost, own.reward_scaling,
+            own.normalize_observations) == (0.9, 1e-3, 0.5, 2.0, False)
 
 @pytest.mark.parametrize("argv, message", [
     (["bench", "ant", "--preset", "paper", "--envs", "48", "--vs-brax"], "--vs-brax: 48 envs x 64 steps do not split"),

@@ -28,6 +28,7 @@ import envs
 from envs.bandits import DiscreteBandit
 from envs.registry import ENVS, EnvSpec
 from ppo_jax.run import checkpoint as ckpt
+from ppo_jax.cli import common
 from ppo_jax.cli import main as cli
 from ppo_jax.run.runner import CheckpointPlan, chunk_length, run_seeds
 
@@ -232,7 +233,7 @@ def test_divergence_guard_stops_names_seeds_and_keeps_last_good_checkpoint(monke
     rc = cli.main(["train", "sick-bandit", "--seeds", "4", "--iterations", "8", "--checkpoint-every", "2",
                    "--set", "env.num_actions=5", "--set", "epochs=2", "--out", str(out), "--no-progress"])
     captured = capsys.readouterr()
-    assert rc == cli.EXIT_DIVERGED == 3
+    assert rc == common.EXIT_DIVERGED == 3
     assert captured.err.count("\n") == 1 and captured.err.startswith("ppo-jax: diverged:"), captured.err
 
     summary = json.loads((out / "summary.json").read_text())

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from ppo_jax.cli import main as cli
+from ppo_jax.cli import train
 from ppo_jax.core.config import PPOConfig
 
 ENV = dict(os.environ, PPO_JAX_CACHE="0")
@@ -124,7 +125,7 @@ def test_console_script_error_is_one_line():
 # ---- planning without running ---------------------------------------------------------------
 
 def plan(argv):
-    return cli.plan_train(cli.build_parser().parse_args(argv))
+    return train.plan_train(cli.build_parser().parse_args(argv))
 
 
 @pytest.mark.parametrize("total,iterations", [(100, 4), (96, 3), (97, 4), (32, 1)])
@@ -172,6 +173,28 @@ def test_train_help_lists_every_key(capsys):
     for key in ("env.num_actions", "env.noise", "env.permute", "env.num_contexts", "env.peak_low",
                 "--set", "--total-steps", "--iterations", "--seeds", "kl-forward", "kl-reverse"):
         assert key in out, key
+
+
+@pytest.mark.parametrize("argv", [["--help"], ["bench", "--help"], ["experiment", "--help"], ["eval", "--help"],
+                                  ["render", "--help"]])
+def test_every_help_prints_and_exits_0(capsys, argv):
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(argv)
+    assert exit_info.value.code == 0
+    out = capsys.readouterr().out
+    assert out.startswith("usage: ppo-jax")
+    if argv == ["--help"]:
+        for command in ("envs", "train", "bench", "experiment", "eval", "render"):
+            assert f"    {command} " in out, command
+
+
+def test_help_and_bad_input_import_no_jax():
+    code = ("import sys; from ppo_jax.cli import main; main.build_parser(); "
+            "rc = main.main(['train', '--resume', '/nonexistent/run']); "
+            "print(rc, sorted(m for m in ('jax', 'numpy', 'scipy') if m in sys.modules))")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=ENV, timeout=120)
+    assert proc.stdout.split("\n")[0] == "2 []", proc.stdout + proc.stderr
+    assert "is not a run folder (no such folder)" in proc.stderr
 
 
 # ---- end to end -----------------------------------------------------------------------------------

@@ -19,8 +19,9 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+# With evaluation envs, so that each process's evaluation columns (its own seeds) are gathered too.
 ARGS = ["train", "discrete-bandit", "--seeds", "3", "--iterations", "4", "--set", "env.num_actions=10",
-        "--set", "epochs=2", "--no-progress"]
+        "--set", "epochs=2", "--set", "eval_envs=4", "--no-progress"]
 
 
 def _free_port() -> int:

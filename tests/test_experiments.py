@@ -214,9 +214,9 @@ def test_an_experiment_stopped_before_anything_ran_writes_nothing(tmp_path, monk
     import contextlib
     import signal
 
-    import ppo_jax.cli.main
+    from ppo_jax.cli import common
 
-    monkeypatch.setattr(ppo_jax.cli.main, "_stop_on_signals", lambda: contextlib.nullcontext([signal.SIGTERM]))
+    monkeypatch.setattr(common, "stop_on_signals", lambda: contextlib.nullcontext([signal.SIGTERM]))
     out = tmp_path / "run"
     assert run_cli("failure-discrete", "--quick", "--out", str(out)) == 128 + signal.SIGTERM
     err = capsys.readouterr().err

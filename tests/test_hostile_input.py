@@ -22,9 +22,11 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from envs.registry import ENVS
-from ppo_jax.run import checkpoint as ckpt
+from ppo_jax.cli import common, train
 from ppo_jax.cli import main as cli
 from ppo_jax.core.config import PPOConfig
+from ppo_jax.io.run_folder import CONFIG_VERSION, write_config
+from ppo_jax.run import checkpoint as ckpt
 
 BANDITS = [name for name, spec in ENVS.items() if not spec.presets]  # MJX tasks take seconds to build
 SETTINGS = settings(max_examples=200, deadline=None, derandomize=True, database=None,
@@ -104,7 +106,7 @@ def train_argv(draw):
     options = [
         flag("--objective", ["clip", "kl-reverse", "all", "clip,kl-forward"], ["", ",", "clip,clip", "bogus", "none"]),
         flag("--policy", ["softmax", "gaussian", "beta"], ["all", "", "softmax,beta", "laplace"]),
-        flag("--seeds", ["1", "2", "3"], ["-1", "0", str(cli.MAX_SEEDS + 1), "99999999999", "x", "1.5"]),
+        flag("--seeds", ["1", "2", "3"], ["-1", "0", str(train.MAX_SEEDS + 1), "99999999999", "x", "1.5"]),
         flag("--seed0", ["0", "5", str(2**32 - 4)], ["-1", str(2**32), "x"]),
         flag("--iterations", ["1", "3", "7"], ["0", "-5", "2147483648", "1000000000000", "x"]),
         flag("--total-steps", ["100", "1000"], ["1", "31", "1000000000000000", "-3"]),
@@ -133,7 +135,7 @@ def test_any_command_line_is_a_clean_error_or_a_run(argv, no_training, tmp_path,
                      if p.exists()]
         assert summaries and all(s["completed"] is True for s in summaries)
         configs = [json.loads(p.read_text()) for p in [out / "config.json", *out.glob("*/config.json")] if p.exists()]
-        assert configs and all(c["version"] == ckpt.CONFIG_VERSION for c in configs)
+        assert configs and all(c["version"] == CONFIG_VERSION for c in configs)
     else:
         assert stdout == ""
 
@@ -147,11 +149,9 @@ def run_folder(tmp_path_factory):
     out = tmp_path_factory.mktemp("resumable") / "run"
     args = cli.build_parser().parse_args(["train", "discrete-bandit", "--seeds", "2", "--iterations", "4",
                                           "--checkpoint-every", "2", "--out", str(out)])
-    plan = cli.plan_train(args)
-    recorded = cli.run_config(plan, plan.configs[0])
-    from ppo_jax.io.results import write_json
-
-    write_json(out / "config.json", recorded)
+    plan = train.plan_train(args)
+    recorded = plan.run_config(plan.configs[0])
+    write_config(out, recorded)
     ckpt.save(out / "checkpoints", {"w": np.zeros(3, np.float32)},
               {"episode_return": np.zeros((2, 2), np.float32)}, iteration=2, chunk=1, run_config=recorded)
     return out
@@ -164,7 +164,7 @@ def copy_of(run_folder: Path, root: Path) -> Path:
 
 
 def test_the_stand_in_run_folder_is_resumable(run_folder):
-    plan = cli.plan_resume(cli.build_parser().parse_args(["train", "--resume", str(run_folder)]))
+    plan = train.plan_resume(cli.build_parser().parse_args(["train", "--resume", str(run_folder)]))
     assert plan.resume and plan.out == run_folder and plan.seeds == (0, 1) and plan.checkpoint_every == 2
 
 
@@ -259,7 +259,7 @@ def test_a_nan_run_is_not_presented_as_success(tmp_path, capsys):
     rc = cli.main(["train", "discrete-bandit", "--seeds", "2", "--iterations", "2", "--set", "env.num_actions=3",
                    "--set", "env.noise=3e38", "--set", "epochs=1", "--out", str(out), "--no-progress"])
     err = capsys.readouterr().err
-    assert rc == cli.EXIT_DIVERGED, err
+    assert rc == common.EXIT_DIVERGED, err
     assert err.count("\n") == 1 and "diverged" in err and "seed(s) 0 (iteration 1), 1 (iteration 1)" in err
     summary = json.loads((out / "summary.json").read_text())
     assert summary["completed"] is False and summary["diverged_seeds"] == [0, 1]

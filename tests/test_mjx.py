@@ -21,7 +21,8 @@ import jax  # noqa: E402
 import envs  # noqa: E402
 import ppo_jax  # noqa: E402
 from experiments.mjx_sweep import QUICK_CONFIG, QUICK_ENV, QUICK_TASK  # noqa: E402
-from ppo_jax.run.runner import compiler_options, run_seeds  # noqa: E402
+from ppo_jax.run.runner import run_seeds  # noqa: E402
+from ppo_jax.run.runtime import compiler_options  # noqa: E402
 
 ITERATIONS = QUICK_CONFIG["iterations"]
 SEEDS = [0, 1]   # the experiment's `--quick` seeds (range(2))
@@ -100,10 +101,11 @@ def test_solver_caps_reach_the_model_brax_steps_and_default_to_brax_own():
 
 def test_mjx_training_notebook_trains_beta_and_gaussian(run, tmp_path):
     # Uses `run` so that it comes after the fixture's compile (whose Beta program it then loads from
-    # the cache); its own checks are on what the notebook's experiment wrote.
+    # the cache); its own checks are on what the notebook's experiment wrote, and on its figure.
     from run_notebook import execute
 
-    execute("mjx_training", tmp_path)
+    notebook = execute("mjx_training", tmp_path)
+    assert any("image/png" in o.get("data", {}) for c in notebook.cells if c.cell_type == "code" for o in c.outputs)
     out = tmp_path / "mjx_training"
     summary = json.loads((out / "summary.json").read_text())
     assert summary["experiment"] == "beta-vs-gaussian"

@@ -3,12 +3,20 @@ its saved policies checked against the trained parameters (from the run's checkp
 
 One tiny run (CartpoleBalance, the cheapest suite task: 2 seeds, 2 iterations, 4 envs, episodes cut
 to 8 steps) serves every check, since each MJX program takes tens of seconds to compile on a CPU:
-three programs in all (train, eval, render), about a minute and a half here.
+three programs in all (train, eval, render; the render tests share theirs through the compilation cache).
+
+Rendering: the whole pipeline runs everywhere with a stand-in for the OpenGL drawing; the video drawn
+by MuJoCo's own renderer where an offscreen OpenGL loads (skipped, saying why, where none does); and
+`ppo-jax render` with every offscreen OpenGL made unloadable ends in one line naming the fix.
 """
 
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -16,12 +24,12 @@ import pytest
 
 import envs
 import ppo_jax
-from ppo_jax.run import checkpoint as ckpt
 from ppo_jax.cli import main as cli
 from ppo_jax.core import distributions as D
 from ppo_jax.core.config import PPOConfig
 from ppo_jax.core.normalization import normalize_obs
 from ppo_jax.io.tensorboard import read_scalars
+from ppo_jax.run import checkpoint as ckpt
 
 TASK = "playground:CartpoleBalance"
 STEPS = 8          # episode limit (env.episode_length) = steps per env per iteration
@@ -100,9 +108,45 @@ def test_eval_runs_whole_episodes_of_every_seed(run, capsys):
     assert "all 2" in out
 
 
-def test_render_writes_a_video_with_one_frame_per_step_plus_the_first(run, capsys):
-    from ppo_jax.io.render import count_frames
+def test_render_pipeline_writes_one_captioned_frame_per_step_plus_the_first_and_the_json(run):
+    """Everything but the OpenGL drawing, on every machine: the rollout compiled and run, its trace handed to
+    a stand-in drawer whose frame t is grey level 20 t, the GIF and FILE.json written."""
+    from PIL import Image
 
+    from ppo_jax.io import render
+
+    seen = {}
+
+    def stand_in(mj_model, trace, count, width, height, camera, captions):
+        seen.update(nq=mj_model.nq, qpos=np.asarray(trace["qpos"]), count=count, size=(width, height),
+                    captions=list(captions))
+        return [render.caption(np.full((height, width, 3), 20 * t, np.uint8), captions[t]) for t in range(count)]
+
+    video = run / "stand-in.gif"
+    info = render.render_rollout(run, 1, video, width=64, height=48, draw=stand_in)
+    assert seen["count"] == STEPS + 1 and seen["size"] == (64, 48)
+    assert seen["qpos"].shape == (STEPS + 1, seen["nq"]) and not np.array_equal(seen["qpos"][0], seen["qpos"][-1])
+    assert seen["captions"][0] == f"seed 1  step 0/{STEPS}  return 0.00"
+    assert seen["captions"][-1] == f"seed 1  step {STEPS}/{STEPS}  return {info['return']:.2f}"
+    assert info["frames"] == STEPS + 1 and info["steps"] == STEPS and info["seed"] == 1
+    assert 0 < info["return"] <= STEPS and info["fps"] == min(1 / info["seconds_per_step"], render.GIF_MAX_FPS)
+    assert json.loads(Path(f"{video}.json").read_text()) == json.loads(json.dumps(info))
+    assert render.count_frames(video) == STEPS + 1
+    with Image.open(video) as image:             # the frames in order, each as drawn (a corner below the caption)
+        levels = []
+        for t in range(STEPS + 1):
+            image.seek(t)
+            levels.append(int(np.asarray(image.convert("RGB"))[-1, -1, 0]))
+    assert np.allclose(levels, 20 * np.arange(STEPS + 1), atol=4), levels
+
+
+def test_render_writes_a_video_with_one_frame_per_step_plus_the_first(run, capsys):
+    from ppo_jax.io.render import NoOffscreenGL, choose_gl, count_frames
+
+    try:
+        choose_gl()
+    except NoOffscreenGL as err:
+        pytest.skip(f"MuJoCo's renderer needs an offscreen OpenGL: {err}")
     video = run / "rollout.mp4"
     assert cli.main(["render", str(run), "--seed", "1", "--out", str(video)]) == 0
     out = capsys.readouterr().out
@@ -115,12 +159,34 @@ def test_render_writes_a_video_with_one_frame_per_step_plus_the_first(run, capsy
     assert_one_line_error(rc, capsys.readouterr().err, "x.png'", ".mp4")
 
 
-def test_gif_frames_are_written_one_for_one(tmp_path):
+def test_render_without_an_offscreen_opengl_is_one_line_naming_the_fix_and_exit_2(run, tmp_path):
+    """OSMesa and EGL made unloadable in a child: an empty file of each name PyOpenGL asks the loader for, on
+    LD_LIBRARY_PATH, which the loader searches first. The line must come before the rollout is compiled:
+    nothing lands in the child's empty compilation cache (the rollout takes seconds to compile)."""
+    blocked = tmp_path / "no-gl"
+    blocked.mkdir()
+    for stem in ("libOSMesa.so", "libEGL.so"):
+        for name in (stem, *(f"{stem}.{i}" for i in range(10))):
+            (blocked / name).write_bytes(b"")
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM")}
+    env["LD_LIBRARY_PATH"] = os.pathsep.join(filter(None, [str(blocked), env.get("LD_LIBRARY_PATH")]))
+    env["PPO_JAX_CACHE"] = str(tmp_path / "xla")
+    video = tmp_path / "x.gif"
+    done = subprocess.run([sys.executable, "-m", "ppo_jax.cli.main", "render", str(run), "--seed", "0", "--out",
+                           str(video)], env=env, capture_output=True, text=True, timeout=600, stdin=subprocess.DEVNULL)
+    assert_one_line_error(done.returncode, done.stderr, "rendering needs an offscreen OpenGL",
+                          "MUJOCO_GL=osmesa: libOSMesa not found", "MUJOCO_GL=egl: libEGL not found",
+                          "apt-get install libosmesa6", "MUJOCO_GL=egl beside a GPU")
+    assert not video.exists() and not list((tmp_path / "xla").glob("*-cache"))
+
+
+@pytest.mark.parametrize("suffix", [".gif", ".mp4"])
+def test_video_frames_are_written_one_for_one(tmp_path, suffix):
     from ppo_jax.io.render import caption, count_frames, write_video
 
     frames = [caption(np.full((48, 64, 3), 40 * t, np.uint8), f"step {t}") for t in range(5)]
-    write_video(tmp_path / "a.gif", frames, fps=100.0)
-    assert count_frames(tmp_path / "a.gif") == 5
+    write_video(tmp_path / f"a{suffix}", frames, fps=100.0)
+    assert count_frames(tmp_path / f"a{suffix}") == 5
 
 
 def test_a_missing_extra_or_an_unknown_task_is_one_line_and_exit_2(capsys, monkeypatch):

@@ -27,10 +27,10 @@ import numpy as np
 import jax
 import envs
 from ppo_jax.cli import main as cli
-from ppo_jax.run import runner, sharding
+from ppo_jax.run import bench, runner, runtime, sharding
 from ppo_jax.core.config import ConfigError
 
-runner.configure_runtime()   # PPO_JAX_CACHE: the CLI run below reuses the programs compiled here
+runtime.configure_runtime()   # PPO_JAX_CACHE: the CLI run below reuses the programs compiled here
 out = {"devices": jax.local_device_count()}
 env = envs.make("discrete-bandit", num_actions=10)
 # 256 samples per iteration, so that every arm is sampled and rounding is not amplified (see
@@ -84,7 +84,7 @@ out["cli_rc"] = cli.main(argv + [run, "--devices", "4"])
 out["cli_bad_rc"] = cli.main(argv + [run + "-bad", "--devices", "5"])
 with np.load(os.path.join(run, "metrics.npz")) as data:
     out["cli"] = compare({k: one.metrics[k] for k in one.metrics}, {k: data[k] for k in one.metrics})
-out["bench"] = sharding.scaling(config, env, seeds, counts=[1, 4])
+out["bench"] = bench.device_scaling(config, env, seeds, counts=[1, 4])
 print("RESULT " + json.dumps(out, default=str))
 print("envs split: max abs difference", out["envs"]["max_abs"], file=sys.stderr)
 """

@@ -15,7 +15,8 @@ import pytest
 
 import envs
 import ppo_jax
-from ppo_jax.run.runner import compiler_options, seed_keys
+from ppo_jax.run.runner import seed_keys
+from ppo_jax.run.runtime import compiler_options
 
 OPTIONS = compiler_options()
 ITERATIONS = 6
@@ -162,6 +163,94 @@ def test_hyperparams_vmapped(small, single_train):
     assert not np.allclose(metrics["p_optimal"][0], metrics["p_optimal"][1], atol=1e-3)
     assert not np.allclose(state.params["policy"]["params"]["logits"][0],
                            state.params["policy"]["params"]["logits"][1], atol=1e-3)
+
+
+def readme_grid_example() -> str:
+    """The README's Python block that builds a `Hyperparams.grid` and trains it."""
+    import re
+    from pathlib import Path
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    blocks = [b for b in re.findall(r"```python\n(.*?)```", readme, re.S) if "Hyperparams.grid" in b]
+    assert len(blocks) == 1, "the README has one Python example of Hyperparams.grid"
+    return blocks[0]
+
+
+def test_readme_grid_example_runs_each_row_as_that_row_alone(small):
+    """Issue 21: the README's grid trains in one vmapped program, and each row is the run of the
+    same seed and hyperparameters alone (iteration 1, to float32 rounding: XLA may vectorise a
+    batch differently, and PPO on a bandit amplifies rounding over iterations)."""
+    env, config, _ = small
+    namespace = {"jax": jax, "ppo_jax": ppo_jax, "envs": envs, "env": env, "config": config, "print": lambda *a: None}
+    exec(readme_grid_example(), namespace)
+    grid, metrics = namespace["grid"], jax.device_get(namespace["metrics"])
+    rows = len(grid.lr)
+    assert rows >= 2 and all(np.shape(x) == (rows,) for x in grid)
+    trainer = ppo_jax.make_trainer(config, env)
+    keys = seed_keys(range(rows))
+    alone = compile_(trainer.train, keys[0], take(grid, 0))
+    first = lambda tree: jax.tree_util.tree_map(lambda x: np.asarray(x)[0], tree)  # noqa: E731
+    for i in range(rows):
+        _, m = jax.device_get(alone(keys[i], take(grid, i)))
+        assert_trees_close(first(m), first(take(metrics, i)), rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(metrics["lr"][i], np.asarray(grid.lr)[i], rtol=1e-6)
+    # The rows are different runs, so the loop above compared each row with its own hyperparameters.
+    assert len({float(x) for x in np.asarray(metrics["policy_loss"])[:, 0]}) == rows
+
+
+def test_hyperparams_from_config_broadcasts_the_fields_not_swept_so_vmap_takes_them(small):
+    _, config, trainer = small
+    lrs = jnp.array([0.1, 0.03, 0.01, 0.003])
+    grid = ppo_jax.Hyperparams.from_config(config, lr=lrs)
+    np.testing.assert_array_equal(np.asarray(grid.lr), np.asarray(lrs))
+    for name in ("clip_eps", "kl_beta", "entropy_coef"):
+        np.testing.assert_array_equal(np.asarray(getattr(grid, name)), np.full(4, getattr(config, name), np.float32))
+    shapes = jax.eval_shape(jax.vmap(trainer.train), seed_keys(range(4)), grid)   # traced, not compiled
+    assert shapes[1]["lr"].shape == (4, ITERATIONS)
+    # Nothing swept: scalars, as one run takes them.
+    assert all(np.shape(x) == () for x in ppo_jax.Hyperparams.from_config(config, lr=0.5))
+
+
+@pytest.mark.parametrize("changes, names", [
+    (dict(lr=[0.1, 0.2], clip_eps=[0.1, 0.2, 0.3]), ("clip_eps", "3 values", "2 values")),
+    (dict(kl_beta=[[1.0, 2.0], [3.0, 4.0]]), ("kl_beta", "(2, 2)", "1-d")),
+    (dict(lr=[]), ("lr", "0 values")),
+    (dict(learning_rate=[0.1]), ("learning_rate", "lr, clip_eps, kl_beta, entropy_coef")),
+])
+def test_hyperparams_refuse_what_vmap_could_not_take_in_one_line(small, changes, names):
+    from ppo_jax.core.config import ConfigError
+
+    _, config, _ = small
+    for build in ("from_config", "grid"):
+        if build == "grid" and "clip_eps" in changes:
+            continue   # a grid takes lists of any lengths
+        with pytest.raises(ConfigError) as err:
+            getattr(ppo_jax.Hyperparams, build)(config, **changes)
+        message = str(err.value)
+        assert "\n" not in message and "allowed" in message, message
+        for name in names:
+            assert name in message, (name, message)
+
+
+def test_hyperparams_grid_is_the_cartesian_product_in_field_order(small):
+    import itertools
+
+    _, config, _ = small
+    lrs, clips = [1e-3, 3e-4, 1e-4], [0.1, 0.2]
+    # Keyword order does not matter: rows run through lr (slowest), then clip_eps (fastest).
+    grid = ppo_jax.Hyperparams.grid(config, clip_eps=clips, lr=lrs, entropy_coef=0.01)
+    expected = np.array(list(itertools.product(lrs, clips)), np.float32)
+    assert all(np.shape(x) == (6,) for x in grid)
+    np.testing.assert_array_equal(np.asarray(grid.lr), expected[:, 0])
+    np.testing.assert_array_equal(np.asarray(grid.clip_eps), expected[:, 1])
+    np.testing.assert_array_equal(np.asarray(grid.kl_beta), np.full(6, config.kl_beta, np.float32))
+    np.testing.assert_array_equal(np.asarray(grid.entropy_coef), np.full(6, 0.01, np.float32))
+    three = ppo_jax.Hyperparams.grid(config, lr=[1.0, 2.0], kl_beta=[3.0, 4.0, 5.0], entropy_coef=[0.0, 0.5])
+    assert np.shape(three.lr) == (12,)
+    np.testing.assert_array_equal(np.asarray(three.kl_beta)[:6], [3, 3, 4, 4, 5, 5])
+    np.testing.assert_array_equal(np.asarray(three.entropy_coef)[:4], [0, 0.5, 0, 0.5])
+    one = ppo_jax.Hyperparams.grid(config)
+    assert all(np.shape(x) == (1,) for x in one) and float(one.lr[0]) == np.float32(config.lr)
 
 
 # ---- learning (qualitative, with tolerance) -----------------------------------------------------
@@ -320,7 +409,7 @@ def test_unstamped_cache_entries_are_stamped_so_that_jax_can_write_again(tmp_pat
     # JAX's size-limited cache reads every entry's last-use stamp before a write: one entry
     # written without a limit (no stamp) makes every later write fail.
     lru_cache = pytest.importorskip("jax._src.lru_cache")
-    from ppo_jax.run.runner import stamp_unstamped_cache_entries
+    from ppo_jax.run.runtime import stamp_unstamped_cache_entries
 
     (tmp_path / "old-cache").write_bytes(b"x" * 600)
     cache = lru_cache.LRUCache(str(tmp_path), max_size=1000)
@@ -335,8 +424,8 @@ def test_unstamped_cache_entries_are_stamped_so_that_jax_can_write_again(tmp_pat
 
 
 def test_unrolls_keep_each_envs_steps_in_order_so_their_gae_is_the_segmented_gae():
+    from ppo_jax.core.advantage_modes import split_into_unrolls
     from ppo_jax.core.advantages import gae
-    from ppo_jax.core.train import split_into_unrolls
 
     steps, n, length = 12, 3, 4
     rng = np.random.default_rng(1)

@@ -19,10 +19,12 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from ppo_jax.cli.common import print_table, split_sets
 from ppo_jax.core.config import ConfigError
 
 CHUNKS = 4          # the trainer's run is split into 4 equal chunks: 1 warm-up, 3 timed
-RAW_STEPS = 100     # steps per raw-stepping program (as in ../shared/device/README.md)
+RAW_STEPS = 100     # env steps per raw-stepping program: a jitted 100-step scan of vmap(env.step), as raw MJX
+                    # throughput is usually quoted
 
 
 def _counts(values: list[str] | None, default: list[int], flag: str) -> list[int]:
@@ -48,13 +50,12 @@ def _counts(values: list[str] | None, default: list[int], flag: str) -> list[int
 def plan_bench(args: argparse.Namespace) -> dict[str, Any]:
     """The configurations to time, validated without JAX; raises ConfigError on bad input."""
     from envs.registry import get_spec, make_from_text
-    from ppo_jax.cli.main import _split_sets
     from ppo_jax.core.config import apply_overrides
     from ppo_jax.core.distributions import make_family
 
     spec = get_spec(args.env)
     preset = args.preset or ("brax" if spec.presets else None)
-    config_sets, env_sets = _split_sets(args.set or [])
+    config_sets, env_sets = split_sets(args.set or [])
     env = make_from_text(args.env, env_sets)
     base = apply_overrides(spec.default_config(preset), config_sets)
     seeds = _counts(args.seeds, [1], "--seeds")
@@ -101,8 +102,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     from ppo_jax.io import atomic
 
     sharding.check_devices(max(plan["devices"], default=None))
-    from ppo_jax.cli.main import _print_table
-    from ppo_jax.run.runner import configure_runtime
+    from ppo_jax.run.runtime import configure_runtime
 
     configure_runtime()
     env, rows = plan["env"], []
@@ -138,7 +138,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
             report(bench.trainer_throughput(config, env, seeds, CHUNKS, eval_envs=args.eval_envs))
         if plan["devices"]:
             for seeds in plan["seeds"]:
-                rows_k = sharding.scaling(config, env, range(seeds), plan["devices"])
+                rows_k = bench.device_scaling(config, env, range(seeds), plan["devices"])
                 base = next((r["steps_per_second"] for r in rows_k if r["devices"] == 1), None)
                 for r in rows_k:
                     k = r["devices"]
@@ -147,10 +147,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
                                 scaling_efficiency=r["steps_per_second"] / (k * base) if base else None))
 
     print()
-    _print_table(bench.TABLE_HEADER, bench.format_table(rows))
+    print_table(bench.TABLE_HEADER, bench.format_table(rows))
     for header, body in bench.equal_step_tables(rows):
         print("\neval return (deterministic) along the run, at equal env steps:")
-        _print_table(header, body)
+        print_table(header, body)
     for r in rows:
         if r.get("scaling_efficiency") is not None:
             print(f"{r['seeds']} seeds on {r['devices']} device(s): scaling efficiency {r['scaling_efficiency']:.2f}")

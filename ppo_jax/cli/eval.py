@@ -20,13 +20,15 @@ import time
 from pathlib import Path
 from typing import Any
 
+from ppo_jax.cli.common import print_table
 from ppo_jax.core.config import ConfigError
 
 MAX_EPISODES = 1 << 20
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser("eval", help="run the saved policies of a run for whole episodes (per seed, 95% CI)",
+    # argparse %-formats help strings: the percent sign is doubled.
+    p = subparsers.add_parser("eval", help="run the saved policies of a run for whole episodes (per seed, 95%% CI)",
                               formatter_class=argparse.RawDescriptionHelpFormatter, description=__doc__)
     p.add_argument("dir", help="a run folder written by ppo-jax train (holding policies/)")
     p.add_argument("--episodes", type=int, default=10, help="episodes per seed (one eval env each; default 10)")
@@ -39,19 +41,19 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run_folders(directory: Path) -> list[Path]:
-    """The run folders to evaluate: DIR itself, or its sub-runs (a multi-configuration run); raises PolicyError."""
-    from ppo_jax.io import policies
+    """The run folders to evaluate: DIR itself, or its runs (a several-configuration run); raises
+    run_folder.RunFolderError (policies.PolicyError where DIR holds no policies)."""
+    from ppo_jax.io import policies, run_folder
 
     directory = Path(directory)
     try:
         policies.read_manifest(directory)
         return [directory]
-    except policies.PolicyError:
-        subs = sorted(p.parent.parent for p in directory.glob(f"*/{policies.FOLDER}/{policies.MANIFEST_FILE}")) \
-            if directory.is_dir() else []
-        if not subs:
+    except run_folder.RunFolderError:
+        runs = run_folder.sub_runs(directory, f"{policies.FOLDER}/{policies.MANIFEST_FILE}")
+        if not runs:
             raise
-        return subs
+        return runs
 
 
 def evaluate_run(run_dir: Path, episodes: int, deterministic: bool, eval_seed: int) -> dict[str, Any]:
@@ -61,7 +63,7 @@ def evaluate_run(run_dir: Path, episodes: int, deterministic: bool, eval_seed: i
 
     from ppo_jax.io import policies
     from ppo_jax.core.evaluation import make_evaluate
-    from ppo_jax.run.runner import compiler_options, device_description
+    from ppo_jax.run.runtime import compiler_options, device_description
     from ppo_jax.io.stats import mean_ci
 
     batch = policies.load_policies(run_dir)
@@ -106,9 +108,8 @@ def evaluate_run(run_dir: Path, episodes: int, deterministic: bool, eval_seed: i
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    from ppo_jax.cli import main as cli
     from ppo_jax.io import atomic, policies
-    from ppo_jax.run import runner
+    from ppo_jax.run import runtime
     from ppo_jax.io.stats import format_ci
 
     if not 1 <= args.episodes <= MAX_EPISODES:
@@ -118,7 +119,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     folders = run_folders(Path(args.dir))
     for folder in folders:  # every input error before the first compile
         policies.rebuild(policies.read_manifest(folder))
-    runner.configure_runtime()
+    runtime.configure_runtime()
     for folder in folders:
         report = evaluate_run(folder, args.episodes, args.deterministic, args.eval_seed)
         atomic.write_json(folder / "eval.json", report)
@@ -129,7 +130,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         rows = [(str(r["seed"]), format_ci(r["mean_return"], *r["ci95"]), f"{r['mean_length']:.1f}")
                 for r in report["per_seed"]]
         rows.append((f"all {len(report['seeds'])}", format_ci(*report["mean_return_over_seeds_ci95"]), ""))
-        cli._print_table(("seed", "return (mean [95% CI])", "episode length"), rows)
+        print_table(("seed", "return (mean [95% CI])", "episode length"), rows)
         print(f"wrote {folder / 'eval.json'} (compile {report['compile_seconds']:.1f} s, "
               f"run {report['run_seconds']:.2f} s)\n")
     return 0

@@ -23,6 +23,7 @@ import signal
 import sys
 from pathlib import Path
 
+from ppo_jax.cli import common
 from ppo_jax.core.config import ConfigError
 
 
@@ -53,9 +54,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 def _options(args: argparse.Namespace):
     from experiments.registry import Options
-    from ppo_jax.cli.main import _split_sets
 
-    config_sets, env_sets = _split_sets(args.set or [])
+    config_sets, env_sets = common.split_sets(args.set or [])
     tasks = None
     if args.tasks is not None:
         tasks = tuple(t.strip() for t in args.tasks.split(",") if t.strip())
@@ -94,7 +94,8 @@ def cmd_experiment(args: argparse.Namespace) -> int:
                           "or --list, or --replot DIR")
     module = registry.get(args.name)
     sweep = module.plan(_options(args))   # every input error surfaces here, before compiling
-    out = Path(args.out) if args.out else Path("runs") / "experiments" / f"{args.name}-{datetime.datetime.now():%Y%m%d-%H%M%S}"
+    stamp = f"{datetime.datetime.now():%Y%m%d-%H%M%S}"
+    out = Path(args.out) if args.out else Path("runs") / "experiments" / f"{args.name}-{stamp}"
     try:
         if out.exists() and not out.is_dir():
             raise ConfigError(f"--out {str(out)!r} exists and is not a folder; allowed: a folder path")
@@ -104,14 +105,12 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         raise ConfigError(f"--out {str(out)!r} cannot be created ({err}); allowed: a writable folder path") from None
 
     from experiments import report, sweep as sweeps
-    from ppo_jax.run.runner import configure_runtime
+    from ppo_jax.run.runtime import configure_runtime
 
     configure_runtime()
     runs = sum(len(c.seeds) for c in sweep.configurations)
     print(f"{args.name}: {len(sweep.configurations)} configurations, {runs} runs")
-    from ppo_jax.cli.main import _stop_on_signals
-
-    with _stop_on_signals() as received:
+    with common.stop_on_signals() as received:
         if hasattr(module, "run"):   # an experiment of one tiny program (score-weighting): no stopping
             result = module.run(sweep, log=print)
         else:
@@ -160,27 +159,18 @@ def _replot(args: argparse.Namespace) -> int:
 
 
 def _print_claims(module, result) -> None:
-    from ppo_jax.cli.main import _print_table
-
     rows = [(c.what, c.paper, c.measured, {True: "yes", False: "no", None: "-"}[c.agrees])
             for c in module.claims(result)]
     print()
-    _print_table(("claim", "paper", "measured (95% CI)", "agrees"), rows)
+    common.print_table(("claim", "paper", "measured (95% CI)", "agrees"), rows)
 
 
 def main(argv: list[str] | None = None) -> int:
     """`python -m ppo_jax.cli.experiment ARGS` = `ppo-jax experiment ARGS`, without building the
     other commands' parsers (on a bare GPU image some of their extras may be missing)."""
-    from ppo_jax.cli.main import EXIT_USAGE, _Parser
-
-    parser = _Parser(prog="ppo-jax")
-    add_parser(parser.add_subparsers(dest="command", required=True, parser_class=_Parser))
-    try:
-        args = parser.parse_args(["experiment", *(sys.argv[1:] if argv is None else argv)])
-        return args.func(args)
-    except ConfigError as err:
-        print(f"ppo-jax: error: {' '.join(str(err).splitlines())}", file=sys.stderr)
-        return EXIT_USAGE
+    parser = common.Parser(prog="ppo-jax")
+    add_parser(parser.add_subparsers(dest="command", required=True, parser_class=common.Parser))
+    return common.run_parser(parser, ["experiment", *(sys.argv[1:] if argv is None else argv)])
 
 
 if __name__ == "__main__":

@@ -1,253 +1,33 @@
-"""The `ppo-jax` command: `envs` and `train`. Bad input ends in one line and exit code 2, before compiling.
+"""The `ppo-jax` command: the parser, the dispatch to each command's module, and `ppo-jax envs`.
 
-    ppo-jax envs
-    ppo-jax train ENV --objective O[,O...] --policy P[,P...] --seeds N
-                  [--iterations K | --total-steps T] [--set KEY=VALUE ...] [--out DIR]
-                  [--checkpoint-every K [--keep-checkpoints N]]
-    ppo-jax train --resume DIR
+    ppo-jax envs                         the environments, their action spaces and parameters
+    ppo-jax train ...                    ppo_jax.cli.train
+    ppo-jax bench ...                    ppo_jax.cli.bench
+    ppo-jax experiment ...               ppo_jax.cli.experiment
+    ppo-jax eval DIR ...                 ppo_jax.cli.eval
+    ppo-jax render DIR ...               ppo_jax.cli.render
 
-Long runs: `--checkpoint-every K` saves every seed's whole state and the metrics so far every K
-iterations into DIR/checkpoints/ (the chunk length divides K); SIGINT or SIGTERM finishes the
-chunk in flight, saves a checkpoint and the results so far (summary.json "completed": false) and
-exits 128+signal; `--resume DIR` continues from the newest complete checkpoint, bit for bit as
-the uninterrupted run would have gone. A NaN/Inf in a seed's losses, returns or parameters stops
-the run at the end of that chunk (exit 3), names the seeds, keeps the last good checkpoint and
-marks them in summary.json ("diverged_seeds").
-
-Several objectives or policies (comma-separated, or `all`) run one after another, each compiled
-once with all its seeds vmapped in one program, and are compared in one table and one figure.
+Bad input ends in one line and exit code 2 (ppo_jax.cli.common), before anything is compiled. No
+command module imports anything heavy at its top, so that `ppo-jax --help` and bad input stay fast.
 """
 
 from __future__ import annotations
 
 import argparse
-import contextlib
 import dataclasses
-import datetime
 import importlib
-import json
-import signal
 import sys
-from pathlib import Path
-from typing import Any, Sequence
+from collections.abc import Sequence
 
-from ppo_jax.core.config import OBJECTIVES, POLICIES, ConfigError, PPOConfig, apply_overrides, describe_fields
+from ppo_jax.cli.common import Parser, print_table, run_parser
 
-EXIT_USAGE = 2
-EXIT_DIVERGED = 3
-MAX_ITERATIONS = 2**31 - 1   # the iteration counter in TrainState is int32
-MAX_SEEDS = 2**20
-ALL_OBJECTIVES = ("clip", "kl-forward", "kl-reverse")  # what `--objective all` means (the paper's three)
-# Modules that each define `add_parser(subparsers)` for one more command (see build_parser).
-COMMAND_MODULES: tuple[str, ...] = ("ppo_jax.cli.bench", "ppo_jax.cli.experiment", "ppo_jax.cli.eval", "ppo_jax.cli.render")
+# Modules that each define `add_parser(subparsers)` for one more command, in the order `--help` lists them.
+COMMAND_MODULES: tuple[str, ...] = ("ppo_jax.cli.train", "ppo_jax.cli.bench", "ppo_jax.cli.experiment",
+                                    "ppo_jax.cli.eval", "ppo_jax.cli.render")
 
-
-class _Parser(argparse.ArgumentParser):
-    """argparse, but an error is one line (no usage block) and raises instead of exiting."""
-
-    def error(self, message: str) -> None:  # type: ignore[override]
-        raise ConfigError(message)
-
-
-# ---- parsing and validation (no JAX) -----------------------------------------------------------
-
-def _split_sets(items: Sequence[str]) -> tuple[dict[str, str], dict[str, str]]:
-    config_sets: dict[str, str] = {}
-    env_sets: dict[str, str] = {}
-    for item in items:
-        if "=" not in item:
-            raise ConfigError(f"--set {item!r} is not KEY=VALUE; allowed: e.g. --set lr=0.001 or --set env.num_actions=1000")
-        key, value = item.split("=", 1)
-        key = key.strip()
-        if key.startswith("env."):
-            env_sets[key[4:]] = value
-        else:
-            config_sets[key] = value
-    return config_sets, env_sets
-
-
-def _choices(text: str | None, default: str, allowed: tuple[str, ...], flag: str,
-             all_means: tuple[str, ...]) -> list[str]:
-    if text is None:
-        return [default]
-    names = [t.strip() for t in text.split(",") if t.strip()]
-    if names == ["all"]:
-        return list(all_means)
-    for name in names:
-        if name not in allowed:
-            raise ConfigError(f"{flag} {name!r} is not known; allowed: {', '.join(allowed)} (or a comma list, or all)")
-    if not names:
-        raise ConfigError(f"{flag} is empty; allowed: {', '.join(allowed)}")
-    return list(dict.fromkeys(names))
-
-
-@dataclasses.dataclass(frozen=True)
-class TrainPlan:
-    env_name: str
-    env: Any
-    configs: tuple[PPOConfig, ...]
-    seeds: tuple[int, ...]
-    out: Path
-    checkpoint_every: int | None = None
-    keep_checkpoints: int = 3
-    resume: bool = False          # continue the run recorded in `out` from its newest checkpoint
-    devices: int | None = None    # local devices the seeds are laid over (None: all; ppo_jax.run.sharding)
-    tensorboard: bool = False     # also write RUN/tensorboard/ (ppo_jax.io.tensorboard)
-
-
-def plan_train(args: argparse.Namespace) -> TrainPlan:
-    """Everything `train` will run, validated; raises ConfigError naming the first bad value."""
-    from envs.registry import get_spec, make_from_text
-    from ppo_jax.core.distributions import make_family
-
-    if args.env is None:
-        raise ConfigError("the environment is missing; allowed: ppo-jax train ENV ... (see `ppo-jax envs`), "
-                          "or ppo-jax train --resume DIR")
-    seeds = 10 if args.seeds is None else args.seeds
-    seed0 = 0 if args.seed0 is None else args.seed0
-    spec = get_spec(args.env)
-    config_sets, env_sets = _split_sets(args.set or [])
-    env = make_from_text(args.env, env_sets)
-    for flag_key in ("objective", "policy"):
-        if flag_key in config_sets and getattr(args, flag_key) is not None:
-            raise ConfigError(f"{flag_key} given both as --{flag_key} and --set {flag_key}=...; allowed: one of them")
-    base = apply_overrides(spec.default_config(args.preset), config_sets)
-    if args.iterations is not None and args.total_steps is not None:
-        raise ConfigError("--iterations and --total-steps were both given; allowed: one of them")
-    if args.iterations is not None:
-        if args.iterations < 1:
-            raise ConfigError(f"--iterations {args.iterations} is invalid; allowed: an integer >= 1")
-        base = base.replace(iterations=args.iterations)
-    if args.total_steps is not None:
-        if args.total_steps < base.batch_size:
-            raise ConfigError(f"--total-steps {args.total_steps} is less than one iteration; "
-                              f"allowed: an integer >= batch_size ({base.batch_size})")
-        base = base.replace(iterations=-(-args.total_steps // base.batch_size))
-    if base.iterations > MAX_ITERATIONS:
-        raise ConfigError(f"iterations={base.iterations} is invalid; allowed: an integer in [1, 2^31 - 1]")
-    if seeds < 1 or seeds > MAX_SEEDS:
-        raise ConfigError(f"--seeds {seeds} is invalid; allowed: an integer in [1, {MAX_SEEDS}]")
-    if seed0 < 0 or seed0 + seeds > 2**32:
-        raise ConfigError(f"--seed0 {seed0} is invalid; allowed: an integer in [0, 2^32 - seeds]")
-    every = getattr(args, "checkpoint_every", None)
-    keep = getattr(args, "keep_checkpoints", None)
-    if every is not None and not 1 <= every <= base.iterations:
-        raise ConfigError(f"--checkpoint-every {every} is invalid; allowed: an integer in [1, iterations={base.iterations}]")
-    if keep is not None and keep < 1:
-        raise ConfigError(f"--keep-checkpoints {keep} is invalid; allowed: an integer >= 1")
-    devices = getattr(args, "devices", None)
-    if devices is not None and devices < 1:  # the upper bound needs JAX: checked before compiling
-        raise ConfigError(f"--devices {devices} is invalid; allowed: an integer >= 1 (at most the local devices)")
-
-    objectives = _choices(args.objective, base.objective, OBJECTIVES, "--objective", ALL_OBJECTIVES)
-    policies = _choices(args.policy, base.policy, POLICIES, "--policy", _policies_for(env))
-    configs = []
-    for policy in policies:
-        for objective in objectives:
-            config = base.replace(objective=objective, policy=policy).validate()
-            make_family(config, env.action_space)
-            configs.append(config)
-    out = Path(args.out) if args.out else Path("runs") / f"{args.env}-{datetime.datetime.now():%Y%m%d-%H%M%S}"
-    try:
-        not_a_folder = out.exists() and not out.is_dir()
-        run_dirs = [out] + ([out / f"{c.objective}_{c.policy}" for c in configs] if len(configs) > 1 else [])
-        holds_checkpoints = any((d / "checkpoints").exists() for d in run_dirs)
-    except (OSError, ValueError) as err:  # e.g. a NUL byte or an unreadable parent
-        raise ConfigError(f"--out {str(out)!r} is not a usable path ({err}); allowed: a folder path") from None
-    if not_a_folder:
-        raise ConfigError(f"--out {str(out)!r} exists and is not a folder; allowed: a folder path")
-    if holds_checkpoints:
-        # A new run's checkpoints mixed with an old run's would make a later --resume ambiguous.
-        raise ConfigError(f"--out {str(out)!r} already holds a run's checkpoints; allowed: a new folder, "
-                          f"or ppo-jax train --resume {out} to continue that run")
-    return TrainPlan(args.env, env, tuple(configs), tuple(range(seed0, seed0 + seeds)), out,
-                     checkpoint_every=every, keep_checkpoints=3 if keep is None else keep, devices=devices)
-
-
-def plan_resume(args: argparse.Namespace) -> TrainPlan:
-    """The run recorded in `--resume DIR`, checked without JAX: its config.json (version, env,
-    config, seeds) and its newest complete checkpoint (manifest and file checksums)."""
-    from envs.registry import get_spec, make
-    from ppo_jax.run import checkpoint as ckpt
-    from ppo_jax.core.distributions import make_family
-
-    for flag, name in (("ENV", "env"), ("--objective", "objective"), ("--policy", "policy"),
-                       ("--preset", "preset"), ("--seeds", "seeds"), ("--seed0", "seed0"),
-                       ("--iterations", "iterations"), ("--total-steps", "total_steps"), ("--set", "set"),
-                       ("--out", "out"), ("--checkpoint-every", "checkpoint_every"),
-                       ("--keep-checkpoints", "keep_checkpoints")):
-        if getattr(args, name, None) is not None:
-            raise ConfigError(f"{flag} was given with --resume, which takes every setting from DIR/config.json; "
-                              "allowed: ppo-jax train --resume DIR [--no-progress]")
-    run_dir = Path(args.resume)
-    where = f"--resume {str(run_dir)!r}"
-    refuse = ckpt.CheckpointError
-    try:
-        is_dir, has_config = run_dir.is_dir(), (run_dir / "config.json").is_file()
-    except (OSError, ValueError) as err:
-        raise refuse(f"{where} is not a usable path ({err}); allowed: a run folder written by ppo-jax train") from None
-    if not is_dir:
-        what = "a file" if run_dir.exists() else "no such folder"
-        raise refuse(f"{where} is not a run folder ({what}); allowed: a folder written by ppo-jax train")
-    if not has_config:
-        runs = sorted(p.parent.name for p in run_dir.glob("*/config.json"))
-        hint = f" (it holds several runs: resume each one, e.g. {run_dir / runs[0]})" if runs else ""
-        raise refuse(f"{where} is not a run folder (no config.json){hint}; allowed: a folder written by ppo-jax train")
-    try:
-        recorded = json.loads((run_dir / "config.json").read_text())
-    except (OSError, UnicodeDecodeError, ValueError) as err:
-        raise refuse(f"{where}: config.json is unreadable ({type(err).__name__}); allowed: a run folder "
-                     "written by ppo-jax train") from None
-    version = recorded.get("version") if isinstance(recorded, dict) else None
-    if version != ckpt.CONFIG_VERSION:
-        raise refuse(f"{where}: config.json has version {version!r}; allowed: version {ckpt.CONFIG_VERSION} "
-                     "(a run written by this ppo-jax)")
-    try:
-        env_name = recorded["env"]
-        get_spec(env_name)
-        env = make(env_name, **recorded["env_params"])
-        config = PPOConfig.from_dict(recorded["ppo"]).validate()
-        make_family(config, env.action_space)
-        seeds = recorded["seeds"]
-        if not (isinstance(seeds, list) and seeds and all(type(s) is int and 0 <= s < 2**32 for s in seeds)):
-            raise ConfigError(f"seeds={seeds!r} is invalid; allowed: a list of integers in [0, 2^32)")
-        every, keep = recorded.get("checkpoint_every"), recorded.get("keep_checkpoints", 3)
-        if not (every is None or (type(every) is int and every >= 1)) or not (type(keep) is int and keep >= 1):
-            raise ConfigError(f"checkpoint_every={every!r}, keep_checkpoints={keep!r} are invalid; "
-                              "allowed: an integer >= 1 (or null) and an integer >= 1")
-    except ConfigError as err:
-        raise refuse(f"{where}: config.json: {err}") from None
-    except (KeyError, TypeError, AttributeError, ValueError) as err:
-        raise refuse(f"{where}: config.json is not a ppo-jax run config ({type(err).__name__}: {err}); "
-                     "allowed: a run folder written by ppo-jax train") from None
-    summary = run_dir / "summary.json"
-    try:
-        completed = summary.is_file() and json.loads(summary.read_text()).get("completed") is True
-    except (OSError, UnicodeDecodeError, ValueError, AttributeError):
-        completed = False
-    if completed:
-        raise refuse(f"{where}: the run is already complete (summary.json); allowed: a run that stopped early")
-    found = ckpt.latest(run_dir / "checkpoints")
-    if found is None:
-        raise refuse(f"{where} has no complete checkpoint in checkpoints/; allowed: a run started with "
-                     "--checkpoint-every K, or stopped by SIGINT/SIGTERM after its first chunk")
-    folder, manifest = found
-    if manifest.get("run_config") != recorded:
-        raise refuse(f"{where}: checkpoint {folder.name} was written by another run (its config differs from "
-                     "config.json); allowed: the run folder the checkpoint belongs to")
-    return TrainPlan(env_name, env, (config,), tuple(seeds), run_dir, checkpoint_every=every,
-                     keep_checkpoints=keep, resume=True, devices=getattr(args, "devices", None))
-
-
-def _policies_for(env: Any) -> tuple[str, ...]:
-    from envs.spaces import Discrete
-
-    return ("softmax",) if isinstance(env.action_space, Discrete) else ("gaussian", "beta", "discretized")
-
-
-# ---- commands ------------------------------------------------------------------------------------
 
 def cmd_envs(args: argparse.Namespace) -> int:
+    from envs import playground
     from envs.registry import ENVS
 
     rows = []
@@ -258,314 +38,26 @@ def cmd_envs(args: argparse.Namespace) -> int:
         # An MJX task's observation size needs its brax env built (seconds each): listed as "-".
         obs = "-" if spec.presets else str(env.observation_size)
         rows.append((name, str(env.action_space), obs, defaults.get("policy", ""), params, spec.description))
-    _print_table(("env", "action space", "obs", "default policy", "parameters (--set env.KEY=...)", "what"), rows)
-    from envs import playground
-
+    print_table(("env", "action space", "obs", "default policy", "parameters (--set env.KEY=...)", "what"), rows)
     extra = "installed" if playground.installed() else f"not installed: {playground.EXTRA_HINT}"
     print(f"\nMuJoCo Playground suite tasks (optional extra, {extra}; --set env.episode_length=N): "
           + ", ".join(playground.PREFIX + t for t in playground.TASKS))
     return 0
 
 
-def cmd_train(args: argparse.Namespace) -> int:
-    # Every input error surfaces here, before JAX is imported.
-    plan = plan_resume(args) if getattr(args, "resume", None) is not None else plan_train(args)
-    plan = dataclasses.replace(plan, tensorboard=bool(getattr(args, "tensorboard", False)))
-
-    from ppo_jax.io import atomic, results
-    from ppo_jax.run import runner
-    from ppo_jax.io.plotting import plot_curves
-
-    runner.configure_runtime()
-    from ppo_jax.run import sharding
-
-    distributed = sharding.initialize_distributed()   # JAX_COORDINATOR_ADDRESS etc.; before any computation
-    sharding.check_devices(plan.devices)
-    lead = sharding.process_index() == 0              # the process that writes the run's files
-    if distributed and (plan.resume or plan.checkpoint_every is not None):
-        raise ConfigError("--checkpoint-every and --resume are not supported in a multi-process run yet; "
-                          "allowed: them in a single-process run (any number of local devices)")
-    try:
-        plan.out.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise ConfigError(f"--out {str(plan.out)!r} cannot be created ({err.strerror or err}); "
-                          "allowed: a writable folder path") from None
-    multi = len(plan.configs) > 1
-    rows, curves, summaries = [], [], []
-    with _stop_on_signals() as received:
-        for config in plan.configs:
-            label = f"{config.objective} / {config.policy}"
-            run_dir = plan.out / f"{config.objective}_{config.policy}" if multi else plan.out
-            recorded = run_config(plan, config)
-            if not plan.resume and lead:  # first of all, so that a run killed at any moment can be resumed
-                atomic.write_json(run_dir / "config.json", recorded)
-            checkpoints = runner.CheckpointPlan(run_dir / "checkpoints", recorded, plan.checkpoint_every,
-                                                plan.keep_checkpoints, plan.resume)
-            if plan.resume:
-                print(f"resuming {run_dir} from its newest checkpoint")
-            result = runner.run_seeds(config, plan.env, plan.seeds,
-                                      progress=_progress_bar(label, config, len(plan.seeds), args.no_progress or not lead),
-                                      checkpoints=None if distributed else checkpoints,
-                                      should_stop=lambda: bool(received), devices=plan.devices)
-            if distributed:  # each process writes its own seeds; process 0 gathers every seed's
-                result = sharding.gather_result(run_dir, result)
-                if not lead:
-                    if not result.completed:
-                        return EXIT_DIVERGED if result.stop_reason == "diverged" else 128 + (received or [signal.SIGINT])[0]
-                    continue
-            if not result.completed:
-                return _stopped(run_dir, plan, config, result, received)
-            summary = results.summarize(plan.env_name, config, result.metrics, list(plan.seeds), result.timing())
-            summary["completed"] = True
-            summary["resumed_from_iteration"] = result.resumed_from
-            write_run_files(run_dir, plan, config, result, summary)
-            summaries.append(summary)
-            curves.append((label, result.metrics, config.batch_size))
-            rows.append(_summary_row(summary))
-            if received and config is not plan.configs[-1]:
-                later = ", ".join(f"{c.objective}/{c.policy}" for c in plan.configs[plan.configs.index(config) + 1:])
-                print(f"ppo-jax: interrupted after {run_dir} completed; not started: {later}", file=sys.stderr)
-                return 128 + received[0]
-
-    if not lead:
-        return 0
-    metrics = ["episode_return"] + (["p_optimal"] if "p_optimal" in curves[0][1] else [])
-    figure = plot_curves(curves, plan.out / "curves.png", metrics,
-                         title=f"{plan.env_name}: mean and 95% CI over {len(plan.seeds)} seeds")
-    if multi:
-        atomic.write_json(plan.out / "comparison.json", summaries)
-        atomic.atomic_write(plan.out / "comparison.csv", lambda f: f.write(results.csv_text(
-            [dict(zip(_SUMMARY_HEADER, r)) for r in rows])))
-    print()
-    _print_table(_SUMMARY_HEADER, rows)
-    print(f"\nwrote {plan.out}/ (config.json, metrics.npz, metrics.csv, summary.json, policies/"
-          f"{', tensorboard/' if plan.tensorboard else ''}); figure: {figure}")
-    return 0
-
-
-def run_config(plan: TrainPlan, config: PPOConfig) -> dict[str, Any]:
-    """The run's config.json: everything `--resume` needs to rebuild the same program."""
-    from ppo_jax.run.checkpoint import CONFIG_VERSION
-    from ppo_jax.io.atomic import jsonable
-
-    # Through jsonable, as write_json stores it, so that the copy in each checkpoint compares equal.
-    return jsonable({
-        "version": CONFIG_VERSION,
-        "env": plan.env_name,
-        "env_params": dataclasses.asdict(plan.env),
-        "seeds": list(plan.seeds),
-        "ppo": config.to_dict(),
-        "checkpoint_every": plan.checkpoint_every,
-        "keep_checkpoints": plan.keep_checkpoints,
-    })
-
-
-def write_run_files(run_dir: Path, plan: TrainPlan, config: PPOConfig, result: Any, summary: dict) -> None:
-    """The metrics and summary, every seed's policy (ppo_jax.io.policies: none for a diverged run) and,
-    with --tensorboard, TensorBoard logs; config.json was written when the run started (or is the resumed run's)."""
-    from ppo_jax.io import atomic, results
-    from ppo_jax.io.policies import save_run_policies
-
-    results.write_metrics(run_dir, result.metrics, list(plan.seeds), config.batch_size)
-    atomic.write_json(run_dir / "summary.json", summary)
-    save_run_policies(run_dir, plan.env_name, plan.env, config, result)
-    if plan.tensorboard:
-        from ppo_jax.io.tensorboard import write_tensorboard
-
-        write_tensorboard(run_dir, result.metrics, list(plan.seeds), config.batch_size)
-
-
-def _stopped(run_dir: Path, plan: TrainPlan, config: PPOConfig, result: Any, received: list[int]) -> int:
-    """Writes the results of a run that stopped early and says, in one line, why and what next."""
-    from ppo_jax.io import results
-
-    done = result.iterations_done
-    where = f"stopped at iteration {done} of {config.iterations}"
-    if done > 0:
-        summary = results.summarize(plan.env_name, config, result.metrics, list(plan.seeds), result.timing(),
-                                    diverged=result.diverged)
-        summary.update(completed=False, stopped=result.stop_reason, resumed_from_iteration=result.resumed_from,
-                       checkpoint=str(result.checkpoint) if result.checkpoint else None)
-        write_run_files(run_dir, plan, config, result, summary)
-    if result.stop_reason == "diverged":
-        sick = ", ".join(f"{seed} (iteration {it})" for seed, it in sorted(result.diverged.items()))
-        good = f"last good checkpoint: {result.checkpoint}" if result.checkpoint else "no checkpoint was written"
-        print(f"ppo-jax: diverged: NaN/Inf in the losses, returns or parameters of seed(s) {sick}; {where}; "
-              f"results so far in {run_dir} (summary.json: diverged_seeds); {good}", file=sys.stderr)
-        return EXIT_DIVERGED
-    name = signal.Signals(received[0]).name if received else "a stop request"
-    if done == 0 or result.checkpoint is None:
-        print(f"ppo-jax: interrupted by {name} before the first chunk ended; nothing to resume, "
-              "run it again", file=sys.stderr)
-    else:
-        print(f"ppo-jax: interrupted by {name}, {where}; checkpoint and results so far in {run_dir}; "
-              f"resume with: ppo-jax train --resume {run_dir}", file=sys.stderr)
-    return 128 + (received[0] if received else signal.SIGINT)
-
-
-@contextlib.contextmanager
-def _stop_on_signals():
-    """While training, SIGINT and SIGTERM ask the run to stop after the chunk in flight (yields the
-    list of signals received); a second one stops at once."""
-    received: list[int] = []
-
-    def handler(signum, frame):
-        if received:
-            raise KeyboardInterrupt
-        received.append(signum)
-
-    previous = {}
-    try:
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            if signal.getsignal(sig) is not signal.SIG_IGN:  # e.g. SIGINT of a background job stays ignored
-                previous[sig] = signal.signal(sig, handler)
-    except ValueError:  # not the main thread: signals keep their default behaviour
-        pass
-    try:
-        yield received
-    finally:
-        for sig, old in previous.items():
-            signal.signal(sig, old)
-
-
-_SUMMARY_HEADER = ("objective", "policy", "seeds", "final return (mean [95% CI])", "eval return (deterministic)",
-                   "converged", "steps/s", "compile s")
-
-
-def _summary_row(summary: dict) -> tuple[str, ...]:
-    from ppo_jax.io.stats import format_ci
-
-    converged = ""
-    if "converged_fraction" in summary:
-        rate, low, high = summary["converged_fraction_ci95"]
-        converged = f"{rate:.2f} [{low:.2f}, {high:.2f}]"
-    evaluated = format_ci(*summary["final_eval_return_mean_ci95"]) if "final_eval_return_mean_ci95" in summary else ""
-    return (summary["objective"], summary["policy"], str(len(summary["seeds"])),
-            format_ci(*summary["final_return_mean_ci95"]), evaluated, converged,
-            f"{summary['steps_per_second']:,.0f}", f"{summary['compile_seconds']:.1f}")
-
-
-def _progress_bar(label: str, config: PPOConfig, seeds: int, disabled: bool):
-    """A tqdm bar over iterations that starts when compilation ends (shown only on a terminal)."""
-    import time
-
-    from tqdm.auto import tqdm
-
-    state: dict[str, Any] = {}
-
-    def update(done: int, metrics: dict | None) -> None:
-        if metrics is None:  # the run starts at `done` (0, or a checkpoint's iteration)
-            state["bar"] = tqdm(total=config.iterations, initial=done, desc=label, unit="it", leave=True,
-                                file=sys.stderr, disable=True if disabled else None, dynamic_ncols=True)
-            state["start"], state["done"], state["first"] = time.perf_counter(), done, done
-            return
-        bar = state["bar"]
-        bar.update(done - state["done"])
-        state["done"] = done
-        steps = (done - state["first"]) * config.batch_size * seeds
-        shown = dict(steps_s=f"{steps / max(time.perf_counter() - state['start'], 1e-9):,.0f}",
-                     ret=f"{float(metrics['episode_return'][:, -1].mean()):.3f}")
-        if "eval_return" in metrics:
-            shown["eval"] = f"{float(metrics['eval_return'][:, -1].mean()):.3f}"
-        bar.set_postfix(**shown)
-        if done >= config.iterations:
-            bar.close()
-
-    return update
-
-
-def _print_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> None:
-    widths = [max(len(str(x)) for x in col) for col in zip(header, *rows)]
-    line = lambda cells: "  ".join(str(c).ljust(w) for c, w in zip(cells, widths)).rstrip()  # noqa: E731
-    print(line(header))
-    print("  ".join("-" * w for w in widths))
-    for row in rows:
-        print(line(row))
-
-
-def _keys_help() -> str:
-    from envs.registry import ENVS
-
-    lines = ["config keys (--set KEY=VALUE; defaults below are overridden per environment, see `ppo-jax envs`):"]
-    for key, kind, default in describe_fields(PPOConfig()):
-        lines.append(f"  {key:<24} {kind:<36} default {default}")
-    lines.append("")
-    lines.append("environment keys (--set env.KEY=VALUE):")
-    for name, spec in ENVS.items():
-        for key, kind, default in describe_fields(spec.default_params(), prefix="env."):
-            lines.append(f"  {name:<18} {key:<20} {kind:<16} default {default}")
-    lines.append("")
-    lines.append("per-environment defaults (the paper's set-ups):")
-    for name, spec in ENVS.items():
-        lines.append(f"  {name:<18} " + ", ".join(f"{k}={v}" for k, v in spec.ppo_defaults.items()))
-    lines.append("")
-    lines.append("KL directions: kl-forward penalises KL(pi_old || pi_theta), kl-reverse KL(pi_theta || pi_old).")
-    return "\n".join(lines)
-
-
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="ppo-jax", description="PPO in JAX with the surrogate objective and the policy family as static switches.")
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-
+    parser = Parser(prog="ppo-jax",
+                    description="PPO in JAX with the surrogate objective and the policy family as static switches.")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
     envs_cmd = sub.add_parser("envs", help="list environments with their action spaces")
     envs_cmd.set_defaults(func=cmd_envs)
-
-    class _KeysHelp(argparse.Action):
-        def __call__(self, parser, namespace, values, option_string=None):
-            parser.print_help()
-            print()
-            print(_keys_help())
-            parser.exit(0)
-
-    train = sub.add_parser("train", help="train many seeds of one or more configurations", add_help=False,
-                           formatter_class=argparse.RawDescriptionHelpFormatter,
-                           description="Train all seeds of each configuration vmapped in one compiled program.")
-    train.add_argument("-h", "--help", action=_KeysHelp, nargs=0, help="show this help and every --set key")
-    train.add_argument("env", nargs="?", help="environment name (see `ppo-jax envs`); not with --resume")
-    train.add_argument("--objective", help=f"{', '.join(OBJECTIVES)}; a comma list or 'all' runs each")
-    train.add_argument("--policy", help=f"{', '.join(POLICIES)}; a comma list or 'all' runs each")
-    train.add_argument("--preset", help="MJX tasks: 'paper' (the default: the paper's MuJoCo set-up) "
-                       "or 'brax' (Brax's PPO defaults)")
-    train.add_argument("--seeds", type=int, help="number of seeds, vmapped in one program (default 10)")
-    train.add_argument("--seed0", type=int, help="first seed (seeds are seed0 .. seed0+N-1; default 0)")
-    length = train.add_argument_group("run length (default: the environment's)")
-    length.add_argument("--iterations", type=int, help="PPO iterations")
-    length.add_argument("--total-steps", type=int, help="environment steps per seed (rounded up to whole iterations)")
-    train.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config or env.* key (repeatable)")
-    train.add_argument("--out", help="output folder (default runs/ENV-TIMESTAMP)")
-    train.add_argument("--no-progress", action="store_true", help="no progress bar")
-    train.add_argument("--tensorboard", action="store_true",
-                       help="also write every metric per iteration to OUT/tensorboard/seed_K/ (tensorboard --logdir OUT)")
-    train.add_argument("--devices", type=int, metavar="N",
-                       help="local devices to lay the seeds over (default: all); results do not depend on it")
-    long_runs = train.add_argument_group("long runs")
-    long_runs.add_argument("--checkpoint-every", type=int, metavar="K",
-                           help="save every seed's state and the metrics so far to OUT/checkpoints/ every K "
-                                "iterations and at the end (the chunk length is made to divide K)")
-    long_runs.add_argument("--keep-checkpoints", type=int, metavar="N", help="complete checkpoints kept (default 3)")
-    long_runs.add_argument("--resume", metavar="DIR",
-                           help="continue the run in DIR from its newest checkpoint (every setting from DIR/config.json)")
-    train.set_defaults(func=cmd_train)
-    # Each further command lives in a module of its own, which adds its subparser here; the module
-    # imports nothing heavy at the top, so that `ppo-jax --help` and bad input stay fast.
     for module in COMMAND_MODULES:
         importlib.import_module(module).add_parser(sub)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    try:
-        args = parser.parse_args(argv)
-        return args.func(args)
-    except ConfigError as err:
-        # One line whatever the message quotes (argparse echoes raw arguments, newlines included).
-        message = " ".join(str(err).splitlines())
-        print(f"ppo-jax: error: {message}", file=sys.stderr)
-        return EXIT_USAGE
-    except KeyboardInterrupt:
-        print("ppo-jax: interrupted", file=sys.stderr)
-        return 130
+    return run_parser(build_parser(), argv)
 
 
 if __name__ == "__main__":

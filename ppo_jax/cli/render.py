@@ -5,8 +5,10 @@
     ppo-jax render DIR --seed K --out FILE.png|.svg|.pdf          (bandits: the paper's heat map)
 
 MJX and Playground tasks: one episode (up to its limit, or T steps) drawn with MuJoCo's own
-offscreen renderer (MUJOCO_GL: OSMesa on a CPU, EGL on a GPU; Debian's libosmesa6 / libegl1),
-the seed, step and return so far on every frame, the return also in FILE.json beside the video.
+offscreen renderer (MUJOCO_GL, unless set the first that draws: OSMesa then EGL on a CPU, EGL
+then OSMesa on a GPU; Debian's libosmesa6, or libegl1 with libegl-mesa0 or a GPU driver), the
+seed, step and return so far on every frame, the return also in FILE.json beside the video.
+With no offscreen OpenGL, one line says what is missing, exit 2, before anything is compiled.
 Bandits with tabular policies: the policy's density at every iteration (ppo_jax.io.render).
 Bad input ends in one line, exit 2, before anything is compiled.
 """
@@ -17,6 +19,7 @@ import argparse
 from pathlib import Path
 
 from ppo_jax.core.config import ConfigError
+from ppo_jax.io import run_folder
 
 MAX_SIDE = 4096
 
@@ -41,7 +44,6 @@ def cmd_render(args: argparse.Namespace) -> int:
     from envs.registry import get_spec
     from ppo_jax.io import policies, render
 
-    render.choose_gl()  # before MuJoCo is first imported (it reads MUJOCO_GL once)
     run_dir = Path(args.dir)
     manifest = policies.read_manifest(run_dir)
     seed = manifest["seeds"][0] if args.seed is None else args.seed
@@ -70,7 +72,7 @@ def cmd_render(args: argparse.Namespace) -> int:
                     (isinstance(camera, str) and camera not in names):
                 allowed = ", ".join(f"{i} ({n})" if n else str(i) for i, n in enumerate(names)) or "none (the model has no camera)"
                 raise ConfigError(f"--camera {args.camera!r} is not a camera of {manifest['env']}; allowed: {allowed}")
-        from ppo_jax.run.runner import configure_runtime
+        from ppo_jax.run.runtime import configure_runtime
 
         configure_runtime()
         info = render.render_rollout(run_dir, seed, out, steps=args.steps, width=args.width, height=args.height,
@@ -86,8 +88,8 @@ def cmd_render(args: argparse.Namespace) -> int:
     if suffix not in render.IMAGE_SUFFIXES:
         raise ConfigError(f"--out {str(out)!r}: a bandit renders its policy's density over iterations as an image; "
                           "allowed: a name ending in " + ", ".join(render.IMAGE_SUFFIXES))
-    if not (run_dir / "metrics.npz").is_file():
-        raise ConfigError(f"{str(run_dir)!r} has no metrics.npz; allowed: a run folder written by ppo-jax train")
+    if not (run_dir / run_folder.METRICS_NPZ).is_file():
+        raise run_folder.RunFolderError(f"{str(run_dir)!r} has no {run_folder.METRICS_NPZ}; {run_folder.ALLOWED}")
     info = render.render_bandit(run_dir, seed, out)
     print(f"{manifest['env']} seed {seed}: the policy over {info['iterations']} iterations; wrote {out}")
     return 0

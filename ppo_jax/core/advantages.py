@@ -14,7 +14,6 @@ import jax.numpy as jnp
 
 from ppo_jax.core.scan import scan
 
-
 SHORT_RECURSION = 16   # steps up to which `gae` unrolls its recursion
 
 

@@ -2,9 +2,8 @@
 
 Written by hand because the library sampler is the bottleneck of a Beta policy: distrax's Beta
 draws through `jax.random.beta` -> `jax.random.gamma`, whose rejection loop runs per element (a
-`while_loop` under `vmap`, with a key split per element per round). Measured on the CPU: 9.4 ms
-per step for a [320, 17] batch (10 Humanoid seeds x 32 envs) against 0.16 ms for a Gaussian, and
-on an H100 the paper preset's Humanoid ran 4x slower per iteration with Beta than with Gaussian.
+`while_loop` under `vmap`, with a key split per element per round), so that a Beta rollout step
+costs many times a Gaussian one on a CPU and a GPU alike.
 
 Here Gamma(a) for a >= 1 is Marsaglia and Tsang's method (ACM TOMS 26(3), 2000): d = a - 1/3,
 c = 1/sqrt(9d), propose v = (1 + c x)^3 with x ~ N(0, 1), accept when
@@ -19,12 +18,10 @@ x = 0, near the Gamma's median. So the samples are exact but for an event of pro
 Beta(alpha, beta) = X / (X + Y) with X ~ Gamma(alpha), Y ~ Gamma(beta). The Beta policy's
 parameterisation (softplus + 1) guarantees alpha, beta >= 1; smaller shapes are not supported.
 
-There is deliberately no redraw loop. With one (an earlier version: a data-dependent
-`lax.while_loop` inside the rollout's scan), the paper preset's Humanoid ran Beta's iterations
-about 6x slower than Gaussian's on an H100 shared by the two runs, while on a CPU the loop was
-cheap. The likely cause: XLA:GPU evaluates such a loop's predicate on the host and waits for it
-at every env step (jax-ml/jax#2491). With this version, the same Humanoid run (10 seeds, 1M steps)
-took 0.40 s per iteration alone on an H100 (README, "Results").
+There is deliberately no redraw loop (a data-dependent `lax.while_loop` until every element has
+accepted): inside the rollout's scan, XLA:GPU evaluates such a loop's predicate on the host and
+waits for it at every env step (jax-ml/jax#2491), which makes a Beta run several times slower
+than a Gaussian one on a GPU, while a fixed number of rounds keeps the step free of host syncs.
 """
 
 from __future__ import annotations

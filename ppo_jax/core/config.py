@@ -14,7 +14,8 @@ import json
 import math
 import types
 import typing
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 OBJECTIVES = ("clip", "kl-forward", "kl-reverse", "none")
 POLICIES = ("gaussian", "beta", "softmax", "discretized")
@@ -30,14 +31,15 @@ GAUSSIAN_SCALES = ("exp", "softplus")   # std = exp(log_scale), or softplus(scal
 SWEEPABLE = ("lr", "clip_eps", "kl_beta", "entropy_coef")
 
 
-# PPO settings for the MJX tasks (see ../shared/spec/experiments.md). `paper`: the paper's MuJoCo
-# table; its 2000 samples per iteration and minibatches of 64 become 2048 = 32 envs x 64 steps in
-# 32 minibatches (2000 does not divide into 64s), 489 iterations ~ 1M steps. `brax`: Brax's PPO
-# defaults, for side-by-side speed: 4096 envs x 80 steps (Brax's 16 unrolls of 5) = 327,680
-# samples in 32 minibatches, 4 epochs, its network sizes and swish activations, and its Gaussian:
-# tanh-squashed into the box, std = softplus(raw) + 1e-3 from a head of the policy net (about 0.69
-# at the start). Ant's control cost 0.5 sum a^2 is ~2.06 per step under a clipped N(0, 1) and ~1.07
-# under this one, against a survival bonus of 1: with the former, ending episodes early pays.
+# PPO settings for the MJX tasks (`--preset NAME`). `paper`: the paper's MuJoCo hyperparameter
+# table, and the tasks' defaults; its 2000 samples per iteration and minibatches of 64 become
+# 2048 = 32 envs x 64 steps in 32 minibatches (2000 does not divide into 64s), 489 iterations
+# ~ 1M steps. `brax`: Brax's PPO defaults, for side-by-side speed: 4096 envs x 80 steps (Brax's
+# 16 unrolls of 5) = 327,680 samples in 32 minibatches, 4 epochs, its network sizes and swish
+# activations, and its Gaussian: tanh-squashed into the box, std = softplus(raw) + 1e-3 from a
+# head of the policy net (about 0.69 at the start). Ant's control cost 0.5 sum a^2 is ~2.06 per
+# step under a clipped N(0, 1) and ~1.07 under this one, against a survival bonus of 1: with the
+# former, ending episodes early pays.
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": dict(
         network="mlp", baseline="value", iterations=489, batch_size=2048, num_envs=32, minibatches=32,
@@ -146,7 +148,7 @@ class PPOConfig:
         """Environment steps per seed over the whole run."""
         return self.iterations * self.batch_size
 
-    def replace(self, **changes: Any) -> "PPOConfig":
+    def replace(self, **changes: Any) -> PPOConfig:
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict[str, Any]:
@@ -157,7 +159,7 @@ class PPOConfig:
         return out
 
     @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> "PPOConfig":
+    def from_dict(cls, data: Mapping[str, Any]) -> PPOConfig:
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(data) - known)
         if unknown:
@@ -172,7 +174,7 @@ class PPOConfig:
         return json.dumps(self.to_dict(), indent=2, sort_keys=True)
 
     # ---- validation ----------------------------------------------------------------------
-    def validate(self) -> "PPOConfig":
+    def validate(self) -> PPOConfig:
         """Raises ConfigError naming the first bad value; returns self when all are valid."""
         _check_types(self)
         _choice("objective", self.objective, OBJECTIVES)

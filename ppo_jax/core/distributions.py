@@ -29,7 +29,7 @@ import numpy as np
 
 from envs.spaces import Box, Discrete
 from ppo_jax.core.beta_sampling import beta_at_least_one
-from ppo_jax.core.config import ConfigError, CONTINUOUS_POLICIES, DISCRETE_POLICIES, PPOConfig
+from ppo_jax.core.config import CONTINUOUS_POLICIES, DISCRETE_POLICIES, ConfigError, PPOConfig
 
 Params = dict[str, jax.Array]
 
@@ -41,10 +41,10 @@ SOFTPLUS_MIN_SCALE = 1e-3
 
 # Gauss-Hermite rule (probabilists' weight exp(-x^2/2), weights normalised to sum to 1) for
 # E_{u ~ N(loc, s^2)}[log(1 - tanh(u)^2)] in the squashed entropy. The integrand bends sharply at
-# u = 0 on the scale of a wide std, so the error grows with it; measured against scipy quadrature
-# (float64, per action dimension, worst over loc in [-3, 3]), 64 nodes: 1e-15 nats at std 0.69 (the
-# Brax preset's start), 3e-11 at 1, 6e-8 at 1.5, 3e-6 at 2, 3e-5 at 2.5, 2e-4 at 3, 4e-3 at 5
-# (32 nodes: 2e-4 at std 2; 16: 5e-4 at 1.5). In float32 rounding adds ~1e-6. It costs
+# u = 0 on the scale of a wide std, so the error grows with it; against adaptive quadrature
+# (float64, per action dimension, worst over loc in [-3, 3]) it is, with 64 nodes: 1e-15 nats at
+# std 0.69 (the Brax preset's start), 3e-11 at 1, 6e-8 at 1.5, 3e-6 at 2, 3e-5 at 2.5, 2e-4 at 3,
+# 4e-3 at 5 (32 nodes: 2e-4 at std 2; 16: 5e-4 at 1.5). In float32 rounding adds ~1e-6. It costs
 # [batch, d, 64] elementwise ops per entropy, small beside the policy network.
 _nodes, _weights = np.polynomial.hermite_e.hermegauss(64)
 GH_NODES, GH_WEIGHTS = _nodes.astype(np.float32), (_weights / np.sqrt(2.0 * np.pi)).astype(np.float32)
@@ -170,8 +170,8 @@ class Beta:
         return low + (high - low) * x
 
     def sample(self, params: Params, key: jax.Array) -> jax.Array:
-        # Not distrax's sampler (jax.random.beta): a per-element loop, 3x slower on a CPU and a
-        # host sync per step on a GPU; see ppo_jax.core.beta_sampling.
+        # Not distrax's sampler (jax.random.beta): its per-element rejection loop is slow on a CPU
+        # and a host sync per step on a GPU; see ppo_jax.core.beta_sampling.
         alpha, beta = self.concentrations(params)
         return self._from_unit(beta_at_least_one(key, alpha, beta))
 

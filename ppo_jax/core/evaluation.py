@@ -8,22 +8,25 @@ Each eval env starts from a fresh reset (with the run's `task`, so a bandit is e
 arms it was trained on) and runs until its episode ends (terminated, or truncated at the episode
 limit); rewards after the end are masked out, as Brax's evaluator does. Actions are the family's
 deterministic ones by default (Gaussian mean, Beta mean, the most probable bin or arm) mapped to
-the environment's action space exactly as in training; `deterministic=False` samples instead.
-Training state is not touched: evaluation has its own keys and its own env states.
+the environment's action space by `ppo_jax.core.acting.act`, the rollout's own pipeline;
+`deterministic=False` samples instead. Training state is not touched: evaluation has its own keys
+and its own env states.
 """
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 
 from envs.base import AutoReset, run_task
 from ppo_jax.core import distributions as D
+from ppo_jax.core.acting import act
 from ppo_jax.core.config import PPOConfig
 from ppo_jax.core.networks import make_networks
-from ppo_jax.core.normalization import RunningStats, normalize_obs
+from ppo_jax.core.normalization import RunningStats
 
 Evaluate = Callable[[Any, RunningStats, Any, jax.Array], dict[str, jax.Array]]
 
@@ -41,20 +44,14 @@ def make_evaluate(config: PPOConfig, env: Any, num_envs: int, deterministic: boo
     inner = env.env if isinstance(env, AutoReset) else env
     steps = max_steps or episode_limit(config, env)
 
-    def act(policy_params: Any, obs_stats: RunningStats, obs: jax.Array, key: jax.Array) -> jax.Array:
-        if config.normalize_observations:
-            obs = normalize_obs(obs_stats, obs, config.obs_clip)
-        dist = policy_apply(policy_params, obs)
-        sample = family.deterministic(dist) if deterministic else D.sample(family, dist, key)
-        return family.env_action(sample)
-
     def evaluate(policy_params: Any, obs_stats: RunningStats, task: Any, key: jax.Array) -> dict[str, jax.Array]:
         reset_key, act_key = jax.random.split(key)
         states = jax.vmap(lambda k: inner.reset(k, task))(jax.random.split(reset_key, num_envs))
 
         def step(carry, step_key):
             state, total, length, alive = carry
-            after = jax.vmap(inner.step)(state, act(policy_params, obs_stats, state.obs, step_key))
+            action = act(config, family, policy_apply, policy_params, obs_stats, state.obs, step_key, deterministic)
+            after = jax.vmap(inner.step)(state, action)
             total = total + jnp.where(alive, after.reward, 0.0)
             length = length + alive.astype(jnp.int32)
             alive = alive & ~after.terminated & ~after.truncated

@@ -12,7 +12,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, Callable, Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import flax.linen as nn
 import jax
@@ -117,15 +118,15 @@ class Networks:
 def init_one_at_a_time(init: Callable[[jax.Array], Any]) -> Callable[[jax.Array], Any]:
     """`init(key)` that, under `jax.vmap` over keys, loops over them (`lax.map`) instead of batching.
 
-    Why: flax's orthogonal initialiser takes a QR, and jaxlib 0.10.2's CPU LAPACK kernels split a
-    large enough batch into tasks on XLA's intra-op pool and block the calling pool thread until
-    they finish. Several independent batched QRs (one per layer) run concurrently, so on a 2-core
-    machine both pool threads can end up waiting for tasks queued behind them: the program never
-    finishes (seen with gdb: `lapack_sgeqrf_ffi` -> `jax::ParallelBatchMap` ->
-    `BlockingCounter::Wait`; it hung 3 of the last 6 CI runs). An unbatched call runs inline, and the
-    parameters are bit-for-bit those of the batched form (tests/test_networks.py). It costs a short
-    loop over seeds in the one-off init. (jax's tag v0.11.0 still has the parallel path; a later
-    commit, 859992407d, leaves it out of open-source builds.)
+    Why: flax's orthogonal initialiser takes a QR, and jaxlib's CPU LAPACK kernels (0.10.2 here)
+    split a large enough batch into tasks on XLA's intra-op pool and block the calling pool thread
+    until they finish. Several independent batched QRs (one per layer) run concurrently, so on a
+    2-core machine both pool threads can wait for tasks queued behind them and the program never
+    finishes (the stack: `lapack_sgeqrf_ffi` -> `jax::ParallelBatchMap` -> `BlockingCounter::Wait`).
+    An unbatched QR runs inline on the calling thread, and the parameters are bit for bit those of
+    the batched form (tests/test_networks.py); the cost is a short loop over seeds in the one-off
+    initialisation. jax's tag v0.11.0 still has the parallel path, which its commit 859992407d
+    leaves out of open-source builds: a jaxlib built from that commit on does not need this wrapper.
     Written by hand because no library offers it; `custom_vmap` is JAX's own hook for it."""
     looped = custom_vmap(init)
 

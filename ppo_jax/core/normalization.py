@@ -1,7 +1,7 @@
 """Running observation statistics and reward scaling (constant, or by the running std of the return).
 
 Written by hand rather than taken from `brax.training.acme.running_statistics`: importing that
-module pulls in MuJoCo (about 0.7 s and warnings at start-up) for runs that are pure bandits, and
+module pulls in MuJoCo (a slower start-up, and its warnings) for runs that are pure bandits, and
 its state is tied to brax's pmap-era API. The merge is the parallel-variance (Chan et al.) update.
 """
 

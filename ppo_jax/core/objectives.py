@@ -11,7 +11,8 @@ maps each name to its function, so a static choice in the config selects code at
 
 from __future__ import annotations
 
-from typing import Callable, NamedTuple
+from collections.abc import Callable
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp

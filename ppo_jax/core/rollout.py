@@ -1,20 +1,24 @@
 """One unroll of a seed's parallel environments under `lax.scan`, time-major ([T, N, ...]).
 
-The policy acts on observations normalised with the statistics in force at the start of the
+The policy acts through `ppo_jax.core.acting.decide`, as evaluation and saved policies do; each
+step keeps the normalised observation, dist params and sample it returns, with the sample's
+log-prob. The observations are normalised with the statistics in force at the start of the
 iteration; those same normalised observations are what the update trains on, so the stored
 log-probabilities and the recomputed ones agree exactly at the first minibatch step.
 """
 
 from __future__ import annotations
 
-from typing import Any, Callable, NamedTuple
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import jax
 
 from envs.base import State
 from ppo_jax.core import distributions as D
+from ppo_jax.core.acting import decide, normalized
 from ppo_jax.core.config import PPOConfig
-from ppo_jax.core.normalization import ReturnScaler, RunningStats, normalize_obs, scale_by_return_std
+from ppo_jax.core.normalization import ReturnScaler, RunningStats, scale_by_return_std
 from ppo_jax.core.scan import scan
 
 
@@ -39,16 +43,12 @@ def unroll(config: PPOConfig, env: Any, family: D.Family, policy_apply: Callable
     """Runs `config.steps_per_env` steps of the vmapped envs; returns the new env state and the
     batch of transitions [T, N, ...]."""
 
-    def normalise(obs: jax.Array) -> jax.Array:
-        return normalize_obs(obs_stats, obs, config.obs_clip) if config.normalize_observations else obs
-
     def step(carry, step_key):
         env_state, scaler = carry
-        obs = normalise(env_state.obs)
-        dist_params = policy_apply(policy_params, obs)
-        sample = D.sample(family, dist_params, step_key)
-        log_prob = family.log_prob(dist_params, sample)
-        next_state = jax.vmap(env.step)(env_state, family.env_action(sample))
+        acted = decide(config, family, policy_apply, policy_params, obs_stats, env_state.obs, step_key,
+                       deterministic=False)
+        log_prob = family.log_prob(acted.dist_params, acted.sample)
+        next_state = jax.vmap(env.step)(env_state, acted.action)
         raw_reward = next_state.reward
         if config.reward_scaling == "return-std":
             scaler, reward = scale_by_return_std(scaler, raw_reward, next_state.done, config.gamma,
@@ -58,9 +58,9 @@ def unroll(config: PPOConfig, env: Any, family: D.Family, policy_apply: Callable
         else:
             reward = raw_reward
         transition = Transition(
-            obs=obs, raw_obs=env_state.obs, sample=sample, log_prob=log_prob, dist_params=dist_params,
-            reward=reward, raw_reward=raw_reward, terminated=next_state.terminated,
-            truncated=next_state.truncated, next_obs=normalise(next_state.final_obs),
+            obs=acted.obs, raw_obs=env_state.obs, sample=acted.sample, log_prob=log_prob,
+            dist_params=acted.dist_params, reward=reward, raw_reward=raw_reward, terminated=next_state.terminated,
+            truncated=next_state.truncated, next_obs=normalized(config, obs_stats, next_state.final_obs),
             done=next_state.done, completed_return=next_state.completed_return)
         return (next_state, scaler), transition
 

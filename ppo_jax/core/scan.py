@@ -1,13 +1,14 @@
 """`lax.scan` that calls the body directly when the loop has one step.
 
 The bandit set-ups have loops of length one (one step per episode, one minibatch); as `while`
-loops they still cost XLA compile time on the CPU (about 14% of a discrete-bandit chunk's compile,
-measured here), and a direct call computes the same values.
+loops they still cost XLA compile time on the CPU (a sizeable share of a bandit program's
+compile), and a direct call computes the same values.
 """
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import jax
 

@@ -1,20 +1,23 @@
 """`make_train(config, env) -> train(key)`: the whole PPO loop as scans over iterations, epochs, minibatches.
 
-Read top to bottom, one iteration is: unroll the seed's envs -> values -> advantages (GAE, or
-reward minus the batch mean) -> `epochs` passes of shuffled minibatch updates -> KL both ways
-between the old and the new policy -> update the observation statistics -> metrics.
+Read top to bottom, one iteration is: unroll the seed's envs -> the update's batch and its
+advantages (`ppo_jax.core.advantage_modes`: GAE or the batch-mean baseline once over the rollout,
+or per minibatch over whole unrolls as Brax's PPO) -> `epochs` passes of shuffled minibatch
+updates at the rate `learning_rate(config, lr)` -> KL both ways between the old and the new
+policy -> update the observation statistics -> metrics.
 
 Everything is a pure function of explicit state (`TrainState`: params, optimiser state, env state,
 normaliser, keys), so `jax.vmap(train)(keys)` runs many seeds in one program, and the sweepable
-floats (`Hyperparams`) can be vmapped beside the keys. `Trainer.run(state, n)` advances a state
-by n iterations; the host calls it chunk by chunk to show progress without leaving compiled code
-inside a chunk, and the result does not depend on the chunk size.
+floats (`Hyperparams`, ppo_jax.core.hyperparams) can be vmapped beside the keys.
+`Trainer.run(state, n)` advances a state by n iterations; the host calls it chunk by chunk to show
+progress without leaving compiled code inside a chunk, and the result does not depend on the chunk
+size.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, NamedTuple
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -23,28 +26,42 @@ from flax import struct
 
 from envs.base import AutoReset, State, run_task
 from ppo_jax.core import distributions as D
-from ppo_jax.core.advantages import batch_mean_advantages, gae, normalize
+from ppo_jax.core.advantage_modes import AdvantageMode, advantage_mode
+from ppo_jax.core.advantages import normalize
 from ppo_jax.core.config import PPOConfig
+from ppo_jax.core.hyperparams import Hyperparams
 from ppo_jax.core.networks import Networks, make_networks
-from ppo_jax.core.normalization import (ReturnScaler, RunningStats, init_return_scaler, init_stats,
-                                   update_stats)
+from ppo_jax.core.normalization import ReturnScaler, RunningStats, init_return_scaler, init_stats, update_stats
 from ppo_jax.core.objectives import SurrogateInputs, clip_fraction, surrogate_loss, value_loss
 from ppo_jax.core.rollout import Transition, unroll
 from ppo_jax.core.scan import scan
 
+__all__ = ["Hyperparams", "TrainState", "Trainer", "annealed_lr", "learning_rate", "make_train", "make_trainer"]
 
-class Hyperparams(NamedTuple):
-    """The floats a grid of runs may vary inside one program (vmap over a batch of these)."""
 
-    lr: jax.Array
-    clip_eps: jax.Array
-    kl_beta: jax.Array
-    entropy_coef: jax.Array
+def updates_per_iteration(config: PPOConfig) -> int:
+    """Optimiser steps per iteration: one per minibatch per epoch."""
+    return config.epochs * config.minibatches
 
-    @classmethod
-    def from_config(cls, config: PPOConfig, **changes: Any) -> "Hyperparams":
-        values = {name: changes.get(name, getattr(config, name)) for name in cls._fields}
-        return cls(**{k: jnp.asarray(v, jnp.float32) for k, v in values.items()})
+
+def annealed_lr(config: PPOConfig, base: Any, done: Any, total: Any) -> Any:
+    """The learning rate once `done` of `total` steps of the run are done: `base`, or with
+    `config.anneal_lr` base * max(1 - done / total, 0), linear from `base` to 0 over the run.
+
+    The one formula of the rate, for the optimiser (`learning_rate`, counting updates) and for the
+    "lr" metric (counting iterations). optax.linear_schedule is not used: it computes
+    (base - 0) * (1 - min(done, total) / total) + 0 without the floor at 0, and XLA turns the
+    division by a constant into a multiplication by its reciprocal, so its last value can round
+    to just below 0 (a rate of -3e-9 for base 0.1 over 3 updates, on the CPU)."""
+    if not config.anneal_lr:
+        return base
+    return base * jnp.maximum(1.0 - done / total, 0.0)
+
+
+def learning_rate(config: PPOConfig, base: Any) -> optax.Schedule:
+    """The optimiser's rate at step `count` (minibatch updates done so far); see `annealed_lr`."""
+    total_updates = config.iterations * updates_per_iteration(config)
+    return lambda count: annealed_lr(config, base, count, total_updates)
 
 
 @struct.dataclass
@@ -60,13 +77,6 @@ class TrainState:
     last_return: jax.Array    # latest mean episode return (carried while no episode ends)
 
 
-def split_into_unrolls(x: jax.Array, length: int) -> jax.Array:
-    """[T, N, ...] -> [T/length * N, length, ...]: each row one env's `length` consecutive steps."""
-    x = x.reshape((x.shape[0] // length, length) + x.shape[1:])
-    x = jnp.swapaxes(x, 1, 2)
-    return x.reshape((-1, length) + x.shape[3:])
-
-
 @dataclasses.dataclass(frozen=True)
 class Trainer:
     """The pieces of one compiled PPO program; `init`, `run` and `train` are pure functions."""
@@ -79,20 +89,13 @@ class Trainer:
     # ---- optimiser ------------------------------------------------------------------------
     def optimizer(self, hp: Hyperparams) -> optax.GradientTransformation:
         config = self.config
-        total_updates = config.iterations * config.epochs * config.minibatches
-
-        def annealed(base):
-            if not config.anneal_lr:
-                return lambda count: base
-            return lambda count: base * jnp.maximum(1.0 - count / total_updates, 0.0)
-
-        policy_tx = optax.adam(annealed(hp.lr), eps=config.adam_eps)
+        policy_tx = optax.adam(learning_rate(config, hp.lr), eps=config.adam_eps)
         if self.networks.value is None:
             tx = policy_tx
         else:
             value_lr = hp.lr if config.value_lr is None else config.value_lr
             tx = optax.multi_transform(
-                {"policy": policy_tx, "value": optax.adam(annealed(value_lr), eps=config.adam_eps)},
+                {"policy": policy_tx, "value": optax.adam(learning_rate(config, value_lr), eps=config.adam_eps)},
                 {"policy": "policy", "value": "value"})
         if config.max_grad_norm is not None:
             tx = optax.chain(optax.clip_by_global_norm(config.max_grad_norm), tx)
@@ -120,16 +123,17 @@ class Trainer:
         )
 
     # ---- one iteration ----------------------------------------------------------------------
+    @property
+    def advantages(self) -> AdvantageMode:
+        """Where advantages come from (config.recompute_advantages), fixed at trace time."""
+        return advantage_mode(self.config, self.networks)
+
     def _loss(self, params: Any, mb: dict[str, Any], hp: Hyperparams):
         config, family = self.config, self.family
         new = self.networks.policy.apply(params["policy"], mb["obs"])
         log_ratio = family.log_prob(new, mb["sample"]) - mb["log_prob"]
         values = None if self.networks.value is None else self.networks.value.apply(params["value"], mb["obs"])
-        if config.recompute_advantages:   # mb holds whole unrolls [B, L, ...]
-            advantages, returns = self._unroll_gae(params["value"], values, mb)
-        else:
-            advantages, returns = mb["advantages"], mb["returns"]
-        recomputed = advantages
+        advantages, returns, advantage_metrics = self.advantages.targets(params.get("value"), values, mb)
         advantages = normalize(advantages) if config.normalize_advantages else advantages
         inputs = SurrogateInputs(
             log_ratio=log_ratio,
@@ -145,20 +149,8 @@ class Trainer:
             v_loss = value_loss(values, mb.get("values", values), returns, config.clip_value, config.value_clip_eps)
             loss = loss + config.value_coef * v_loss
         aux = {"policy_loss": policy_loss, "value_loss": v_loss, "entropy": entropy,
-               "clip_fraction": clip_fraction(log_ratio, hp.clip_eps)}
-        if config.recompute_advantages:   # the iteration's advantage metrics (before normalisation)
-            aux.update(advantage_mean=jnp.mean(recomputed), advantage_std=jnp.std(recomputed))
+               "clip_fraction": clip_fraction(log_ratio, hp.clip_eps), **advantage_metrics}
         return loss, aux
-
-    def _unroll_gae(self, value_params: Any, values: jax.Array, mb: dict[str, Any]) -> tuple[jax.Array, jax.Array]:
-        """GAE and value targets of a minibatch of unrolls ([B, L]) under the current value net
-        (`values` its V(obs)), held constant for the gradient (as Brax's loss does)."""
-        config = self.config
-        next_values = self.networks.value.apply(value_params, mb["next_obs"])
-        time_major = lambda x: jnp.swapaxes(x, 0, 1)  # noqa: E731
-        advantages, returns = gae(*(time_major(x) for x in (mb["reward"], values, next_values, mb["terminated"],
-                                                             mb["truncated"])), config.gamma, config.gae_lambda)
-        return jax.lax.stop_gradient((time_major(advantages), time_major(returns)))
 
     def _update(self, params, opt_state, batch: dict[str, Any], hp: Hyperparams, key: jax.Array):
         config = self.config
@@ -170,7 +162,7 @@ class Trainer:
             (loss, aux), grads = jax.value_and_grad(self._loss, has_aux=True)(params, mb, hp)
             updates, opt_state = tx.update(grads, opt_state, params)
             params = optax.apply_updates(params, updates)
-            return (params, opt_state), dict(aux, loss=loss, grad_norm=optax.global_norm(grads))
+            return (params, opt_state), dict(aux, loss=loss, grad_norm=optax.tree.norm(grads))
 
         def epoch(carry, epoch_key):
             order = jax.random.permutation(epoch_key, size)
@@ -190,30 +182,9 @@ class Trainer:
                                        state.env_state, state.obs_stats, state.return_scaler, unroll_key)
         tr: Transition
 
-        batch = {"obs": tr.obs, "sample": tr.sample, "log_prob": tr.log_prob, "dist_params": tr.dist_params}
-        if config.recompute_advantages:   # whole unrolls, so that each minibatch's loss can run GAE over them
-            # The losses compute every advantage; the rollout's own values would only feed metrics
-            # (and value clipping): two value-net passes over the whole batch saved per iteration.
-            if config.clip_value:
-                batch["values"] = nets.value.apply(params["value"], tr.obs)
-            batch.update(reward=tr.reward, terminated=tr.terminated, truncated=tr.truncated, next_obs=tr.next_obs)
-            batch = jax.tree_util.tree_map(lambda x: split_into_unrolls(x, config.unroll_length), batch)
-        else:
-            if nets.value is not None:
-                values = nets.value.apply(params["value"], tr.obs)
-                next_values = nets.value.apply(params["value"], tr.next_obs)
-                advantages, returns = gae(tr.reward, values, next_values, tr.terminated, tr.truncated,
-                                          config.gamma, config.gae_lambda, config.unroll_length)
-            else:
-                values = returns = jnp.zeros_like(tr.reward)
-                advantages = batch_mean_advantages(tr.reward, tr.terminated, tr.truncated, config.gamma)
-            batch.update(values=values, advantages=advantages, returns=returns)
-            flat = lambda x: x.reshape((config.batch_size,) + x.shape[2:])  # noqa: E731  [T, N, ...] -> [T*N, ...]
-            batch = jax.tree_util.tree_map(flat, batch)
+        batch, advantage_metrics = self.advantages.batch(params.get("value"), tr)
         new_params, opt_state, losses = self._update(params, state.opt_state, batch, hp, update_key)
-
-        if not config.recompute_advantages:   # else `losses` has them, from the minibatches' own
-            losses.update(advantage_mean=jnp.mean(advantages), advantage_std=jnp.std(advantages))
+        losses.update(advantage_metrics)   # the mode's metrics come from the batch or from the losses
 
         new_dist = nets.policy.apply(new_params["policy"], batch["obs"])
         episodes = jnp.sum(tr.done)
@@ -226,8 +197,8 @@ class Trainer:
             **losses,
             "kl_old_new": jnp.mean(D.kl(family, batch["dist_params"], new_dist)),
             "kl_new_old": jnp.mean(D.kl(family, new_dist, batch["dist_params"])),
-            "lr": hp.lr * (jnp.maximum(1.0 - (state.iteration + 1) / config.iterations, 0.0)
-                           if config.anneal_lr else 1.0),
+            # The policy's rate after this iteration's updates (what the next one starts at).
+            "lr": annealed_lr(config, hp.lr, state.iteration + 1, config.iterations),
         }
         if config.network == "tabular":
             metrics.update(self.policy_diagnostics(new_params["policy"], env_state))

@@ -34,19 +34,21 @@ import jax.numpy as jnp
 import numpy as np
 from flax import serialization, struct
 
+from ppo_jax.core import acting
 from ppo_jax.core import distributions as D
 from ppo_jax.core.config import ConfigError, PPOConfig
 from ppo_jax.core.networks import make_networks
-from ppo_jax.core.normalization import RunningStats, init_stats, normalize_obs
+from ppo_jax.core.normalization import RunningStats, init_stats
+from ppo_jax.io import run_folder
 
 FORMAT_NAME = "ppo-jax-policies"
 FORMAT_VERSION = 1
-FOLDER = "policies"
+FOLDER = run_folder.POLICIES
 PARAMS_FILE = "params.msgpack"
 MANIFEST_FILE = "policy.json"
 
 
-class PolicyError(ConfigError):
+class PolicyError(run_folder.RunFolderError):
     """A run folder whose policies cannot be loaded; the message is one line."""
 
 
@@ -69,24 +71,18 @@ class Policy:
     seeds: tuple = struct.field(pytree_node=False)          # the seeds held, in order
 
     def act(self, obs: jax.Array, key: jax.Array | None = None, deterministic: bool = True) -> jax.Array:
-        """The action for `obs` ([obs_size] or [..., obs_size]); `key` is needed only to sample."""
-        config = self.config
-        if config.normalize_observations:
-            obs = normalize_obs(self.obs_stats, obs, config.obs_clip)
-        dist = make_networks(config, self.family).policy.apply(self.params["policy"], obs)
-        if deterministic:
-            return self.family.env_action(self.family.deterministic(dist))
-        if key is None:
-            raise ValueError("a stochastic action needs a PRNG key: act(obs, key, deterministic=False)")
-        return self.family.env_action(D.sample(self.family, dist, key))
+        """The action for `obs` ([obs_size] or [..., obs_size]); `key` is needed only to sample
+        (ValueError without one). Training's own pipeline: `ppo_jax.core.acting.act`."""
+        policy_apply = make_networks(self.config, self.family).policy.apply
+        return acting.act(self.config, self.family, policy_apply, self.params["policy"], self.obs_stats, obs,
+                          key, deterministic)
 
     __call__ = act
 
     def distribution(self, obs: jax.Array) -> dict[str, jax.Array]:
         """The family's parameters at `obs` (e.g. logits, or loc and log_scale)."""
-        if self.config.normalize_observations:
-            obs = normalize_obs(self.obs_stats, obs, self.config.obs_clip)
-        return make_networks(self.config, self.family).policy.apply(self.params["policy"], obs)
+        policy_apply = make_networks(self.config, self.family).policy.apply
+        return acting.policy_distribution(self.config, policy_apply, self.params["policy"], self.obs_stats, obs)
 
     def make_env(self) -> Any:
         """The environment the policy was trained on (same parameters)."""
@@ -156,24 +152,22 @@ def save_run_policies(run_dir: Path, env_name: str, env: Any, config: PPOConfig,
 # ---- loading ------------------------------------------------------------------------------------
 
 def read_manifest(run_dir: Path) -> dict[str, Any]:
-    """RUN/policies/policy.json, checked (format, version, fields); raises PolicyError."""
+    """RUN/policies/policy.json, checked (format, version, fields); raises run_folder.RunFolderError
+    where `run_dir` is not a folder, PolicyError (a RunFolderError) where its policies are missing or bad."""
     run_dir = Path(run_dir)
-    where = str(run_dir)
+    run_folder.check_folder(run_dir)
+    manifest_path = run_dir / FOLDER / MANIFEST_FILE
     try:
-        folder_ok = run_dir.is_dir()
-        manifest_path = run_dir / FOLDER / MANIFEST_FILE
-        has = manifest_path.is_file()
-    except (OSError, ValueError) as err:
-        raise PolicyError(f"{where!r} is not a usable path ({err}); allowed: a run folder written by ppo-jax train") from None
-    if not folder_ok:
-        what = "a file" if run_dir.exists() else "no such folder"
-        raise PolicyError(f"{where!r} is not a run folder ({what}); allowed: a folder written by ppo-jax train")
-    if not has:
-        runs = sorted(p.parent.parent.name for p in run_dir.glob(f"*/{FOLDER}/{MANIFEST_FILE}"))
-        hint = (f" (it holds several runs: {', '.join(str(run_dir / r) for r in runs)})" if runs else
-                " (a run that diverged, or was written before policies were saved, has none)")
-        raise PolicyError(f"{where!r} has no saved policies ({FOLDER}/{MANIFEST_FILE}){hint}; "
-                          "allowed: a run folder written by ppo-jax train")
+        has_manifest = manifest_path.is_file()
+    except OSError as err:
+        raise PolicyError(f"{str(manifest_path)!r} is unreadable ({err.strerror or err}); "
+                          f"{run_folder.ALLOWED}") from None
+    if not has_manifest:
+        runs = run_folder.sub_runs(run_dir, f"{FOLDER}/{MANIFEST_FILE}")
+        hint = (f" (it holds several runs: {', '.join(str(r) for r in runs)})" if runs else
+                " (a run that diverged, or one stopped before its first chunk ended, has none)")
+        raise PolicyError(f"{str(run_dir)!r} has no saved policies ({FOLDER}/{MANIFEST_FILE}){hint}; "
+                          f"{run_folder.ALLOWED}")
     try:
         manifest = json.loads(manifest_path.read_text())
     except (OSError, UnicodeDecodeError, ValueError) as err:

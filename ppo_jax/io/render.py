@@ -3,7 +3,8 @@
 MJX (brax and Playground) tasks: the saved policy of one seed runs one episode with MJX under
 `jax.jit` (one compiled program); the joint positions of every step come back to the host, are
 set on a `mujoco.MjData` of the task's own MjModel, and `mujoco.Renderer` draws them offscreen
-(OSMesa on a CPU, EGL on a GPU: `MUJOCO_GL`, chosen here unless set). Frame 0 is the reset
+(`MUJOCO_GL`, chosen here unless set: OSMesa or Mesa's EGL on a CPU, EGL on a GPU, whichever
+draws; with none, one line saying how to get one, before anything is compiled). Frame 0 is the reset
 state, frame t the state after step t, up to the step that ended the episode (terminated, or the
 episode limit) or `steps`: so an episode of T steps gives T + 1 frames. Each frame shows the
 seed, the step and the return so far; the whole return is also written beside the video
@@ -17,12 +18,16 @@ sorted by their mean in the run's task (the saved one), so the optimal arm is at
 from __future__ import annotations
 
 import os
+import re
 import sys
 import warnings
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from ppo_jax.core.config import ConfigError
 
 VIDEO_SUFFIXES = (".mp4", ".gif")
 IMAGE_SUFFIXES = (".png", ".svg", ".pdf")
@@ -31,26 +36,111 @@ GIF_MAX_FPS = 50   # GIF counts in centiseconds and most viewers slow frames und
 
 # ---- offscreen OpenGL --------------------------------------------------------------------------
 
+GL_CANDIDATES = {"cpu": ("osmesa", "egl"), "gpu": ("egl", "osmesa")}   # MUJOCO_GL values, tried in order
+GL_FIXES = ("Debian/Ubuntu `apt-get install libosmesa6` (OSMesa) or `apt-get install libegl1 libegl-mesa0` "
+            "(Mesa's EGL, on a CPU), or MUJOCO_GL=egl beside a GPU with its driver")
+GL_PROBE_TIMEOUT_S = 120
+PYOPENGL_PLATFORMS = ("osmesa", "egl")   # the MUJOCO_GL values whose PyOpenGL platform has the same name
+# What a missing library looks like in MuJoCo's and PyOpenGL's messages, and the few words that say so.
+_GL_REASONS = (("OSMesaCreateContextExt", "libOSMesa not found"), ("no EGL library", "libEGL not found"))
+_gl_verified: str | None = None   # the MUJOCO_GL that drew a frame in this process
+
+
+class NoOffscreenGL(ConfigError):
+    """No offscreen OpenGL for MuJoCo's renderer: the message names what was tried and how to get one."""
+
+
+def gl_failure() -> str | None:
+    """None where MuJoCo's offscreen renderer draws a frame of a one-sphere model in this process, under
+    the MUJOCO_GL it was imported with; else why not, in a few words."""
+    try:
+        import mujoco
+
+        model = mujoco.MjModel.from_xml_string("<mujoco><worldbody><geom size='1'/></worldbody></mujoco>")
+        with mujoco.Renderer(model, height=16, width=16) as renderer:
+            renderer.update_scene(mujoco.MjData(model))
+            renderer.render()
+    except Exception as err:  # noqa: BLE001 any failure to draw means this GL cannot be used
+        return _short_reason(f"{err}" or type(err).__name__)
+    return None
+
+
+def _short_reason(message: str) -> str:
+    for needle, reason in _GL_REASONS:
+        if needle in message:
+            return reason
+    text = " ".join(message.split())   # less MuJoCo's wrapping of an import error, which names no library
+    text = re.sub(r"^Failed to import OpenGL backend \(MUJOCO_GL='\w*'\): |\.? Ensure that 'glfw' and 'pyopengl' are "
+                  r"installed\.$", "", text)
+    return text if len(text) <= 200 else text[:197] + "..."
+
+
+def _gl_failure_in_child(name: str) -> str | None:
+    """`gl_failure()` in a fresh Python with MUJOCO_GL=name: MuJoCo and PyOpenGL fix their GL once per
+    process, so a failed try here would keep this process from trying the next one (and a driver that
+    crashes takes only the child down)."""
+    import subprocess
+
+    env = {**os.environ, "MUJOCO_GL": name}
+    if name in PYOPENGL_PLATFORMS:
+        env.setdefault("PYOPENGL_PLATFORM", name)
+    code = "from ppo_jax.io.render import gl_failure; print('\\n' + (gl_failure() or 'ok'))"
+    try:
+        done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                              timeout=GL_PROBE_TIMEOUT_S, stdin=subprocess.DEVNULL)
+    except subprocess.TimeoutExpired:
+        return f"no frame within {GL_PROBE_TIMEOUT_S} s"
+    lines = done.stdout.strip().splitlines()
+    if done.returncode != 0 or not lines:
+        last = (done.stderr.strip().splitlines() or [""])[-1]
+        return _short_reason(f"the probe process ended with code {done.returncode}: {last}")
+    return None if lines[-1] == "ok" else lines[-1]
+
+
 def choose_gl(backend: str | None = None) -> str:
-    """Sets MUJOCO_GL (unless the user did) for offscreen drawing: EGL beside a GPU, else OSMesa.
+    """The MUJOCO_GL that draws offscreen here, set in os.environ (with PYOPENGL_PLATFORM, unless the user
+    set one); raises NoOffscreenGL where none does, before anything is compiled.
 
-    MuJoCo reads MUJOCO_GL when it is first imported; if it was imported already (by brax, or
-    another test) without one, its GL module is loaded again so that the choice takes effect."""
-    if os.environ.get("MUJOCO_GL"):
-        return os.environ["MUJOCO_GL"]
-    if backend is None:
-        import jax
+    The user's MUJOCO_GL is the only one tried; else OSMesa then EGL on a CPU (Mesa's EGL draws in
+    software too), EGL then OSMesa beside a GPU, each in a fresh process. MuJoCo reads MUJOCO_GL when
+    it is first imported; if it was imported already (by brax, or another test) with another one,
+    its GL module is loaded again, and a frame drawn in this process confirms the choice."""
+    global _gl_verified
+    chosen = os.environ.get("MUJOCO_GL", "").strip().lower()
+    if chosen and chosen == _gl_verified:
+        return chosen
+    if chosen:
+        candidates: tuple[str, ...] = (chosen,)
+    else:
+        if backend is None:
+            import jax
 
-        backend = jax.default_backend()
-    choice = "egl" if backend == "gpu" else "osmesa"
-    os.environ["MUJOCO_GL"] = choice
-    os.environ.setdefault("PYOPENGL_PLATFORM", choice)
+            backend = jax.default_backend()
+        candidates = GL_CANDIDATES["gpu" if backend == "gpu" else "cpu"]
+    failures = []
+    for name in candidates:
+        reason = _gl_failure_in_child(name)
+        if reason is None:
+            break
+        failures.append(f"MUJOCO_GL={name}: {reason}")
+    else:
+        raise NoOffscreenGL(f"rendering needs an offscreen OpenGL, and none loaded ({'; '.join(failures)}); "
+                            f"allowed: {GL_FIXES}")
+    os.environ["MUJOCO_GL"] = name
+    if name in PYOPENGL_PLATFORMS:
+        os.environ.setdefault("PYOPENGL_PLATFORM", name)
     module = sys.modules.get("mujoco.rendering.classic.gl_context")
-    if module is not None and not os.environ.get("DISPLAY"):
+    if module is not None and getattr(module, "_MUJOCO_GL", None) != name:
         import importlib
 
         importlib.reload(module)
-    return choice
+    reason = gl_failure()
+    if reason is not None:
+        raise NoOffscreenGL(f"rendering needs an offscreen OpenGL: MUJOCO_GL={name} draws in a fresh process but "
+                            f"not in this one, which loaded another OpenGL first ({reason}); allowed: "
+                            f"MUJOCO_GL={name} set before the process starts")
+    _gl_verified = name
+    return name
 
 
 # ---- MJX rollouts --------------------------------------------------------------------------------
@@ -177,8 +267,6 @@ def write_video(path: Path, frames: list[np.ndarray], fps: float) -> None:
             try:
                 import imageio_ffmpeg
             except ImportError:
-                from ppo_jax.core.config import ConfigError
-
                 raise ConfigError("writing mp4 needs imageio-ffmpeg; allowed: pip install 'ppo-jax[render]', "
                                   "or --out FILE.gif") from None
             height, width = frames[0].shape[:2]
@@ -208,15 +296,22 @@ def count_frames(path: Path) -> int:
 
 def render_rollout(run_dir: Path, seed: int, out: Path, steps: int | None = None, width: int = 320,
                    height: int = 240, camera: str | int | None = None, deterministic: bool = True,
-                   fps: float | None = None, key_seed: int = 0) -> dict[str, Any]:
+                   fps: float | None = None, key_seed: int = 0, draw: Callable[..., list[np.ndarray]] | None = None
+                   ) -> dict[str, Any]:
     """Renders one episode of seed `seed`'s saved policy to `out` (.mp4 or .gif); returns what
-    FILE.json beside it holds (return, steps, frames, fps, ...)."""
-    choose_gl()
+    FILE.json beside it holds (return, steps, frames, fps, ...).
+
+    `draw` turns the trace into frames, with `draw_frames`'s arguments; by default `draw_frames`
+    itself, whose offscreen OpenGL is chosen (and its absence reported) before anything is compiled.
+    The tests pass a stand-in, so that the rest of the pipeline runs where no OpenGL exists."""
+    if draw is None:
+        choose_gl()
+        draw = draw_frames
     import jax
 
     from ppo_jax.io import policies
     from ppo_jax.core.evaluation import episode_limit
-    from ppo_jax.run.runner import compiler_options
+    from ppo_jax.run.runtime import compiler_options
 
     policy = policies.load_policy(run_dir, seed=seed)
     env = policy.make_env()
@@ -233,7 +328,7 @@ def render_rollout(run_dir: Path, seed: int, out: Path, steps: int | None = None
     dt = seconds_per_step(env)
     fps = fps or (min(1.0 / dt, GIF_MAX_FPS) if Path(out).suffix == ".gif" else 1.0 / dt)
     captions = [f"seed {seed}  step {t}/{taken}  return {so_far[t]:.2f}" for t in range(taken + 1)]
-    frames = draw_frames(mj_model_of(env), trace, taken + 1, width, height, camera, captions)
+    frames = draw(mj_model_of(env), trace, taken + 1, width, height, camera, captions)
     write_video(out, frames, fps)
     info = {"env": policy.env_name, "seed": seed, "return": total, "steps": taken, "frames": len(frames),
             "terminated": bool(np.asarray(trace["done"][:taken]).any()), "episode_limit": limit,

@@ -19,9 +19,11 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-FOLDER = "tensorboard"
+from ppo_jax.io import run_folder
+
+FOLDER = run_folder.TENSORBOARD
 MAX_SCALARS = 8   # a vector metric with more entries is only a histogram (100 arms: 100 tags is noise)
-HISTOGRAM_BINS = 30  # fixed: numpy's "auto" bins cost a percentile per call, 5x the rest of the writing
+HISTOGRAM_BINS = 30  # fixed: numpy's "auto" bins cost a percentile per call, more than the rest of the writing
 
 
 def write_tensorboard(run_dir: Path, metrics: Mapping[str, np.ndarray], seeds: Sequence[int],
@@ -40,7 +42,7 @@ def write_tensorboard(run_dir: Path, metrics: Mapping[str, np.ndarray], seeds: S
             writer = FileWriter(str(tmp / f"seed_{seed}"), flush_secs=3600)
             try:
                 for i in range(iterations):
-                    # One event per iteration holding every metric (one per tag is ~10x slower).
+                    # One event per iteration holding every metric: one event per tag would cost a write per metric.
                     values = [Summary.Value(tag="env_steps", simple_value=float((i + 1) * batch_size))]
                     for name, value in arrays.items():
                         values.extend(_values(name, value[s, i]))

@@ -1,4 +1,4 @@
-"""Throughput measured three ways on one device, in one process: raw env stepping, this trainer, Brax's PPO.
+"""Throughput measured in one process: raw env stepping, this trainer, Brax's PPO, and this trainer over device counts.
 
 - `raw_stepping`: the ceiling. A jitted `lax.scan` of `vmap(env.step)` with zero actions, no policy
   and no learning; measured with and without this project's auto-reset (a fresh reset per
@@ -10,9 +10,11 @@
 - `brax_throughput`: `brax.training.agents.ppo.train` on the same brax env with the same preset,
   Brax's steps/s (its own `training/sps`, which leaves out its evaluations, and the wall clock
   between its evaluations), its time to the first evaluation and its eval return.
+- `device_scaling`: this trainer's run (ppo_jax.run.runner.run_seeds, seeds laid over a mesh) on
+  1, 2, 4, ... local devices, for the scaling efficiency steps/s(N) / (N x steps/s(1)).
 
-Every timing blocks on the result (`block_until_ready`) and is a median of repeats; figures are only
-comparable within one call (one device, one process).
+Every timing blocks on the result (`block_until_ready`); the first three are medians of repeats on
+one device. Figures are only comparable within one call (the same machine, one process).
 """
 
 from __future__ import annotations
@@ -20,14 +22,15 @@ from __future__ import annotations
 import dataclasses
 import statistics
 import time
-from typing import Any, Callable, Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from envs.base import AutoReset
-from ppo_jax.core.config import PPOConfig
+from ppo_jax.core.config import PRESETS, PPOConfig
 
 
 def _median_seconds(fn: Callable[[], Any], repeats: int, warmups: int = 2) -> tuple[float, list[float]]:
@@ -78,8 +81,8 @@ def trainer_throughput(config: PPOConfig, env: Any, seeds: int, chunks: int = 4,
     """This trainer's env steps/s (all `seeds` vmapped): `config.iterations` split into `chunks`
     equal chunks; the first is a warm-up, the rest are timed (median per chunk)."""
     from ppo_jax.core.evaluation import evaluate_train_state, make_evaluate
-    from ppo_jax.run.runner import seed_keys
     from ppo_jax.core.train import make_trainer
+    from ppo_jax.run.runner import seed_keys
 
     if config.iterations % chunks or chunks < 2:
         raise ValueError(f"iterations={config.iterations} must split into chunks={chunks} >= 2 equal chunks")
@@ -105,7 +108,7 @@ def trainer_throughput(config: PPOConfig, env: Any, seeds: int, chunks: int = 4,
     # After every chunk, outside the timed region: the curve to set against Brax's own evaluations
     # at the same env steps (its epochs and our chunks both end on whole iterations).
     times, returns, eval_returns, eval_seconds = [], [], [], []
-    for i in range(chunks):
+    for _ in range(chunks):
         start = time.perf_counter()
         state, metrics = step(state)
         jax.block_until_ready((state, metrics))
@@ -127,6 +130,23 @@ def trainer_throughput(config: PPOConfig, env: Any, seeds: int, chunks: int = 4,
             "eval_seconds_with_compile": eval_seconds[0], "eval_seconds": eval_seconds}
 
 
+def device_scaling(config: PPOConfig, env: Any, seeds: Sequence[int], counts: Sequence[int] | None = None,
+                   env_shards: int | None = None) -> list[dict[str, Any]]:
+    """Steps/s of `run_seeds` on 1, 2, 4, ... local devices (`counts`; default
+    ppo_jax.run.sharding.device_counts()): one row per count with `devices`, `steps_per_second`
+    (compile excluded), `compile_seconds`, `run_seconds`, `mesh`."""
+    from ppo_jax.run.runner import run_seeds
+    from ppo_jax.run.sharding import device_counts
+
+    rows = []
+    for n in (device_counts() if counts is None else counts):
+        result = run_seeds(config, env, seeds, devices=n, env_shards=env_shards)
+        rows.append({"devices": n, "steps_per_second": result.steps_per_second,
+                     "compile_seconds": result.compile_seconds, "run_seconds": result.run_seconds,
+                     "mesh": result.mesh})
+    return rows
+
+
 def stand_in_device_put_replicated() -> None:
     """Brax's PPO (0.14) calls `jax.device_put_replicated`, which jax 0.11 removed: the same thing,
     one copy of every leaf stacked per device on a leading axis (what `pmap` expects)."""
@@ -144,21 +164,27 @@ def stand_in_device_put_replicated() -> None:
     jax.device_put_replicated = device_put_replicated
 
 
+# PPOConfig fields that fix Brax's batch shape (`BraxSettings.matching` takes them from the run's config).
+BATCH_SHAPE = ("num_envs", "batch_size", "unroll_length", "minibatches", "epochs")
+
+
 @dataclasses.dataclass(frozen=True)
 class BraxSettings:
-    """Brax's PPO arguments of the Brax preset (../shared/spec/experiments.md), per run."""
+    """Brax's PPO arguments (brax.training.agents.ppo.train) for one run, each derived from a
+    PPOConfig by `from_config`: the Brax preset (ppo_jax.core.config.PRESETS["brax"]) is their one
+    source, so the two trainers cannot drift apart."""
 
-    num_envs: int = 4096
-    episode_length: int = 1000
-    unroll_length: int = 5
-    batch_size: int = 2048
-    num_minibatches: int = 32
-    num_updates_per_batch: int = 4
-    discounting: float = 0.97
-    learning_rate: float = 3e-4
-    entropy_cost: float = 1e-2
-    reward_scaling: float = 10.0
-    normalize_observations: bool = True
+    num_envs: int
+    episode_length: int
+    unroll_length: int
+    batch_size: int              # Brax's: unrolls per minibatch, not samples per iteration
+    num_minibatches: int
+    num_updates_per_batch: int
+    discounting: float
+    learning_rate: float
+    entropy_cost: float
+    reward_scaling: float
+    normalize_observations: bool
     action_repeat: int = 1
 
     @property
@@ -166,24 +192,43 @@ class BraxSettings:
         return self.batch_size * self.num_minibatches * self.unroll_length
 
     @classmethod
-    def matching(cls, config: PPOConfig, episode_length: int) -> "BraxSettings":
-        """Brax's batch shape for the same iteration as `config`'s: its envs, steps per env split
-        into unrolls, minibatches and epochs (at 4096 envs with the Brax preset: Brax's defaults;
-        at E envs: E/2 unrolls per minibatch, not a fixed 2048). The rest stays Brax's preset."""
+    def from_config(cls, config: PPOConfig, episode_length: int) -> BraxSettings:
+        """Brax's arguments for `config` itself: the one mapping between the two trainers' names.
+        An iteration of `config` (envs x steps per env) is Brax's minibatches x batch x unroll;
+        ValueError if it does not split into whole unrolls. Brax's `reward_scaling` is a constant
+        factor: `config.reward_scale`, as the Brax preset's reward_scaling="constant" applies it."""
         unroll = config.unroll_length or config.steps_per_env
         batch, rest = divmod(config.batch_size, unroll * config.minibatches)
         if rest or config.steps_per_env % unroll:
             raise ValueError(f"{config.envs_per_seed} envs x {config.steps_per_env} steps do not split into "
                              f"{config.minibatches} minibatches of whole unrolls of {unroll}")
         return cls(num_envs=config.envs_per_seed, episode_length=episode_length, unroll_length=unroll,
-                   batch_size=batch, num_minibatches=config.minibatches, num_updates_per_batch=config.epochs)
+                   batch_size=batch, num_minibatches=config.minibatches, num_updates_per_batch=config.epochs,
+                   discounting=config.gamma, learning_rate=config.lr, entropy_cost=config.entropy_coef,
+                   reward_scaling=config.reward_scale, normalize_observations=config.normalize_observations)
+
+    @classmethod
+    def from_preset(cls, episode_length: int = 1000) -> BraxSettings:
+        """Brax's arguments of the Brax preset, unchanged."""
+        return cls.from_config(PPOConfig(**PRESETS["brax"]), episode_length)
+
+    @classmethod
+    def matching(cls, config: PPOConfig, episode_length: int) -> BraxSettings:
+        """Brax's batch shape for the same iteration as `config`'s (its BATCH_SHAPE fields: at 4096
+        envs with the Brax preset, Brax's own settings; at E envs, E/2 unrolls per minibatch, not a
+        fixed 2048); the rest (discounting, learning rate, entropy, reward scaling, observation
+        normalisation) stays the Brax preset's, whatever `config` says."""
+        shape = {name: getattr(config, name) for name in BATCH_SHAPE}
+        return cls.from_config(PPOConfig(**PRESETS["brax"]).replace(**shape), episode_length)
 
 
-def brax_throughput(brax_env: Any, num_timesteps: int, settings: BraxSettings = BraxSettings(),
+def brax_throughput(brax_env: Any, num_timesteps: int, settings: BraxSettings | None = None,
                     num_evals: int = 6, seed: int = 0) -> dict[str, Any]:
-    """Brax's own PPO trainer on `brax_env`; its steps/s is the median of its own `training/sps`
-    over the training epochs from the third on: the first includes XLA compilation, and the second
-    can compile again (a state out of the first epoch may carry other dtypes)."""
+    """Brax's own PPO trainer on `brax_env` (default settings: BraxSettings.from_preset()); its
+    steps/s is the median of its own `training/sps` over the training epochs from the third on:
+    the first includes XLA compilation, and the second can compile again (a state out of the
+    first epoch may carry other dtypes)."""
+    settings = BraxSettings.from_preset() if settings is None else settings
     stand_in_device_put_replicated()
     from brax.training.agents.ppo import train as brax_ppo
 

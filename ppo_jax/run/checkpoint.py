@@ -30,15 +30,14 @@ from typing import Any, Mapping
 
 from ppo_jax.core.config import ConfigError
 
-FORMAT_VERSION = 1    # of complete.json and the orbax tree beside it
-CONFIG_VERSION = 1    # of a run folder's config.json (what `--resume` reads)
+FORMAT_VERSION = 1    # of complete.json and the orbax tree beside it (config.json's is ppo_jax.io.run_folder's)
 MARKER = "complete.json"
 PREFIX = "iter_"
 FORMAT_NAME = "ppo-jax-checkpoint"
 
 
 class CheckpointError(ConfigError):
-    """A checkpoint or run folder that cannot be resumed; the message is one line."""
+    """A checkpoint that cannot be resumed; the message is one line."""
 
 
 def checkpoint_name(iteration: int) -> str:

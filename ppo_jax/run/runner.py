@@ -16,24 +16,31 @@ it cleanly; and with a `CheckpointPlan` the whole vmapped state is saved every `
 newest checkpoint. Since a chunk's program is the same whatever came before, a resumed run computes
 bit for bit what the uninterrupted run would have (given the same chunk length, which the
 checkpoint records).
+
+`run_seeds` is these steps in order: `vmapped_init` (the batched init), `place_run` (the mesh and
+the inputs on it), `fresh_start` or `restored_start` (the state the chunks start from),
+`compile_programs` (a chunk, the divergence guard, the evaluation) and `run_chunks` (the dispatch
+loop). The runtime they need (`configure_runtime`, `compiler_options`) is ppo_jax.run.runtime's.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-import os
 import time
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ppo_jax.run import sharding
 from ppo_jax.core.config import PPOConfig
-from ppo_jax.core.train import Hyperparams, TrainState, make_trainer
+from ppo_jax.core.train import Hyperparams, Trainer, TrainState, make_trainer
+from ppo_jax.run import checkpoint as ckpt
+from ppo_jax.run import sharding
+from ppo_jax.run.runtime import compiler_options, device_description
 
 
 @dataclasses.dataclass
@@ -75,84 +82,6 @@ class RunResult:
             "jax_version": jax.__version__,
             "mesh": self.mesh,
         }
-
-
-def device_description() -> str:
-    device = jax.devices()[0]
-    return f"{device.platform}:{getattr(device, 'device_kind', device.platform)} x{jax.device_count()}"
-
-
-CACHE_MAX_BYTES = 8 << 30   # the persistent compilation cache's size limit (least recently used go first)
-
-
-def enable_compilation_cache(path: str | os.PathLike | None = None) -> None:
-    """JAX's persistent compilation cache, so that a repeated CLI run skips XLA compilation.
-
-    `PPO_JAX_CACHE=0` turns it off; `PPO_JAX_CACHE=DIR` moves it."""
-    setting = os.environ.get("PPO_JAX_CACHE", "")
-    if setting == "0":
-        return
-    path = path or setting or Path.home() / ".cache" / "ppo-jax" / "xla"
-    jax.config.update("jax_compilation_cache_dir", str(path))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
-    # JAX writes a cache entry in place (no rename), and only its size limit turns on the file lock
-    # around reads and writes; without it a second process (a parallel sweep, a test worker) can load
-    # an entry another one is still writing. Runs that hung in block_until_ready were all seen beside
-    # other processes sharing this folder.
-    jax.config.update("jax_compilation_cache_max_size", CACHE_MAX_BYTES)
-    stamp_unstamped_cache_entries(Path(path))
-
-
-def stamp_unstamped_cache_entries(path: Path) -> int:
-    """Give every entry in the cache folder that lacks one its last-use stamp (its mtime); returns
-    how many were stamped.
-
-    With a size limit JAX keeps a `KEY-atime` file beside each `KEY-cache` and reads all of them
-    before each write, so one entry without its stamp makes every later write fail (a warning per
-    compile, and nothing cached): entries written without a limit (JAX's default, or this project
-    before it set one) have none, and a process killed between the two writes leaves one without.
-    Written by hand, after jax._src.lru_cache (8 bytes, little-endian nanoseconds), as JAX has no
-    public repair."""
-    stamped = 0
-    try:
-        entries = list(path.glob("*-cache"))
-    except OSError:
-        return 0
-    for entry in entries:
-        stamp = entry.with_name(entry.name[: -len("-cache")] + "-atime")
-        try:
-            if not stamp.exists():
-                stamp.write_bytes(entry.stat().st_mtime_ns.to_bytes(8, "little"))
-                stamped += 1
-        except OSError:   # removed meanwhile by another process's eviction, or a read-only folder
-            continue
-    return stamped
-
-
-def run_cpu_computations_inline() -> None:
-    """XLA's CPU computations run in the calling thread rather than through async dispatch.
-
-    Runs on the CPU were seen to stop for good, rarely, with the main thread in
-    `jax::BlockUntilReadyWithCancel`. This setting did not prevent that: the cause was a deadlock
-    in jaxlib's batched LAPACK QR, now avoided where it arose (ppo_jax.core.networks.init_one_at_a_time).
-    It is kept because a computation that never ends then shows where it is, inside `Execute` on
-    the main thread, rather than behind a wait on another thread. What it costs is the overlap of
-    host work with the CPU computation, which these runs barely use. JAX reads it when it creates
-    its CPU client, so this must run before the first computation; GPU runs are unaffected."""
-    jax.config.update("jax_cpu_enable_async_dispatch", False)
-
-
-def configure_runtime() -> None:
-    """What every command that computes sets before its first computation: CPU computations
-    inline (run_cpu_computations_inline) and the persistent compilation cache."""
-    run_cpu_computations_inline()
-    enable_compilation_cache()
-
-
-def compiler_options() -> dict[str, Any] | None:
-    """On the CPU, XLA's backend optimisation level 1 compiles these programs ~40% faster than the
-    default with the same run time here (measured on the bandits); elsewhere XLA's defaults."""
-    return {"xla_backend_optimization_level": 1} if jax.default_backend() == "cpu" else None
 
 
 def chunk_length(iterations: int, chunks: int = 20, dividing: int | None = None) -> int:
@@ -262,6 +191,209 @@ def seed_keys(seeds: Sequence[int]) -> jax.Array:
     return jax.vmap(jax.random.key)(jnp.asarray(list(seeds), dtype=jnp.uint32))
 
 
+# ---- the pieces of a run, in the order run_seeds uses them ------------------------------------------
+
+InitFn = Callable[[jax.Array, Any], TrainState]   # (keys [S], hyperparameters [S] or None) -> states [S]
+
+
+def vmapped_init(trainer: Trainer, hparams: Hyperparams | None,
+                 setup: Callable[[TrainState], TrainState] | None = None) -> InitFn:
+    """`trainer.init` over a batch of seeds (and of `hparams`, when given), followed by `setup`."""
+    vinit = jax.vmap(trainer.init, in_axes=(0, None if hparams is None else 0))
+    if setup is None:
+        return vinit
+    return lambda keys, hp: setup(vinit(keys, hp))
+
+
+@dataclasses.dataclass(frozen=True)
+class Placement:
+    """A run's inputs laid over the devices: seeds padded to fill the mesh, every array placed on it."""
+
+    layout: sharding.Layout
+    shardings: Any                 # a tree of shardings like the vmapped state
+    by_seed: Any                   # the sharding of arrays that have only the seeds axis split
+    keys: jax.Array                # one key per padded seed, placed
+    hparams: Hyperparams | None    # padded and placed (None: the config's defaults)
+    template: TrainState           # the padded state as abstract values with shardings: programs are lowered for it
+    stored: TrainState             # the unpadded state as abstract values: what a checkpoint holds
+
+
+def place_run(vinit: InitFn, keys: jax.Array, hparams: Hyperparams | None, envs_per_seed: int,
+              devices: int | None, env_shards: int | None) -> Placement:
+    """The layout for `keys`' seeds (ppo_jax.run.sharding.make_layout) and the run's inputs on it."""
+    stored = jax.eval_shape(vinit, keys, hparams)
+    layout = sharding.make_layout(int(keys.shape[0]), envs_per_seed, devices, env_shards)
+    shardings, by_seed = layout.state_shardings(stored), layout.seeds_sharding()
+    keys, hparams = layout.place(layout.pad(keys), by_seed), layout.place(layout.pad(hparams), by_seed)
+    template = layout.abstract(jax.eval_shape(vinit, keys, hparams), shardings)
+    return Placement(layout, shardings, by_seed, keys, hparams, template, stored)
+
+
+@dataclasses.dataclass(frozen=True)
+class Start:
+    """The state the chunks start from: a fresh init's, or a checkpoint's."""
+
+    state: TrainState                      # padded and placed like Placement.template
+    done: int                              # iterations already done
+    pieces: list[dict[str, np.ndarray]]    # host metrics of those iterations ([seeds, iterations, ...])
+    chunk: int                             # iterations per compiled chunk
+    checkpoint: Path | None = None         # the checkpoint it was restored from
+
+
+def fresh_start(vinit: InitFn, placement: Placement, chunk: int, options: dict[str, Any] | None) -> Start:
+    """Every seed's initial state, from a compiled init: iteration 0 of a fresh run."""
+    init = jax.jit(vinit, out_shardings=placement.shardings).lower(placement.keys, placement.hparams).compile(options)
+    # Waited for before the other programs compile, so that compiling never overlaps running on
+    # the CPU's two cores.
+    state = jax.block_until_ready(init(placement.keys, placement.hparams))
+    return Start(state, 0, [], chunk)
+
+
+def restored_start(directory: Path, placement: Placement, iterations: int) -> Start:
+    """The newest complete checkpoint in `directory`, placed on the run's layout, with the chunk
+    length it records (the resumed run replays the original's programs); CheckpointError if
+    there is none or its chunk does not fit this run's `iterations`."""
+    found = ckpt.latest(directory)
+    if found is None:
+        raise ckpt.CheckpointError(f"no complete checkpoint in {str(directory)!r}; allowed: a run folder with one")
+    checkpoint, manifest = found
+    state, metrics, done = ckpt.restore(checkpoint, manifest, placement.stored)
+    chunk = int(manifest["chunk"])
+    if done % chunk or iterations % chunk:
+        raise ckpt.CheckpointError(f"checkpoint {str(checkpoint)!r} records chunk {chunk}, which does not "
+                                   f"divide iteration {done} of {iterations}; allowed: a checkpoint of this run")
+    layout = placement.layout
+    return Start(layout.place(layout.pad(state), placement.shardings), done, [metrics], chunk, checkpoint)
+
+
+@dataclasses.dataclass(frozen=True)
+class Programs:
+    """A run's compiled chunk programs, lowered from the abstract state so that a fresh and a
+    restored run use the same ones."""
+
+    chunk: int
+    step: Callable        # states -> (states, metrics [S, chunk, ...]): `chunk` iterations of every seed
+    finite: Callable      # params -> [S] bool: whether all of a seed's parameters are finite
+    evaluate: Callable | None   # (states, keys, iteration) -> {"eval_return", "eval_length"} [S]; None: no eval
+
+
+def compile_programs(config: PPOConfig, trainer: Trainer, placement: Placement, chunk: int,
+                     options: dict[str, Any] | None) -> Programs:
+    """A chunk of `chunk` iterations, the divergence guard and (with `config.eval_envs`) the
+    evaluation, compiled for `placement.template`."""
+    template = placement.template
+    step = jax.jit(jax.vmap(lambda s: trainer.run(s, chunk)),
+                   out_shardings=(placement.shardings, placement.by_seed)).lower(template).compile(options)
+    # A program of its own (rather than another output of `step`), so that the guard cannot
+    # change how XLA fuses the training computation.
+    finite = jax.jit(jax.vmap(_all_finite)).lower(template.params).compile(options)
+    evaluate = (_compile_evaluation(config, trainer, template, placement.keys, options)
+                if config.eval_envs else None)
+    return Programs(chunk, step, finite, evaluate)
+
+
+@dataclasses.dataclass(frozen=True)
+class InFlight:
+    """A dispatched chunk: the iteration it ends at and its outputs, still on the devices."""
+
+    done: int
+    state: TrainState
+    metrics: dict[str, jax.Array]
+    params_finite: jax.Array
+    evaluated: dict[str, jax.Array] | None
+
+
+def dispatch_chunk(programs: Programs, state: TrainState, done: int, keys: jax.Array, iterations: int) -> InFlight:
+    """The chunk after iteration `done`, dispatched (not waited for), with the evaluation after it
+    when one is due (evaluates_after)."""
+    state, metrics = programs.step(state)
+    done += programs.chunk
+    evaluated = (programs.evaluate(state, keys, jnp.int32(done))
+                 if programs.evaluate is not None and evaluates_after(done, programs.chunk, iterations) else None)
+    return InFlight(done, state, metrics, programs.finite(state.params), evaluated)
+
+
+def host_metrics(programs: Programs, chunk: InFlight, layout: sharding.Layout,
+                 local_seeds: int) -> dict[str, np.ndarray]:
+    """A chunk's metrics of this process's `local_seeds` seeds on the host ([seeds, chunk, ...]),
+    padding dropped, with the evaluation's columns when the run evaluates (_at_chunk_end)."""
+    host = layout.host(chunk.metrics)
+    if programs.evaluate is not None:
+        evaluated = None if chunk.evaluated is None else layout.host(chunk.evaluated)
+        host.update(_at_chunk_end(evaluated, programs.chunk, local_seeds))
+    return host
+
+
+@dataclasses.dataclass(frozen=True)
+class Outcome:
+    """How the chunks ended: the newest state whose metrics are all on the host, and why it stopped."""
+
+    state: TrainState                      # padded, on the devices
+    done: int                              # its iteration
+    pieces: list[dict[str, np.ndarray]]    # host metrics of iterations 1..done
+    checkpoint: Path | None                # the newest complete checkpoint, written or resumed from
+    stop_reason: str | None                # None (ran to the end), "interrupted" or "diverged"
+    diverged: dict[int, int]               # seed -> first bad iteration (1-based)
+
+
+def run_chunks(programs: Programs, placement: Placement, seeds: Sequence[int], start: Start, iterations: int, *,
+               progress: Callable[[int, dict[str, np.ndarray]], None] | None = None,
+               should_stop: Callable[[], bool] | None = None,
+               checkpoints: CheckpointPlan | None = None) -> Outcome:
+    """Runs the chunks from `start` to `iterations`. The next chunk is dispatched before the
+    previous chunk's metrics are pulled to the host, so the device does not wait on the host; on
+    the host each chunk's metrics are checked for NaN/Inf (a bad seed on any process stops every
+    process after that chunk, dropping the chunk in flight and keeping the last checkpoint as it
+    is), reported to `progress`, and checkpointed every `checkpoints.every` iterations and at the
+    end. `should_stop()` is asked before each dispatch; once True on any process, the chunk in
+    flight is finished and, with `checkpoints`, saved."""
+    layout = placement.layout
+    local_seeds = list(seeds)[layout.local_block]
+    every = None if checkpoints is None else checkpoints.every
+    save = None if checkpoints is None else _saver(checkpoints, layout, programs.chunk)
+    pieces, checkpoint, saved = list(start.pieces), start.checkpoint, start.done
+    state, done = start.state, start.done
+    final, final_done = start.state, start.done
+    stop_reason, diverged, pending = None, {}, None
+    while True:
+        dispatched = None
+        if done < iterations:
+            if should_stop is not None and sharding.any_process(should_stop()):
+                stop_reason = "interrupted"
+            else:
+                dispatched = dispatch_chunk(programs, state, done, placement.keys, iterations)
+                state, done = dispatched.state, dispatched.done
+        if pending is not None:
+            host = host_metrics(programs, pending, layout, len(local_seeds))
+            pieces.append(host)
+            final, final_done = pending.state, pending.done
+            first = pending.done - programs.chunk
+            bad = sharding.union_over_processes(   # every process stops at the same chunk
+                diverged_seeds(host, layout.host(pending.params_finite), first, local_seeds), seeds)
+            if bad:
+                stop_reason, diverged = "diverged", bad
+                break
+            if progress is not None:
+                progress(pending.done, host)
+            if every is not None and (pending.done % every == 0 or pending.done == iterations):
+                checkpoint, saved = save(pending.state, pending.done, pieces), pending.done
+        if dispatched is None:
+            break
+        pending = dispatched
+    if stop_reason == "interrupted" and save is not None and final_done > saved:
+        checkpoint = save(final, final_done, pieces)
+    return Outcome(final, final_done, pieces, checkpoint, stop_reason, diverged)
+
+
+def _saver(plan: CheckpointPlan, layout: sharding.Layout, chunk: int) -> Callable[..., Path]:
+    """`save(state, done, pieces) -> checkpoint folder`: the unpadded state and the host metrics so far."""
+    def save(state: TrainState, done: int, pieces: list[dict[str, np.ndarray]]) -> Path:
+        return ckpt.save(plan.directory, layout.unpad(state), _joined(pieces), iteration=done, chunk=chunk,
+                         run_config=plan.run_config, keep=plan.keep)
+
+    return save
+
+
 def run_seeds(config: PPOConfig, env: Any, seeds: Sequence[int], hparams: Hyperparams | None = None,
               progress: Callable[[int, dict[str, np.ndarray]], None] | None = None,
               chunk: int | None = None, *, checkpoints: CheckpointPlan | None = None,
@@ -283,106 +415,28 @@ def run_seeds(config: PPOConfig, env: Any, seeds: Sequence[int], hparams: Hyperp
     seeds = [int(s) for s in seeds]
     keys = seed_keys(seeds)
     options = compiler_options()
-    every = checkpoints.every if checkpoints is not None else None
 
-    start = time.perf_counter()
-    hp_axis = None if hparams is None else 0
-    vinit = jax.vmap(trainer.init, in_axes=(0, hp_axis))
-    if setup is not None:
-        fresh = vinit
-        vinit = lambda k, h: setup(fresh(k, h))  # noqa: E731
-    template = jax.eval_shape(vinit, keys, hparams)
-    # Seeds padded to fill the mesh, every array placed on it; checkpoints hold the unpadded state.
-    layout = sharding.make_layout(len(seeds), config.envs_per_seed, devices, env_shards)
-    stored, shardings, by_seed = template, layout.state_shardings(template), layout.seeds_sharding()
-    keys, hparams = layout.place(layout.pad(keys), by_seed), layout.place(layout.pad(hparams), by_seed)
-    template = layout.abstract(jax.eval_shape(vinit, keys, hparams), shardings)
-    done0, pieces, checkpoint = 0, [], None
+    begin = time.perf_counter()   # compile time: everything up to the first chunk's dispatch
+    vinit = vmapped_init(trainer, hparams, setup)
+    placement = place_run(vinit, keys, hparams, config.envs_per_seed, devices, env_shards)
     if checkpoints is not None and checkpoints.resume:
-        from ppo_jax.run import checkpoint as ckpt
-
-        found = ckpt.latest(checkpoints.directory)
-        if found is None:
-            raise ckpt.CheckpointError(f"no complete checkpoint in {str(checkpoints.directory)!r}; "
-                                       "allowed: a run folder with one")
-        checkpoint, manifest = found
-        state, metrics0, done0 = ckpt.restore(checkpoint, manifest, stored)
-        state = layout.place(layout.pad(state), shardings)
-        chunk = int(manifest["chunk"])  # the original run's: the resumed run replays its programs
-        if done0 % chunk or config.iterations % chunk:
-            raise ckpt.CheckpointError(f"checkpoint {str(checkpoint)!r} records chunk {chunk}, which does not "
-                                       f"divide iteration {done0} of {config.iterations}; allowed: a checkpoint of this run")
-        pieces.append(metrics0)
+        start = restored_start(checkpoints.directory, placement, config.iterations)
     else:
-        chunk = chunk or chunk_length(config.iterations, dividing=every)
-        init = jax.jit(vinit, out_shardings=shardings).lower(keys, hparams).compile(options)
-        # Waited for before the other programs compile, so that compiling never overlaps running
-        # on the CPU's two cores.
-        state = jax.block_until_ready(init(keys, hparams))
-    # Lowered from the abstract state, so a fresh and a restored run use the same program.
-    step = jax.jit(jax.vmap(lambda s: trainer.run(s, chunk)),
-                   out_shardings=(shardings, by_seed)).lower(template).compile(options)
-    # A program of its own (rather than another output of `step`), so that the guard cannot
-    # change how XLA fuses the training computation.
-    finite = jax.jit(jax.vmap(_all_finite)).lower(template.params).compile(options)
-    evaluate = _compile_evaluation(config, trainer, template, keys, options) if config.eval_envs else None
-    jax.block_until_ready(state)
-    compile_seconds = time.perf_counter() - start
-
-    def save(state: TrainState, done: int) -> Path:
-        from ppo_jax.run import checkpoint as ckpt
-
-        return ckpt.save(checkpoints.directory, layout.unpad(state), _joined(pieces), iteration=done, chunk=chunk,
-                         run_config=checkpoints.run_config, keep=checkpoints.keep)
+        every = None if checkpoints is None else checkpoints.every
+        start = fresh_start(vinit, placement, chunk or chunk_length(config.iterations, dividing=every), options)
+    programs = compile_programs(config, trainer, placement, start.chunk, options)
+    jax.block_until_ready(start.state)
+    compile_seconds = time.perf_counter() - begin
 
     if progress is not None:
-        progress(done0, None)
-    start = time.perf_counter()
-    done, saved = done0, done0
-    final, final_done = state, done0    # the newest state whose metrics are all on the host
-    stop_reason, diverged = None, {}
-    # The next chunk is dispatched before the previous chunk's metrics are pulled to the host (and
-    # checked, and checkpointed), so the device does not wait on the host.
-    pending = None
-    while True:
-        dispatched = None
-        if done < config.iterations:
-            if should_stop is not None and sharding.any_process(should_stop()):
-                stop_reason = "interrupted"
-            else:
-                state, metrics = step(state)
-                done += chunk
-                evaluated = (evaluate(state, keys, jnp.int32(done))
-                             if evaluate is not None and evaluates_after(done, chunk, config.iterations) else None)
-                dispatched = (done, state, metrics, finite(state.params), evaluated)
-        if pending is not None:
-            p_done, p_state, p_metrics, p_finite, p_evaluated = pending
-            host = layout.host(p_metrics)   # this process's seeds, padding dropped
-            if evaluate is not None:
-                host.update(_at_chunk_end(None if p_evaluated is None else layout.host(p_evaluated),
-                                          chunk, len(seeds)))
-            pieces.append(host)
-            final, final_done = p_state, p_done
-            bad = sharding.union_over_processes(  # every process stops at the same chunk
-                diverged_seeds(host, layout.host(p_finite), p_done - chunk, seeds[layout.local_block]), seeds)
-            if bad:
-                # The state in flight descends from a bad one: drop it, and keep the last good
-                # checkpoint as it is.
-                stop_reason, diverged = "diverged", bad
-                break
-            if progress is not None:
-                progress(p_done, host)
-            if every is not None and (p_done % every == 0 or p_done == config.iterations):
-                checkpoint, saved = save(p_state, p_done), p_done
-        if dispatched is None:
-            break
-        pending = dispatched
-    done = final_done
-    if stop_reason == "interrupted" and checkpoints is not None and done > saved:
-        checkpoint = save(final, done)
-    jax.block_until_ready(final)
-    run_seconds = time.perf_counter() - start
+        progress(start.done, None)
+    begin = time.perf_counter()
+    end = run_chunks(programs, placement, seeds, start, config.iterations, progress=progress,
+                     should_stop=should_stop, checkpoints=checkpoints)
+    jax.block_until_ready(end.state)
+    run_seconds = time.perf_counter() - begin
 
-    return RunResult(config, seeds[layout.local_block], _joined(pieces), layout.unpad(final), compile_seconds,
-                     run_seconds, iterations_done=done, resumed_from=done0, stop_reason=stop_reason,
-                     diverged=diverged, checkpoint=checkpoint, mesh=layout.describe())
+    layout = placement.layout
+    return RunResult(config, seeds[layout.local_block], _joined(end.pieces), layout.unpad(end.state), compile_seconds,
+                     run_seconds, iterations_done=end.done, resumed_from=start.done, stop_reason=end.stop_reason,
+                     diverged=end.diverged, checkpoint=end.checkpoint, mesh=layout.describe())

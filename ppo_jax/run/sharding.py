@@ -14,13 +14,13 @@ What is sharded, and why:
   the shuffle into minibatches (a gather across the whole batch) becomes an all-gather. That is
   the same math, reduced in another order, so it agrees to float rounding (see README).
 - By default every device goes to "seeds": no communication, and each seed's computation is the
-  one a single device runs, so the results are the same bit for bit (measured on the bandits,
+  one a single device runs, so the results are the same bit for bit (tests/test_sharding.py,
   1 vs 4 CPU devices). `env_shards=k` splits each seed's envs over k devices instead, for a
   seed too big for one device (thousands of MJX envs). Its reductions run in another order, so
-  it agrees with one device to float32 rounding (measured: 3e-7 after 4-6 iterations), and a
-  run that amplifies rounding (Adam on arms no sample visited: the 100-arm bandit with 32
-  samples) drifts further, by 1e-2 after 20 iterations. On this CPU it is also slower (the
-  bandit: 11k against 22k steps/s), so it is opt-in; whether it pays on GPUs is measured there.
+  it agrees with one device to float32 rounding (about 3e-7 after a few iterations), and a run
+  that amplifies rounding (Adam on arms no sample visited: the 100-arm bandit with 32 samples)
+  drifts further, by about 1e-2 after 20 iterations. On a CPU it is also slower (about half the
+  bandit's steps/s), so it is opt-in.
 - Seeds that do not divide over the "seeds" axis are padded with copies of the last seed (their
   results are dropped on the host), and so are runs that would leave a device one seed of
   several (see make_layout); envs that do not divide over "envs" are a ConfigError.
@@ -29,14 +29,16 @@ Multi-host: `initialize_distributed()` starts `jax.distributed` from JAX_COORDIN
 (which JAX reads itself), JAX_NUM_PROCESSES and JAX_PROCESS_ID (which this module reads; unset,
 JAX's own cluster detection, e.g. SLURM or Open MPI, fills them in). The mesh then spans every
 process's devices, process-major, so each process holds a contiguous block of seeds; `host()`
-brings only that block to the host, and `merge_parts` joins the per-process result folders.
+brings only that block to the host (ppo_jax.io.parts joins the processes' results into one run).
+This module knows meshes, layouts and the multi-process runtime only: nothing here runs a trainer.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import os
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -75,6 +77,13 @@ def initialize_distributed() -> bool:
     return jax.process_count() > 1
 
 
+def process_index() -> int:
+    """This process's index among the run's processes (0 in a single-process run)."""
+    import jax
+
+    return jax.process_index()
+
+
 def barrier(name: str) -> None:
     """Every process waits here until all have arrived (a no-op in a single process)."""
     import jax
@@ -107,7 +116,7 @@ def union_over_processes(found: dict[int, int], seeds: Sequence[int]) -> dict[in
     local = np.array([found.get(s, 0) for s in seeds], np.int32)
     every = np.asarray(multihost_utils.process_allgather(local)).reshape(-1, len(seeds))
     best = every.max(axis=0)  # each seed lives on one process; the others report 0
-    return {s: int(v) for s, v in zip(seeds, best) if v > 0}
+    return {s: int(v) for s, v in zip(seeds, best, strict=True) if v > 0}
 
 
 # ---- the layout ---------------------------------------------------------------------------------
@@ -274,7 +283,7 @@ def make_layout(num_seeds: int, envs_per_seed: int, devices: int | None = None,
     """The mesh for a run: `devices` local devices of every process (default all of them), of which
     `env_shards` (a divisor of the local count; default 1) split each seed's envs; the rest split
     the seeds. The default keeps every seed on one device, so results are those of one device bit
-    for bit (measured); fewer seeds than devices are padded rather than split over envs for that
+    for bit (tests/test_sharding.py); fewer seeds than devices are padded rather than split over envs for that
     reason, at no cost in time (the copies run in parallel)."""
     import jax
     from jax.sharding import Mesh
@@ -287,8 +296,9 @@ def make_layout(num_seeds: int, envs_per_seed: int, devices: int | None = None,
         raise ConfigError(f"env_shards={env_shards!r} is invalid; allowed: a divisor of the {local} local "
                           "devices (a seed's envs never span processes)")
     if envs_per_seed % env_shards:
+        fitting = max(e for e in _divisors(local) if envs_per_seed % e == 0)
         raise ConfigError(f"envs per seed ({envs_per_seed}) do not divide over {env_shards} devices; "
-                          f"allowed: env_shards dividing num_envs, e.g. {max(e for e in _divisors(local) if envs_per_seed % e == 0)}")
+                          f"allowed: env_shards dividing num_envs, e.g. {fitting}")
     # Process-major, so that each process's devices hold a contiguous block of seeds.
     by_process = [[d for d in jax.devices() if d.process_index == p][:local] for p in range(processes)]
     grid = np.array([d for devs in by_process for d in devs], dtype=object).reshape(total // env_shards, env_shards)
@@ -303,77 +313,3 @@ def make_layout(num_seeds: int, envs_per_seed: int, devices: int | None = None,
     # Auto axes: XLA's partitioner places every intermediate (the program is written unsharded).
     mesh = Mesh(grid, AXES, axis_types=(jax.sharding.AxisType.Auto,) * len(AXES))
     return Layout(mesh, num_seeds, padded, envs_per_seed)
-
-
-# ---- per-process results -------------------------------------------------------------------------
-
-def part_dir(run_dir: Any, process: int) -> Any:
-    from pathlib import Path
-
-    return Path(run_dir) / "parts" / f"process-{process:05d}"
-
-
-def merge_parts(run_dir: Any, processes: int) -> tuple[dict[str, np.ndarray], list[int], list[dict[str, Any]]]:
-    """(metrics of all seeds in seed order, the seeds, each part's timing) from the folders
-    `part_dir(run_dir, k)` that processes 0..processes-1 wrote (metrics.npz, timing.json)."""
-    import json
-
-    pieces, timings = [], []
-    for k in range(processes):
-        folder = part_dir(run_dir, k)
-        with np.load(folder / "metrics.npz") as data:
-            pieces.append({name: data[name] for name in data.files})
-        timings.append(json.loads((folder / "timing.json").read_text()))
-    seeds = [int(s) for p in pieces for s in p["seed"]]
-    names = [n for n in pieces[0] if n != "seed"]
-    metrics = {n: np.concatenate([p[n] for p in pieces if len(p["seed"])], axis=0) for n in names}
-    return metrics, seeds, timings
-
-
-def scaling(config: Any, env: Any, seeds: Sequence[int], counts: Sequence[int] | None = None,
-            env_shards: int | None = None) -> list[dict[str, Any]]:
-    """Steps/s of `run_seeds` on 1, 2, 4, ... local devices (`counts`): one row per count with
-    `devices`, `steps_per_second` (compile excluded), `compile_seconds`, `run_seconds`, `mesh`."""
-    from ppo_jax.run.runner import run_seeds
-
-    rows = []
-    for n in (device_counts() if counts is None else counts):
-        result = run_seeds(config, env, seeds, devices=n, env_shards=env_shards)
-        rows.append({"devices": n, "steps_per_second": result.steps_per_second,
-                     "compile_seconds": result.compile_seconds, "run_seconds": result.run_seconds,
-                     "mesh": result.mesh})
-    return rows
-
-
-def process_index() -> int:
-    import jax
-
-    return jax.process_index()
-
-
-def gather_result(run_dir: Any, result: Any) -> Any:
-    """A multi-process run's result, every seed's: each process writes its own seeds' metrics to
-    `part_dir(run_dir, k)`, all wait, and process 0 reads every part back and returns the whole
-    `RunResult` (compile and run time: the slowest process's), removing the parts so that the
-    folder ends up as a single-process run's. Other processes return their own `result`."""
-    import json
-    import shutil
-
-    from ppo_jax.io.atomic import atomic_write
-
-    import jax
-
-    me = jax.process_index()
-    folder = part_dir(run_dir, me)
-    arrays = dict(result.metrics, seed=np.asarray(result.seeds, np.int64))
-    atomic_write(folder / "metrics.npz", lambda f: np.savez(f, **arrays), binary=True)
-    atomic_write(folder / "timing.json", lambda f: json.dump(
-        {"compile_seconds": result.compile_seconds, "run_seconds": result.run_seconds}, f))
-    barrier(f"ppo-jax gather {folder.parent}")
-    if me != 0:
-        return result
-    metrics, seeds, timings = merge_parts(run_dir, jax.process_count())
-    shutil.rmtree(folder.parent, ignore_errors=True)
-    return dataclasses.replace(result, seeds=seeds, metrics=metrics,
-                               compile_seconds=max(t["compile_seconds"] for t in timings),
-                               run_seconds=max(t["run_seconds"] for t in timings))

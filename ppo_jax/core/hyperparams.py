@@ -1,0 +1,91 @@
+"""The sweepable floats of a run (`Hyperparams`: lr, clip_eps, kl_beta, entropy_coef), a pytree `jax.vmap` maps over.
+
+A `Hyperparams` holds either one run's values (every field a float32 scalar) or a batch of runs'
+(every field a float32 [n] array, one row per run), so that
+
+    grid = Hyperparams.from_config(config, lr=jnp.array([0.1, 0.03, 0.01, 0.003]))
+    state, metrics = jax.vmap(trainer.train)(ppo_jax.seed_keys(range(4)), grid)
+
+trains four runs in one program, run i with lr[i] and the config's other values.
+`Hyperparams.grid(config, lr=[...], clip_eps=[...])` is the Cartesian product of several value
+lists as one such batch. Bad values are a one-line `ConfigError` before anything is traced.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from ppo_jax.core.config import SWEEPABLE, ConfigError, PPOConfig
+
+_ALLOWED_VALUE = "a number, or a 1-d array of values (one per run)"
+
+
+class Hyperparams(NamedTuple):
+    """The floats a grid of runs may vary inside one program (vmap over a batch of these)."""
+
+    lr: jax.Array
+    clip_eps: jax.Array
+    kl_beta: jax.Array
+    entropy_coef: jax.Array
+
+    @classmethod
+    def from_config(cls, config: PPOConfig, **changes: Any) -> Hyperparams:
+        """The config's values with `changes` (field name -> a number, or a 1-d array of values).
+
+        With no array among them every field is a scalar (one run). Otherwise the arrays (the swept
+        fields) must share one length n and the other fields are broadcast to [n]: a batch of n runs
+        for `jax.vmap`. Raises ConfigError for an unknown field, an array of rank > 1, an empty one,
+        or swept arrays of different lengths."""
+        _check_names(changes)
+        values = {name: _as_values(name, changes.get(name, getattr(config, name))) for name in cls._fields}
+        lengths = {name: v.shape[0] for name, v in values.items() if v.ndim == 1}
+        if not lengths:
+            return cls(**values)
+        first, n = next(iter(lengths.items()))
+        for name, length in lengths.items():
+            if length != n:
+                raise ConfigError(f"{name} has {length} values but {first} has {n}; allowed: every swept field "
+                                  f"with {n} values (one per run), or a number")
+        return cls(**{name: jnp.broadcast_to(v, (n,)) for name, v in values.items()})
+
+    @classmethod
+    def grid(cls, config: PPOConfig, **values: Any) -> Hyperparams:
+        """Every combination of the given value lists as one batch of runs (for `jax.vmap`).
+
+        `values` maps field names to 1-d value lists (swept) or numbers (held fixed); fields not
+        given take the config's value. Every field of the result is [n] with n the product of the
+        lists' lengths (1 when no list is given). Rows run through the swept fields in the order
+        of `Hyperparams._fields` (lr, clip_eps, kl_beta, entropy_coef), whatever the keyword
+        order, the last swept field varying fastest (as `itertools.product`): row i takes field
+        k's value `np.unravel_index(i, lengths)[k]`. E.g. `grid(config, clip_eps=[0.1, 0.2],
+        lr=[1e-3, 3e-4, 1e-4])` gives lr = [1e-3, 1e-3, 3e-4, 3e-4, 1e-4, 1e-4] and
+        clip_eps = [0.1, 0.2, 0.1, 0.2, 0.1, 0.2]. Raises ConfigError as `from_config` does."""
+        _check_names(values)
+        given = {name: _as_values(name, values[name]) for name in cls._fields if name in values}
+        swept = [name for name, v in given.items() if v.ndim == 1]
+        columns = jnp.meshgrid(*(given[name] for name in swept), indexing="ij")
+        given.update({name: column.ravel() for name, column in zip(swept, columns, strict=True)})
+        batch = cls.from_config(config, **given)
+        return batch if swept else jax.tree_util.tree_map(lambda x: x[None], batch)
+
+
+def _check_names(changes: dict[str, Any]) -> None:
+    unknown = sorted(set(changes) - set(Hyperparams._fields))
+    if unknown:
+        raise ConfigError(f"{unknown[0]!r} is not a sweepable hyperparameter; allowed: {', '.join(SWEEPABLE)}")
+
+
+def _as_values(name: str, value: Any) -> jax.Array:
+    """`value` as float32: a scalar, or a non-empty 1-d array of one value per run."""
+    try:
+        values = jnp.asarray(value, jnp.float32)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{name}={value!r} is not numeric; allowed: {_ALLOWED_VALUE}") from None
+    if values.ndim > 1:
+        raise ConfigError(f"{name} has shape {tuple(values.shape)} (rank {values.ndim}); allowed: {_ALLOWED_VALUE}")
+    if values.ndim == 1 and values.shape[0] == 0:
+        raise ConfigError(f"{name} has 0 values; allowed: {_ALLOWED_VALUE}, at least one")
+    return values

@@ -1,0 +1,142 @@
+"""The run folder (ppo_jax.io.run_folder) and the final values a run reports (ppo_jax.io.results): config.json
+written and read back, the checks that a folder is a run, and the one definition of the final return."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+import envs
+from experiments.sweep import final_values
+from ppo_jax.core.config import ConfigError, PPOConfig
+from ppo_jax.io import results, run_folder
+
+# ---- the final return and the final eval return -------------------------------------------------
+
+# 2 seeds x 5 iterations.
+RETURNS = np.array([[1.0, 2.0, 4.0, 8.0, 16.0],
+                    [-3.0, 0.0, 3.0, 6.0, 0.5]], np.float32)
+
+
+def test_final_return_is_the_mean_of_the_last_window_iterations_per_seed():
+    metrics = {"episode_return": RETURNS}
+    np.testing.assert_array_equal(results.final_return(metrics, 1), [16.0, 0.5])
+    # (4 + 8 + 16) / 3 and (3 + 6 + 0.5) / 3, by hand.
+    np.testing.assert_allclose(results.final_return(metrics, 3), [28.0 / 3.0, 9.5 / 3.0], rtol=1e-15)
+    # A run shorter than the window: the mean of all its iterations.
+    np.testing.assert_allclose(results.final_return(metrics, 10), [31.0 / 5.0, 6.5 / 5.0], rtol=1e-15)
+    assert results.final_return(metrics, 3).dtype == np.float64
+
+
+@pytest.mark.parametrize("window", [0, -1, 1.5, None])
+def test_final_return_refuses_a_window_that_is_not_a_positive_integer(window):
+    with pytest.raises(ValueError, match="window"):
+        results.final_return({"episode_return": RETURNS}, window)
+
+
+def test_final_eval_return_is_every_seed_at_the_newest_evaluated_iteration():
+    nan = np.nan
+    evals = np.array([[nan, 5.0, nan, 7.0, nan],
+                      [nan, 6.0, nan, nan, nan]])   # seed 1 has no finite value at iteration 4 (it diverged)
+    values, iteration = results.final_eval_return({"eval_return": evals})
+    assert iteration == 4
+    np.testing.assert_array_equal(values, [7.0, nan])
+    assert results.final_eval_return({"eval_return": np.full((2, 3), nan)}) is None
+    assert results.final_eval_return({"episode_return": RETURNS}) is None
+
+
+def test_the_train_summary_and_the_experiments_use_the_same_final_return():
+    config = PPOConfig(iterations=5, batch_size=32, num_envs=None, minibatches=1)
+    evals = np.array([[np.nan, 1.0, np.nan, 2.0, np.nan], [np.nan, 3.0, np.nan, 4.0, np.nan]])
+    metrics = {"episode_return": RETURNS, "eval_return": evals}
+    summary = results.summarize("single-peak", config, metrics, [0, 1], {}, window=3)
+    assert summary["final_return_window"] == 3
+    np.testing.assert_allclose(summary["final_return"], [28.0 / 3.0, 9.5 / 3.0], rtol=1e-15)
+    assert summary["eval_iteration"] == 4 and summary["final_eval_return"] == [2.0, 4.0]
+    assert results.summarize("single-peak", config, metrics, [0, 1], {})["final_return_window"] == 1
+    values = final_values(metrics, 3)
+    np.testing.assert_array_equal(values["final_return"], summary["final_return"])
+    np.testing.assert_array_equal(values["final_eval_return"], summary["final_eval_return"])
+
+
+# ---- config.json --------------------------------------------------------------------------------
+
+def _recorded() -> dict:
+    env = envs.make("discrete-bandit", num_actions=7)
+    config = envs.get_spec("discrete-bandit").default_config().replace(iterations=4)
+    return run_folder.make_config("discrete-bandit", env, config, (3, 4), 2, 5)
+
+
+def test_config_json_round_trip(tmp_path):
+    recorded = _recorded()
+    run_folder.write_config(tmp_path / "run", recorded)
+    assert json.loads((tmp_path / "run" / run_folder.CONFIG).read_text()) == recorded
+    read = run_folder.read_config(tmp_path / "run")
+    assert read == recorded and read["version"] == run_folder.CONFIG_VERSION
+    run = run_folder.parse_config(read, "here")
+    assert (run.env_name, run.seeds, run.checkpoint_every, run.keep_checkpoints) == ("discrete-bandit", (3, 4), 2, 5)
+    assert run.env.num_actions == 7 and run.config.iterations == 4
+
+
+@pytest.mark.parametrize("change, expected", [
+    (lambda d: d.update(version=2), "has version 2"),
+    (lambda d: d["ppo"].update(lr=-1.0), "config.json: lr=-1.0"),
+    (lambda d: d.update(seeds=[]), "seeds=[] is invalid"),
+    (lambda d: d.pop("env"), "is not a ppo-jax run config (KeyError"),
+])
+def test_a_bad_config_json_is_one_line_naming_the_field(tmp_path, change, expected):
+    recorded = _recorded()
+    change(recorded)
+    (tmp_path / run_folder.CONFIG).write_text(json.dumps(recorded))
+    with pytest.raises(run_folder.RunFolderError) as info:
+        run_folder.parse_config(run_folder.read_config(tmp_path, "--resume X"), "--resume X")
+    message = str(info.value)
+    assert expected in message and message.startswith("--resume X") and "\n" not in message
+
+
+def test_what_is_not_a_run_folder(tmp_path):
+    with pytest.raises(run_folder.RunFolderError, match="is not a run folder \\(no such folder\\)"):
+        run_folder.check_run_folder(tmp_path / "missing")
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(run_folder.RunFolderError, match="is not a run folder \\(a file\\)"):
+        run_folder.check_run_folder(tmp_path / "file")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(run_folder.RunFolderError, match="no config.json\\); allowed"):
+        run_folder.check_run_folder(tmp_path / "empty")
+    for name in ("kl-reverse_softmax", "clip_softmax"):
+        run_folder.write_config(tmp_path / "multi" / name, _recorded())
+    assert run_folder.sub_runs(tmp_path / "multi") == [tmp_path / "multi" / "clip_softmax",
+                                                       tmp_path / "multi" / "kl-reverse_softmax"]
+    with pytest.raises(run_folder.RunFolderError, match="holds several runs.*clip_softmax"):
+        run_folder.check_run_folder(tmp_path / "multi")
+    (tmp_path / "bad").mkdir()
+    (tmp_path / "bad" / run_folder.CONFIG).write_bytes(b"\xff\xfe")
+    with pytest.raises(run_folder.RunFolderError, match="config.json is unreadable"):
+        run_folder.read_config(tmp_path / "bad")
+    assert issubclass(run_folder.RunFolderError, ConfigError)
+
+
+def test_is_completed_reads_summary_json(tmp_path):
+    assert not run_folder.is_completed(tmp_path)
+    (tmp_path / run_folder.SUMMARY).write_text('{"completed": false}')
+    assert not run_folder.is_completed(tmp_path)
+    (tmp_path / run_folder.SUMMARY).write_text("[1, 2]")
+    assert not run_folder.is_completed(tmp_path)
+    (tmp_path / run_folder.SUMMARY).write_text('{"completed": true}')
+    assert run_folder.is_completed(tmp_path)
+
+
+def test_load_run_of_a_folder_without_results_is_one_line(tmp_path):
+    with pytest.raises(run_folder.RunFolderError, match="no such folder"):
+        results.load_run(tmp_path / "missing")
+    run_folder.write_config(tmp_path / "run", _recorded())
+    with pytest.raises(run_folder.RunFolderError, match="has no results \\(summary.json is missing"):
+        results.load_run(tmp_path / "run")
+    (tmp_path / "run" / run_folder.SUMMARY).write_text('{"completed": true}')
+    results.write_metrics(tmp_path / "run", {"episode_return": RETURNS}, [3, 4], 32)
+    run = results.load_run(tmp_path / "run")
+    assert run["config"] == _recorded() and run["summary"] == {"completed": True}
+    np.testing.assert_array_equal(run["metrics"]["episode_return"], RETURNS)
+    np.testing.assert_array_equal(run["metrics"]["seed"], [3, 4])
