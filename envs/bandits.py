@@ -35,8 +35,10 @@ def _require_noise(noise: float) -> None:
 
 
 def _require_bounds(low: float, high: float) -> None:
-    _require(math.isfinite(low) and math.isfinite(high) and low < high,
-             f"env.low={low}, env.high={high} are invalid; allowed: finite low < high")
+    _require(
+        math.isfinite(low) and math.isfinite(high) and low < high,
+        f"env.low={low}, env.high={high} are invalid; allowed: finite low < high",
+    )
 
 
 def _one_step(state: State, reward: jax.Array, key: jax.Array) -> State:
@@ -78,8 +80,10 @@ class SinglePeak(_ConstantObservationBandit):
     def __post_init__(self):
         _require_noise(self.noise)
         _require_bounds(self.low, self.high)
-        _require(self.peak_low < self.peak_high, f"env.peak_low={self.peak_low}, env.peak_high={self.peak_high} "
-                 "are invalid; allowed: peak_low < peak_high")
+        _require(
+            self.peak_low < self.peak_high,
+            f"env.peak_low={self.peak_low}, env.peak_high={self.peak_high} are invalid; allowed: peak_low < peak_high",
+        )
 
     @property
     def action_space(self) -> Box:
@@ -111,7 +115,7 @@ class DoublePeak(_ConstantObservationBandit):
 
 
 ARM_ZERO, ARM_HALF, ARM_OPTIMAL = 0, 1, 2
-ARM_ABSENT = -1     # a padding arm, not part of this run's bandit
+ARM_ABSENT = -1  # a padding arm, not part of this run's bandit
 # Finite rather than -inf: exp() still underflows to exactly 0 (the arm is never sampled and gets
 # zero gradient, so Adam never moves it), while p log p and the KLs stay 0 instead of NaN.
 ABSENT_LOGIT = -1e9

@@ -27,14 +27,14 @@ from envs.spaces import Box, Discrete  # noqa: F401  (re-exported: the interface
 
 @struct.dataclass
 class State:
-    obs: jax.Array            # observation the agent acts on next
-    reward: jax.Array         # reward of the last step (float32 scalar)
-    terminated: jax.Array     # the last step ended the episode for good
-    truncated: jax.Array      # the last step hit a time limit (the episode could have gone on)
-    final_obs: jax.Array      # observation the last step reached, before any auto-reset
-    key: jax.Array            # this environment's own PRNG key (reward noise, resets)
-    task: Any                 # per-run parameters, kept across episodes
-    inner: Any = ()           # simulator state (MJX data), () for bandits
+    obs: jax.Array  # observation the agent acts on next
+    reward: jax.Array  # reward of the last step (float32 scalar)
+    terminated: jax.Array  # the last step ended the episode for good
+    truncated: jax.Array  # the last step hit a time limit (the episode could have gone on)
+    final_obs: jax.Array  # observation the last step reached, before any auto-reset
+    key: jax.Array  # this environment's own PRNG key (reward noise, resets)
+    task: Any  # per-run parameters, kept across episodes
+    inner: Any = ()  # simulator state (MJX data), () for bandits
     episode_return: jax.Array = struct.field(default_factory=lambda: jnp.zeros((), jnp.float32))
     episode_length: jax.Array = struct.field(default_factory=lambda: jnp.zeros((), jnp.int32))
     completed_return: jax.Array = struct.field(default_factory=lambda: jnp.zeros((), jnp.float32))

@@ -36,10 +36,10 @@ class MJXTask(Env):
     """A brax MJX environment; subclasses name the brax task."""
 
     episode_length: int = 1000
-    solver_iterations: int | None = None    # MJX solver's iteration cap; None: brax's
-    ls_iterations: int | None = None        # its line-search cap; None: brax's
+    solver_iterations: int | None = None  # MJX solver's iteration cap; None: brax's
+    ls_iterations: int | None = None  # its line-search cap; None: brax's
     brax_name: ClassVar[str] = ""
-    asset: ClassVar[str] = ""                 # the model file in brax/envs/assets
+    asset: ClassVar[str] = ""  # the model file in brax/envs/assets
     rescales_actions: ClassVar[bool] = False  # brax's step maps [-1, 1] to the control range itself
 
     def __post_init__(self):
@@ -60,8 +60,14 @@ class MJXTask(Env):
         # would be staged as tracers and cached here, leaking into the next trace.
         with jax.ensure_compile_time_eval():
             env = self._build()
-            caps = {field: value for field, value in (("opt.iterations", self.solver_iterations),
-                                                      ("opt.ls_iterations", self.ls_iterations)) if value is not None}
+            caps = {
+                field: value
+                for field, value in (
+                    ("opt.iterations", self.solver_iterations),
+                    ("opt.ls_iterations", self.ls_iterations),
+                )
+                if value is not None
+            }
             if caps:
                 env.sys = env.sys.tree_replace(caps)
             return env
@@ -202,10 +208,11 @@ def _make_mjx_swimmer() -> Any:
         def step(self, state: BraxState, action: jax.Array) -> BraxState:
             pipeline_state = self.pipeline_step(state.pipeline_state, action)
             x_velocity = (pipeline_state.q[0] - state.pipeline_state.q[0]) / self.dt
-            reward = x_velocity - 1e-4 * jnp.sum(action ** 2)
+            reward = x_velocity - 1e-4 * jnp.sum(action**2)
             metrics = dict(state.metrics, x_velocity=x_velocity)
-            return state.replace(pipeline_state=pipeline_state, obs=self._obs(pipeline_state),
-                                 reward=reward, metrics=metrics)
+            return state.replace(
+                pipeline_state=pipeline_state, obs=self._obs(pipeline_state), reward=reward, metrics=metrics
+            )
 
         def _obs(self, pipeline_state: Any) -> jax.Array:
             return jnp.concatenate([pipeline_state.q[2:], pipeline_state.qd])

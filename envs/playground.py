@@ -1,4 +1,4 @@
-"""MuJoCo Playground's DeepMind Control Suite tasks (`playground:CartpoleBalance`, ...) behind the `envs.base` interface.
+"""MuJoCo Playground's DeepMind Control Suite tasks (`playground:CartpoleBalance`, ...) behind `envs.base`.
 
 An optional extra (`pip install 'ppo-jax[playground]'`, the PyPI package `playground`, which
 installs the module `mujoco_playground`); it is imported only when a task is first built, and a
@@ -37,11 +37,31 @@ EXTRA_HINT = "pip install 'ppo-jax[playground]' (the PyPI package playground)"
 
 # The DeepMind Control Suite tasks of Playground, whose models ship in the package (no download).
 TASKS = (
-    "AcrobotSwingup", "AcrobotSwingupSparse", "BallInCup", "CartpoleBalance", "CartpoleBalanceSparse",
-    "CartpoleSwingup", "CartpoleSwingupSparse", "CheetahRun", "FingerSpin", "FingerTurnEasy",
-    "FingerTurnHard", "FishSwim", "HopperHop", "HopperStand", "HumanoidRun", "HumanoidStand",
-    "HumanoidWalk", "PendulumSwingup", "PointMass", "ReacherEasy", "ReacherHard", "SwimmerSwimmer6",
-    "WalkerRun", "WalkerStand", "WalkerWalk",
+    "AcrobotSwingup",
+    "AcrobotSwingupSparse",
+    "BallInCup",
+    "CartpoleBalance",
+    "CartpoleBalanceSparse",
+    "CartpoleSwingup",
+    "CartpoleSwingupSparse",
+    "CheetahRun",
+    "FingerSpin",
+    "FingerTurnEasy",
+    "FingerTurnHard",
+    "FishSwim",
+    "HopperHop",
+    "HopperStand",
+    "HumanoidRun",
+    "HumanoidStand",
+    "HumanoidWalk",
+    "PendulumSwingup",
+    "PointMass",
+    "ReacherEasy",
+    "ReacherHard",
+    "SwimmerSwimmer6",
+    "WalkerRun",
+    "WalkerStand",
+    "WalkerWalk",
 )
 
 
@@ -52,11 +72,12 @@ def installed() -> bool:
 def check_task(task: str) -> None:
     """ConfigError unless `task` is a suite task and the extra is installed (no import of Playground)."""
     if task not in TASKS:
-        raise ConfigError(f"unknown Playground task {task!r}; allowed: "
-                          + ", ".join(PREFIX + t for t in TASKS))
+        raise ConfigError(f"unknown Playground task {task!r}; allowed: " + ", ".join(PREFIX + t for t in TASKS))
     if not installed():
-        raise ConfigError(f"{PREFIX}{task} needs the optional extra 'playground', which is not installed; "
-                          f"allowed: install it with {EXTRA_HINT}")
+        raise ConfigError(
+            f"{PREFIX}{task} needs the optional extra 'playground', which is not installed; "
+            f"allowed: install it with {EXTRA_HINT}"
+        )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -69,8 +90,10 @@ class PlaygroundTask(Env):
 
     def __post_init__(self):
         if self.episode_length < 0:
-            raise ConfigError(f"env.episode_length={self.episode_length} is invalid; allowed: an integer >= 1, "
-                              "or 0 for the task's own (1000)")
+            raise ConfigError(
+                f"env.episode_length={self.episode_length} is invalid; allowed: an integer >= 1, "
+                "or 0 for the task's own (1000)"
+            )
 
     @property
     def name(self) -> str:  # type: ignore[override]
@@ -126,8 +149,7 @@ class PlaygroundTask(Env):
         key, reset_key = jax.random.split(key)
         # Playground's tasks split and store raw uint32 keys; give them one.
         inner = self.playground_env.reset(jax.random.key_data(reset_key))
-        inner = inner.replace(reward=jnp.asarray(inner.reward, jnp.float32),
-                              done=jnp.asarray(inner.done, jnp.float32))
+        inner = inner.replace(reward=jnp.asarray(inner.reward, jnp.float32), done=jnp.asarray(inner.done, jnp.float32))
         return initial_state(inner.obs, key, (), inner)
 
     def step(self, state: State, action: jax.Array) -> State:
@@ -162,8 +184,7 @@ def task_class(task: str) -> type:
     """The PlaygroundTask subclass for one suite task (cached: one class per task name)."""
     if task not in TASKS:
         check_task(task)
-    cls = type(task, (PlaygroundTask,), {"playground_task": task, "__module__": __name__,
-                                         "__qualname__": task})
+    cls = type(task, (PlaygroundTask,), {"playground_task": task, "__module__": __name__, "__qualname__": task})
     return dataclasses.dataclass(frozen=True)(cls)
 
 

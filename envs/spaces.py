@@ -35,6 +35,8 @@ class Discrete:
 def box_from_ctrlrange(model) -> Box:
     """The action box of a MuJoCo model (`mujoco.MjModel`): each actuator's control range, [-1, 1]
     for an actuator whose range is not limited (what MuJoCo itself then allows)."""
-    ranges = [(float(lo), float(hi)) if limited else (-1.0, 1.0)
-              for (lo, hi), limited in zip(model.actuator_ctrlrange, model.actuator_ctrllimited)]
+    ranges = [
+        (float(lo), float(hi)) if limited else (-1.0, 1.0)
+        for (lo, hi), limited in zip(model.actuator_ctrlrange, model.actuator_ctrllimited)
+    ]
     return Box(tuple(r[0] for r in ranges), tuple(r[1] for r in ranges))

@@ -1,4 +1,4 @@
-"""advantage-normalization: PPO with and without per-minibatch advantage normalisation on the MuJoCo tasks (MJX, Gaussian, clip).
+"""advantage-normalization: PPO with and without per-minibatch advantage normalisation (MJX, Gaussian, clip).
 
 The paper: it helps on some tasks and hurts on others; the advantages' std (before normalising)
 decays or grows depending on the task. The figure's second row shows that std.
@@ -15,8 +15,10 @@ from experiments.sweep import Sweep, SweepResult
 NAME = "advantage-normalization"
 KIND = "mjx"
 DESCRIPTION = "MuJoCo on MJX: advantage normalisation on vs off; helps some tasks, hurts others."
-VARIANTS = [({"normalized": "on"}, {"normalize_advantages": True}),
-            ({"normalized": "off"}, {"normalize_advantages": False})]
+VARIANTS = [
+    ({"normalized": "on"}, {"normalize_advantages": True}),
+    ({"normalized": "off"}, {"normalize_advantages": False}),
+]
 
 
 def plan(options: Options) -> Sweep:
@@ -28,5 +30,11 @@ def claims(result: SweepResult):
 
 
 def figures(result: SweepResult, out: Path):
-    return figures_by_task(result, out, "normalized", "advantage_normalization.png",
-                           "Advantage normalisation (Gaussian, clip)", extra_metric="advantage_std")
+    return figures_by_task(
+        result,
+        out,
+        "normalized",
+        "advantage_normalization.png",
+        "Advantage normalisation (Gaussian, clip)",
+        extra_metric="advantage_std",
+    )

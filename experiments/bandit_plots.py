@@ -7,8 +7,9 @@ per iteration (`policy/loc`, `policy/log_scale` or `policy/scale_raw`; `policy/a
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 from scipy import special, stats
@@ -38,8 +39,9 @@ def _softplus(x: np.ndarray) -> np.ndarray:
     return np.logaddexp(0.0, x)
 
 
-def mass_over_iterations(metrics: Mapping[str, np.ndarray], seed: int, policy: str, config: Any,
-                         low: float, high: float, cells: int = 120) -> np.ndarray:
+def mass_over_iterations(
+    metrics: Mapping[str, np.ndarray], seed: int, policy: str, config: Any, low: float, high: float, cells: int = 120
+) -> np.ndarray:
     """[iterations + 1, cells]: the policy's probability mass in each of `cells` equal cells of
     [low, high], iteration 0 (the initial policy) first. A Gaussian's mass beyond the bounds is put
     in the end cells, since the environment clips its actions there (a tanh-squashed one has none
@@ -52,7 +54,7 @@ def mass_over_iterations(metrics: Mapping[str, np.ndarray], seed: int, policy: s
         raw = np.concatenate([[0.0], metrics["policy/scale_raw" if softplus else "policy/log_scale"][seed, :, 0]])
         scale = _softplus(raw) + 1e-3 if softplus else np.exp(raw)
         points = edges
-        if config.tanh_squash:   # P(a <= e) = P(u <= atanh of e's place in [-1, 1]), -inf/inf at the ends
+        if config.tanh_squash:  # P(a <= e) = P(u <= atanh of e's place in [-1, 1]), -inf/inf at the ends
             with np.errstate(divide="ignore"):
                 points = np.arctanh(np.clip(2.0 * (edges - low) / (high - low) - 1.0, -1.0, 1.0))
         cdf = stats.norm.cdf(points[None, :], loc[:, None], scale[:, None])
@@ -67,7 +69,7 @@ def mass_over_iterations(metrics: Mapping[str, np.ndarray], seed: int, policy: s
         probs = np.concatenate([np.full((1, bins), 1.0 / bins), special.softmax(logits, axis=-1)])
         cell = np.clip(((np.linspace(low, high, bins) - low) / (high - low) * cells).astype(int), 0, cells - 1)
         mass = np.zeros((probs.shape[0], cells))
-        np.add.at(mass, (slice(None), cell), probs)   # each grid point's mass into the cell it falls in
+        np.add.at(mass, (slice(None), cell), probs)  # each grid point's mass into the cell it falls in
         return mass
     else:
         raise ValueError(f"no action distribution for policy {policy!r}")
@@ -83,8 +85,14 @@ def heatmap(ax: Any, mass: np.ndarray, low: float, high: float, title: str, peak
     from matplotlib.colors import LogNorm
 
     floor = 1e-4
-    image = ax.imshow(np.clip(mass.T, floor, 1.0), origin="lower", aspect="auto",
-                      extent=(-0.5, mass.shape[0] - 0.5, low, high), cmap="magma", norm=LogNorm(vmin=floor, vmax=1.0))
+    image = ax.imshow(
+        np.clip(mass.T, floor, 1.0),
+        origin="lower",
+        aspect="auto",
+        extent=(-0.5, mass.shape[0] - 0.5, low, high),
+        cmap="magma",
+        norm=LogNorm(vmin=floor, vmax=1.0),
+    )
     for p in peaks:
         ax.axhline(p, color="white", lw=0.6, ls=":")
     ax.set_xlabel("PPO iteration")
@@ -105,8 +113,9 @@ def band(ax: Any, x: np.ndarray, values: np.ndarray, label: str, color: str | No
     ax.fill_between(x, low, high, color=line.get_color(), alpha=0.2, lw=0)
 
 
-def rate_band(ax: Any, x: Sequence[float], flags: Sequence[np.ndarray], label: str, color: str | None = None,
-              marker: str = "o") -> None:
+def rate_band(
+    ax: Any, x: Sequence[float], flags: Sequence[np.ndarray], label: str, color: str | None = None, marker: str = "o"
+) -> None:
     """A rate per x (share of True among the seeds) with its Wilson 95% interval as a band."""
     ci = np.array([wilson_ci(int(np.sum(f)), len(f)) for f in flags])
     (line,) = ax.plot(x, ci[:, 0], marker=marker, lw=1.6, label=label, color=color)

@@ -26,8 +26,12 @@ DEFAULT = ["discrete-bandit", "--objective", "all", "--seeds", "20"]
 def timed_run(args: list[str], cache: str, out: Path) -> float:
     env = dict(os.environ, PPO_JAX_CACHE=cache)
     start = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "ppo_jax.cli.main", "train", *args, "--out", str(out), "--no-progress"],
-                   env=env, check=True, stdout=subprocess.DEVNULL)
+    subprocess.run(
+        [sys.executable, "-m", "ppo_jax.cli.main", "train", *args, "--out", str(out), "--no-progress"],
+        env=env,
+        check=True,
+        stdout=subprocess.DEVNULL,
+    )
     return time.perf_counter() - start
 
 
@@ -37,7 +41,7 @@ def read_summaries(out: Path) -> list[dict]:
 
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    extra = argv[argv.index("--") + 1:] if "--" in argv else DEFAULT
+    extra = argv[argv.index("--") + 1 :] if "--" in argv else DEFAULT
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=3)
     opts = parser.parse_args(argv[: argv.index("--")] if "--" in argv else argv)
@@ -56,9 +60,11 @@ def main(argv=None) -> int:
     print(f"  first (empty cache): median {statistics.median(first):.1f} s  runs {[round(t, 1) for t in first]}")
     print(f"  warm (cache):    median {statistics.median(warm):.1f} s  runs {[round(t, 1) for t in warm]}")
     for c, w in zip(reported_cold, reported_warm):
-        print(f"  {c['objective']}/{c['policy']}: {c['steps_per_second']:,.0f} steps/s, compile {c['compile_seconds']:.1f} s"
-              f" (last cold run); {w['steps_per_second']:,.0f} steps/s, compile {w['compile_seconds']:.1f} s (last warm"
-              f" run); {c['device']}, jax {c['jax_version']}")
+        print(
+            f"  {c['objective']}/{c['policy']}: {c['steps_per_second']:,.0f} steps/s, "
+            f"compile {c['compile_seconds']:.1f} s (last cold run); {w['steps_per_second']:,.0f} steps/s, compile {w['compile_seconds']:.1f} s (last warm"
+            f" run); {c['device']}, jax {c['jax_version']}"
+        )
     return 0
 
 

@@ -27,14 +27,15 @@ def main(argv: list[str] | None = None) -> None:
     import envs
     import ppo_jax.core.advantages as advantages
     from ppo_jax.core.config import PRESETS, PPOConfig
-    from ppo_jax.run.runtime import configure_runtime
     from ppo_jax.core.train import make_trainer
+    from ppo_jax.run.runtime import configure_runtime
 
     configure_runtime()
     print(jax.devices()[0].device_kind, "jax", jax.__version__, flush=True)
     env = envs.make(args.env)
-    config = PPOConfig(**{**PRESETS["brax"], "iterations": 1, "eval_envs": 0, "num_envs": args.envs,
-                          "batch_size": args.envs * 80})
+    config = PPOConfig(
+        **{**PRESETS["brax"], "iterations": 1, "eval_envs": 0, "num_envs": args.envs, "batch_size": args.envs * 80}
+    )
     default = advantages.SHORT_RECURSION
     try:
         for label, threshold in (("looped GAE", 0), ("unrolled GAE", default)):
@@ -50,9 +51,11 @@ def main(argv: list[str] | None = None) -> None:
                 state, _ = jax.block_until_ready(step(state))
                 times.append(time.perf_counter() - start)
             median = statistics.median(times[1:])
-            print(f"{label}: compile {compile_seconds:.1f} s, median iteration {median * 1e3:.1f} ms = "
-                  f"{config.batch_size / median:,.0f} env steps/s; all (ms) {[round(t * 1e3, 1) for t in times]}",
-                  flush=True)
+            print(
+                f"{label}: compile {compile_seconds:.1f} s, median iteration {median * 1e3:.1f} ms = "
+                f"{config.batch_size / median:,.0f} env steps/s; all (ms) {[round(t * 1e3, 1) for t in times]}",
+                flush=True,
+            )
     finally:
         advantages.SHORT_RECURSION = default
 

@@ -15,8 +15,10 @@ from experiments.sweep import Sweep, SweepResult
 NAME = "beta-vs-gaussian"
 KIND = "mjx"
 DESCRIPTION = "MuJoCo on MJX: Beta vs Gaussian policy (clip, paper preset); Beta >= Gaussian on most tasks."
-VARIANTS = [({"policy": "beta"}, {"policy": "beta", "objective": "clip"}),
-            ({"policy": "gaussian"}, {"policy": "gaussian", "objective": "clip"})]
+VARIANTS = [
+    ({"policy": "beta"}, {"policy": "beta", "objective": "clip"}),
+    ({"policy": "gaussian"}, {"policy": "gaussian", "objective": "clip"}),
+]
 
 
 def plan(options: Options) -> Sweep:
@@ -24,8 +26,14 @@ def plan(options: Options) -> Sweep:
 
 
 def claims(result: SweepResult):
-    return compare_claims(result, "policy", "beta", "gaussian", "Beta >= Gaussian on most tasks",
-                          {"humanoid": "Beta ~1500 vs Gaussian ~750 at 1M steps (ref figure)"})
+    return compare_claims(
+        result,
+        "policy",
+        "beta",
+        "gaussian",
+        "Beta >= Gaussian on most tasks",
+        {"humanoid": "Beta ~1500 vs Gaussian ~750 at 1M steps (ref figure)"},
+    )
 
 
 def figures(result: SweepResult, out: Path):

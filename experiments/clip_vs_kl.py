@@ -1,4 +1,4 @@
-"""clip-vs-kl: with a Beta policy, the clipped objective against the KL penalty (reverse, beta 3) on the MuJoCo tasks (MJX).
+"""clip-vs-kl: with a Beta policy, the clipped objective against the KL penalty (reverse, beta 3) on MJX tasks.
 
 The paper: KL-regularised PPO is comparable or better except on Humanoid. The KL runs use no
 clipping (the paper sets eps to 1e8; here the KL objectives do not clip at all).
@@ -15,8 +15,10 @@ from experiments.sweep import Sweep, SweepResult
 NAME = "clip-vs-kl"
 KIND = "mjx"
 DESCRIPTION = "MuJoCo on MJX, Beta policy: clip vs KL penalty (reverse); KL comparable or better except Humanoid."
-VARIANTS = [({"objective": "kl-reverse"}, {"policy": "beta", "objective": "kl-reverse"}),
-            ({"objective": "clip"}, {"policy": "beta", "objective": "clip"})]
+VARIANTS = [
+    ({"objective": "kl-reverse"}, {"policy": "beta", "objective": "kl-reverse"}),
+    ({"objective": "clip"}, {"policy": "beta", "objective": "clip"}),
+]
 
 
 def plan(options: Options) -> Sweep:
@@ -24,8 +26,14 @@ def plan(options: Options) -> Sweep:
 
 
 def claims(result: SweepResult):
-    return compare_claims(result, "objective", "kl-reverse", "clip", "KL comparable or better, except Humanoid",
-                          {"humanoid": "clip better (KL not tuned for Humanoid)"})
+    return compare_claims(
+        result,
+        "objective",
+        "kl-reverse",
+        "clip",
+        "KL comparable or better, except Humanoid",
+        {"humanoid": "clip better (KL not tuned for Humanoid)"},
+    )
 
 
 def figures(result: SweepResult, out: Path):

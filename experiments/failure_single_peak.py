@@ -1,4 +1,4 @@
-"""failure-single-peak: failure mode 1, a Gaussian policy with clipping climbs onto a narrow reward peak and then drifts off it.
+"""failure-single-peak: failure mode 1, a clipped Gaussian policy climbs onto a narrow reward peak, then drifts off.
 
 Set-up (the paper's): reward 1 on (-1.0, -0.8), 0 elsewhere, noise N(0, 0.1^2), bounds [-1.5, 1.5];
 Gaussian, Beta (near-uniform init) and discretized (31 bins, 0.1 apart) x clip / kl-forward /
@@ -20,27 +20,45 @@ from ppo_jax.io.stats import bootstrap_ci
 
 NAME = "failure-single-peak"
 KIND = "bandit"
-DESCRIPTION = ("Failure mode 1: reward only on the narrow interval (-1.0, -0.8). A Gaussian policy with clipping "
-               "climbs onto it, concentrates, then drifts off; the KL penalties or a Beta / discretized policy stay.")
+DESCRIPTION = (
+    "Failure mode 1: reward only on the narrow interval (-1.0, -0.8). A Gaussian policy with clipping "
+    "climbs onto it, concentrates, then drifts off; the KL penalties or a Beta / discretized policy stay."
+)
 OBJECTIVES = ("clip", "kl-forward", "kl-reverse")
 POLICIES = ("gaussian", "beta", "discretized")
 # (policy, objective) -> the paper's final mean reward (ref: the authors' code) and the tolerance
 # on |measured - paper| that counts as agreeing when the paper's number is outside the CI.
-PAPER = {("gaussian", "clip"): (0.01, 0.05), ("gaussian", "kl-forward"): (0.72, 0.15),
-         ("gaussian", "kl-reverse"): (0.995, 0.1),
-         **{("beta", o): (0.9, 0.1) for o in OBJECTIVES}, **{("discretized", o): (1.0, 0.05) for o in OBJECTIVES}}
+PAPER = {
+    ("gaussian", "clip"): (0.01, 0.05),
+    ("gaussian", "kl-forward"): (0.72, 0.15),
+    ("gaussian", "kl-reverse"): (0.995, 0.1),
+    **{("beta", o): (0.9, 0.1) for o in OBJECTIVES},
+    **{("discretized", o): (1.0, 0.05) for o in OBJECTIVES},
+}
 
 
 def plan(options: Options) -> Sweep:
     seeds = seeds_of(options, default=20, quick=20)
-    grid = [("gaussian", "clip"), ("gaussian", "kl-reverse")] if options.quick else [
-        (p, o) for p in POLICIES for o in OBJECTIVES]
+    grid = (
+        [("gaussian", "clip"), ("gaussian", "kl-reverse")]
+        if options.quick
+        else [(p, o) for p in POLICIES for o in OBJECTIVES]
+    )
     configurations = []
     for policy, objective in grid:
-        config, env_params = configure("single-peak", options, ("objective", "policy"),
-                                       {"objective": objective, "policy": policy})
-        configurations.append(Configuration(f"{objective}_{policy}", {"objective": objective, "policy": policy},
-                                            "single-peak", env_params, config, seeds))
+        config, env_params = configure(
+            "single-peak", options, ("objective", "policy"), {"objective": objective, "policy": policy}
+        )
+        configurations.append(
+            Configuration(
+                f"{objective}_{policy}",
+                {"objective": objective, "policy": policy},
+                "single-peak",
+                env_params,
+                config,
+                seeds,
+            )
+        )
     return Sweep(NAME, tuple(configurations))
 
 
@@ -61,25 +79,48 @@ def claims(result: SweepResult) -> list[Claim]:
         agrees = low <= paper <= high or abs(mean - paper) <= tol
         note = ""
         if policy == "gaussian" and objective != "clip":
-            note = ("A Gaussian under a KL penalty still drifts off the peak in some seeds (its score weights "
-                    "tail samples as under clipping); the seeds that drift pull the mean down, and which seeds "
-                    "drift depends on the noise draws, so 20 seeds spread widely.")
-        out.append(Claim(f"final mean reward, {policy} / {objective}", f"{paper:g} (ref)", fmt_ci(mean, (low, high), 3),
-                         agrees, f"paper inside the bootstrap CI or within {tol:g}", note))
+            note = (
+                "A Gaussian under a KL penalty still drifts off the peak in some seeds (its score weights "
+                "tail samples as under clipping); the seeds that drift pull the mean down, and which seeds "
+                "drift depends on the noise draws, so 20 seeds spread widely."
+            )
+        out.append(
+            Claim(
+                f"final mean reward, {policy} / {objective}",
+                f"{paper:g} (ref)",
+                fmt_ci(mean, (low, high), 3),
+                agrees,
+                f"paper inside the bootstrap CI or within {tol:g}",
+                note,
+            )
+        )
     gaussian_clip = result.select(policy="gaussian", objective="clip")
     if gaussian_clip:
         values = seed_values(result, gaussian_clip[0])
         peak = bootstrap_ci(values["peak_reward"])
         when = float(np.median(values["peak_iteration"]))
-        out.append(Claim("gaussian / clip first climbs onto the peak (best mean reward of a run, median iteration)",
-                         "climbs, drifts off after ~10 iterations", f"{fmt_ci(peak[0], peak[1:])} at iteration {when:.0f}",
-                         peak[0] >= 0.5 and when <= 30, "best reward >= 0.5 by iteration 30"))
+        out.append(
+            Claim(
+                "gaussian / clip first climbs onto the peak (best mean reward of a run, median iteration)",
+                "climbs, drifts off after ~10 iterations",
+                f"{fmt_ci(peak[0], peak[1:])} at iteration {when:.0f}",
+                peak[0] >= 0.5 and when <= 30,
+                "best reward >= 0.5 by iteration 30",
+            )
+        )
     return out
 
 
 def figures(result: SweepResult, out: Path) -> list[Path]:
-    from experiments.bandit_plots import (OBJECTIVE_COLORS, band, heatmap, heatmap_label, mass_over_iterations,
-                                         pyplot, save)
+    from experiments.bandit_plots import (
+        OBJECTIVE_COLORS,
+        band,
+        heatmap,
+        heatmap_label,
+        mass_over_iterations,
+        pyplot,
+        save,
+    )
 
     plt = pyplot()
     first = result.sweep.configurations[0]
@@ -92,22 +133,44 @@ def figures(result: SweepResult, out: Path) -> list[Path]:
     fig, axes = plt.subplots(1, 3, figsize=(14, 3.8), gridspec_kw={"width_ratios": [1, 1.4, 1.4]})
     mean_reward = np.asarray(env.mean_reward(grid[:, None]))
     axes[0].plot(grid, mean_reward, color="black", lw=1.4, label="mean reward")
-    axes[0].fill_between(grid, mean_reward - env.noise, mean_reward + env.noise, color="gray", alpha=0.3,
-                         lw=0, label=f"+- noise std ({env.noise:g})")
+    axes[0].fill_between(
+        grid,
+        mean_reward - env.noise,
+        mean_reward + env.noise,
+        color="gray",
+        alpha=0.3,
+        lw=0,
+        label=f"+- noise std ({env.noise:g})",
+    )
     axes[0].set(xlabel="action a", ylabel="reward", title="reward landscape")
     axes[0].legend(frameon=False, fontsize=8, loc="upper right")
     shown = result.select(policy="gaussian", objective="clip") or [first]
     c = shown[0]
     mass = mass_over_iterations(result.metrics[c.name], 0, c.labels["policy"], c.config, low, high)
-    image = heatmap(axes[1], mass, low, high, f"policy, {c.labels['policy']} / {c.labels['objective']}, seed "
-                    f"{c.seeds[0]} (mass beyond the bounds: at them)", peaks=(env.peak_low, env.peak_high))
+    image = heatmap(
+        axes[1],
+        mass,
+        low,
+        high,
+        f"policy, {c.labels['policy']} / {c.labels['objective']}, seed {c.seeds[0]} (mass beyond the bounds: at them)",
+        peaks=(env.peak_low, env.peak_high),
+    )
     fig.colorbar(image, ax=axes[1], label=heatmap_label(low, high))
     for c in result.select(policy="gaussian"):
         reward = result.metrics[c.name]["reward"]
-        band(axes[2], np.arange(1, reward.shape[1] + 1), reward, c.labels["objective"],
-             OBJECTIVE_COLORS[c.labels["objective"]])
-    axes[2].set(xlabel="PPO iteration", ylabel="mean reward of the batch", ylim=(-0.05, 1.1),
-                title=f"Gaussian: mean and 95% CI over {len(first.seeds)} seeds")
+        band(
+            axes[2],
+            np.arange(1, reward.shape[1] + 1),
+            reward,
+            c.labels["objective"],
+            OBJECTIVE_COLORS[c.labels["objective"]],
+        )
+    axes[2].set(
+        xlabel="PPO iteration",
+        ylabel="mean reward of the batch",
+        ylim=(-0.05, 1.1),
+        title=f"Gaussian: mean and 95% CI over {len(first.seeds)} seeds",
+    )
     axes[2].legend(frameon=False, fontsize=8)
     paths.append(save(fig, Path(out) / "single_peak.png"))
 
@@ -118,14 +181,25 @@ def figures(result: SweepResult, out: Path) -> list[Path]:
         ax = axes[0][j]
         for c in result.select(policy=policy):
             reward = result.metrics[c.name]["reward"]
-            band(ax, np.arange(1, reward.shape[1] + 1), reward, c.labels["objective"],
-                 OBJECTIVE_COLORS[c.labels["objective"]])
+            band(
+                ax,
+                np.arange(1, reward.shape[1] + 1),
+                reward,
+                c.labels["objective"],
+                OBJECTIVE_COLORS[c.labels["objective"]],
+            )
         ax.set(xlabel="PPO iteration", ylabel="mean reward of the batch", ylim=(-0.05, 1.1), title=policy)
         ax.legend(frameon=False, fontsize=8)
         c = (result.select(policy=policy, objective="clip") or result.select(policy=policy))[0]
         mass = mass_over_iterations(result.metrics[c.name], 0, policy, c.config, low, high)
-        image = heatmap(axes[1][j], mass, low, high, f"{policy} / {c.labels['objective']}, seed {c.seeds[0]}",
-                        peaks=(env.peak_low, env.peak_high))
+        image = heatmap(
+            axes[1][j],
+            mass,
+            low,
+            high,
+            f"{policy} / {c.labels['objective']}, seed {c.seeds[0]}",
+            peaks=(env.peak_low, env.peak_high),
+        )
         fig.colorbar(image, ax=axes[1][j], label=heatmap_label(low, high))
     fig.suptitle("Failure mode 1 by policy: mean reward (95% CI over seeds) and one run's policy density", fontsize=10)
     paths.append(save(fig, Path(out) / "single_peak_policies.png"))

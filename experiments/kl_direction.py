@@ -14,8 +14,11 @@ from experiments.sweep import Sweep, SweepResult
 NAME = "kl-direction"
 KIND = "mjx"
 DESCRIPTION = "MuJoCo on MJX: KL(old||new) vs KL(new||old) penalty, Gaussian and Beta; little difference."
-VARIANTS = [({"variant": f"{policy}-{objective}"}, {"policy": policy, "objective": objective})
-            for policy in ("gaussian", "beta") for objective in ("kl-forward", "kl-reverse")]
+VARIANTS = [
+    ({"variant": f"{policy}-{objective}"}, {"policy": policy, "objective": objective})
+    for policy in ("gaussian", "beta")
+    for objective in ("kl-forward", "kl-reverse")
+]
 
 
 def plan(options: Options) -> Sweep:
@@ -23,8 +26,9 @@ def plan(options: Options) -> Sweep:
 
 
 def claims(result: SweepResult):
-    return (compare_claims(result, "variant", "gaussian-kl-reverse", "gaussian-kl-forward", "little difference")
-            + compare_claims(result, "variant", "beta-kl-reverse", "beta-kl-forward", "little difference"))
+    return compare_claims(
+        result, "variant", "gaussian-kl-reverse", "gaussian-kl-forward", "little difference"
+    ) + compare_claims(result, "variant", "beta-kl-reverse", "beta-kl-forward", "little difference")
 
 
 def figures(result: SweepResult, out: Path):

@@ -1,4 +1,4 @@
-"""kl-symmetry: KL(old || new) against KL(new || old) after every PPO update; the paper finds them nearly equal (correlation ~1).
+"""kl-symmetry: KL(old || new) against KL(new || old) after every update; the paper finds them nearly equal.
 
 Set-up: clip (the objective that constrains neither KL), 20 seeds, the paper's bandit set-ups:
 single-peak with a Gaussian and with a Beta policy, and the 100-armed discrete bandit. Both KLs
@@ -20,8 +20,10 @@ from ppo_jax.io.stats import bootstrap_ci
 
 NAME = "kl-symmetry"
 KIND = "bandit"
-DESCRIPTION = ("KL(pi_old || pi_new) and KL(pi_new || pi_old), recorded after every update, are nearly equal "
-               "(correlation ~1), so the two KL penalties differ little in practice.")
+DESCRIPTION = (
+    "KL(pi_old || pi_new) and KL(pi_new || pi_old), recorded after every update, are nearly equal "
+    "(correlation ~1), so the two KL penalties differ little in practice."
+)
 SETUPS = (("single-peak", "gaussian"), ("single-peak", "beta"), ("discrete-bandit", "softmax"))
 
 
@@ -29,11 +31,19 @@ def plan(options: Options) -> Sweep:
     seeds = seeds_of(options, default=20, quick=5)
     configurations = []
     for env_name, policy in SETUPS:
-        config, env_params = configure(env_name, options, ("objective", "policy"),
-                                       {"objective": "clip", "policy": policy})
-        configurations.append(Configuration(f"{env_name}_{policy}", {"env": env_name, "policy": policy,
-                                                                     "objective": "clip"},
-                                            env_name, env_params, config, seeds))
+        config, env_params = configure(
+            env_name, options, ("objective", "policy"), {"objective": "clip", "policy": policy}
+        )
+        configurations.append(
+            Configuration(
+                f"{env_name}_{policy}",
+                {"env": env_name, "policy": policy, "objective": "clip"},
+                env_name,
+                env_params,
+                config,
+                seeds,
+            )
+        )
     return Sweep(NAME, tuple(configurations))
 
 
@@ -46,8 +56,10 @@ def pearson(x: np.ndarray, y: np.ndarray) -> float:
 def seed_values(result: SweepResult, configuration: Configuration) -> dict[str, np.ndarray]:
     m = result.metrics[configuration.name]
     forward, reverse = np.asarray(m["kl_old_new"]), np.asarray(m["kl_new_old"])
-    return {"kl_correlation": np.array([pearson(forward[s], reverse[s]) for s in range(forward.shape[0])]),
-            "kl_ratio_median": np.median(reverse / np.maximum(forward, 1e-12), axis=1)}
+    return {
+        "kl_correlation": np.array([pearson(forward[s], reverse[s]) for s in range(forward.shape[0])]),
+        "kl_ratio_median": np.median(reverse / np.maximum(forward, 1e-12), axis=1),
+    }
 
 
 def claims(result: SweepResult) -> list[Claim]:
@@ -56,9 +68,15 @@ def claims(result: SweepResult) -> list[Claim]:
         m = result.metrics[c.name]
         pooled = pearson(m["kl_old_new"], m["kl_new_old"])
         ratio = bootstrap_ci(seed_values(result, c)["kl_ratio_median"])
-        out.append(Claim(f"corr(KL(old||new), KL(new||old)), {c.labels['env']} / {c.labels['policy']}",
-                         "~1 (MuJoCo)", f"{pooled:.3f} (all seeds x iterations); median ratio {ratio[0]:.2f}",
-                         pooled >= 0.9, "correlation >= 0.9"))
+        out.append(
+            Claim(
+                f"corr(KL(old||new), KL(new||old)), {c.labels['env']} / {c.labels['policy']}",
+                "~1 (MuJoCo)",
+                f"{pooled:.3f} (all seeds x iterations); median ratio {ratio[0]:.2f}",
+                pooled >= 0.9,
+                "correlation >= 0.9",
+            )
+        )
     return out
 
 
@@ -75,9 +93,16 @@ def figures(result: SweepResult, out: Path) -> list[Path]:
         ax.scatter(x[keep], y[keep], s=4, alpha=0.4, color=POLICY_COLORS.get(c.labels["policy"]), lw=0)
         lo, hi = min(x[keep].min(), y[keep].min()), max(x[keep].max(), y[keep].max())
         ax.plot([lo, hi], [lo, hi], color="black", lw=0.8, ls="--", label="KL(old||new) = KL(new||old)")
-        ax.set(xscale="log", yscale="log", xlabel="KL(pi_old || pi_new)", ylabel="KL(pi_new || pi_old)",
-               title=f"{c.labels['env']} / {c.labels['policy']}: r = {pearson(x, y):.3f}")
+        ax.set(
+            xscale="log",
+            yscale="log",
+            xlabel="KL(pi_old || pi_new)",
+            ylabel="KL(pi_new || pi_old)",
+            title=f"{c.labels['env']} / {c.labels['policy']}: r = {pearson(x, y):.3f}",
+        )
         ax.legend(frameon=False, fontsize=8, loc="upper left")
-    fig.suptitle(f"KL in both directions after each update ({len(configurations[0].seeds)} seeds x every iteration, clip)",
-                 fontsize=10)
+    fig.suptitle(
+        f"KL in both directions after each update ({len(configurations[0].seeds)} seeds x every iteration, clip)",
+        fontsize=10,
+    )
     return [save(fig, Path(out) / "kl_symmetry.png")]

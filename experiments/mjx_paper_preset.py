@@ -26,8 +26,8 @@ import numpy as np
 
 from ppo_jax.core.config import PRESETS
 
-STEPS_PER_ITERATION = PRESETS["paper"]["batch_size"]   # env steps per seed per iteration
-FINAL_WINDOW = 10   # iterations the final return averages: MuJoCo training returns are noisy from one to the next
+STEPS_PER_ITERATION = PRESETS["paper"]["batch_size"]  # env steps per seed per iteration
+FINAL_WINDOW = 10  # iterations the final return averages: MuJoCo training returns are noisy from one to the next
 
 
 def main(argv=None) -> int:
@@ -51,9 +51,9 @@ def main(argv=None) -> int:
     import envs
     from ppo_jax.io.atomic import write_json
     from ppo_jax.io.results import final_return
+    from ppo_jax.io.stats import mean_ci
     from ppo_jax.run.runner import run_seeds
     from ppo_jax.run.runtime import configure_runtime
-    from ppo_jax.io.stats import mean_ci
 
     configure_runtime()
     # SIGTERM (e.g. `timeout`) stops the run at the end of the chunk in flight; what was done is reported.
@@ -63,8 +63,13 @@ def main(argv=None) -> int:
     env = envs.make(args.env)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    report = {"env": args.env, "device": str(jax.devices()[0].device_kind), "jax_version": jax.__version__,
-              "seeds": args.seeds, "runs": []}
+    report = {
+        "env": args.env,
+        "device": str(jax.devices()[0].device_kind),
+        "jax_version": jax.__version__,
+        "seeds": args.seeds,
+        "runs": [],
+    }
     for policy in args.policies.split(","):
         config = spec.default_config("paper").replace(policy=policy, objective=args.objective)
         if args.iterations:
@@ -74,29 +79,44 @@ def main(argv=None) -> int:
         def progress(done, metrics, policy=policy, start=start):
             if metrics is not None and "eval_return" in metrics and np.isfinite(metrics["eval_return"][:, -1]).all():
                 ret, ev = metrics["episode_return"][:, -1], metrics["eval_return"][:, -1]
-                print(f"  {policy} it {done}/{config.iterations} return {ret.mean():.1f} eval {ev.mean():.1f} "
-                      f"(t={time.perf_counter() - start:.0f}s)", flush=True)
+                print(
+                    f"  {policy} it {done}/{config.iterations} return {ret.mean():.1f} eval {ev.mean():.1f} "
+                    f"(t={time.perf_counter() - start:.0f}s)",
+                    flush=True,
+                )
 
         if received:
             break
         result = run_seeds(config, env, range(args.seeds), progress=progress, should_stop=lambda: bool(received))
         wall = time.perf_counter() - start
         final = final_return(result.metrics, FINAL_WINDOW)
-        row = {"policy": policy, "objective": args.objective, "iterations": config.iterations,
-               "iterations_done": result.done, "completed": result.completed,
-               "final_eval_return": (result.metrics["eval_return"][:, -1].tolist()
-                                     if "eval_return" in result.metrics else None),
-               "env_steps_per_seed": config.env_steps, "final_return": final.tolist(),
-               "final_return_mean_ci95": list(mean_ci(final)), "final_return_window": FINAL_WINDOW,
-               "wall_seconds": wall, **result.timing()}
+        row = {
+            "policy": policy,
+            "objective": args.objective,
+            "iterations": config.iterations,
+            "iterations_done": result.done,
+            "completed": result.completed,
+            "final_eval_return": (
+                result.metrics["eval_return"][:, -1].tolist() if "eval_return" in result.metrics else None
+            ),
+            "env_steps_per_seed": config.env_steps,
+            "final_return": final.tolist(),
+            "final_return_mean_ci95": list(mean_ci(final)),
+            "final_return_window": FINAL_WINDOW,
+            "wall_seconds": wall,
+            **result.timing(),
+        }
         report["runs"].append(row)
         np.savez_compressed(out / f"curves_{policy}.npz", **result.metrics)
         m, lo, hi = row["final_return_mean_ci95"]
         if not result.completed:
             print(f"stopped by SIGTERM at iteration {result.done} of {config.iterations}", flush=True)
-        print(f"{args.env} {policy}/{args.objective}: final return {m:.1f} [{lo:.1f}, {hi:.1f}] over "
-              f"{args.seeds} seeds; wall {wall:.0f}s, compile {result.compile_seconds:.0f}s, "
-              f"{result.steps_per_second:,.0f} steps/s", flush=True)
+        print(
+            f"{args.env} {policy}/{args.objective}: final return {m:.1f} [{lo:.1f}, {hi:.1f}] over "
+            f"{args.seeds} seeds; wall {wall:.0f}s, compile {result.compile_seconds:.0f}s, "
+            f"{result.steps_per_second:,.0f} steps/s",
+            flush=True,
+        )
     write_json(out / "mjx_paper_preset.json", report)
     return 0
 

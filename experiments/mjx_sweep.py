@@ -10,8 +10,9 @@ returns, which the paper plots, are noisy from one iteration to the next.
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -21,8 +22,16 @@ from experiments.sweep import Configuration, Sweep, SweepResult, final_values
 from ppo_jax.core.config import ConfigError
 from ppo_jax.io.stats import bootstrap_ci, mean_ci_along
 
-PAPER_TASKS = ("walker2d", "humanoid", "swimmer", "hopper", "halfcheetah", "inverted-pendulum", "reacher",
-               "inverted-double-pendulum")
+PAPER_TASKS = (
+    "walker2d",
+    "humanoid",
+    "swimmer",
+    "hopper",
+    "halfcheetah",
+    "inverted-pendulum",
+    "reacher",
+    "inverted-double-pendulum",
+)
 FINAL_WINDOW = 10
 QUICK_TASK = "inverted-pendulum"
 QUICK_ENV = {"episode_length": 8}
@@ -30,8 +39,9 @@ QUICK_ENV = {"episode_length": 8}
 QUICK_CONFIG = dict(iterations=3, batch_size=32, num_envs=4, minibatches=2, epochs=2, eval_envs=0)
 
 
-def plan_tasks(name: str, options: Options, variants: Sequence[tuple[Mapping[str, Any], Mapping[str, Any]]],
-               swept: tuple[str, ...]) -> Sweep:
+def plan_tasks(
+    name: str, options: Options, variants: Sequence[tuple[Mapping[str, Any], Mapping[str, Any]]], swept: tuple[str, ...]
+) -> Sweep:
     """tasks x variants; each variant is (labels, config changes). Validated, nothing compiled."""
     from envs.registry import ENVS
 
@@ -45,11 +55,13 @@ def plan_tasks(name: str, options: Options, variants: Sequence[tuple[Mapping[str
     for task in tasks:
         for labels, changes in variants:
             quick = dict(QUICK_CONFIG) if options.quick else {}
-            config, env_params = configure(task, options, swept, {**quick, **changes},
-                                           QUICK_ENV if options.quick else None, preset="paper")
+            config, env_params = configure(
+                task, options, swept, {**quick, **changes}, QUICK_ENV if options.quick else None, preset="paper"
+            )
             tag = "_".join(str(v) for v in labels.values())
-            configurations.append(Configuration(f"{task}_{tag}", {"task": task, **labels}, task, env_params,
-                                                config, seeds))
+            configurations.append(
+                Configuration(f"{task}_{tag}", {"task": task, **labels}, task, env_params, config, seeds)
+            )
     return Sweep(name, tuple(configurations), final_window=FINAL_WINDOW)
 
 
@@ -68,8 +80,9 @@ def iterations_done(result: SweepResult, c: Configuration) -> int:
     return int(np.asarray(result.metrics[c.name]["episode_return"]).shape[1])
 
 
-def compare_claims(result: SweepResult, label: str, a: Any, b: Any, claim: str,
-                   paper: Mapping[str, str] | None = None) -> list[Claim]:
+def compare_claims(
+    result: SweepResult, label: str, a: Any, b: Any, claim: str, paper: Mapping[str, str] | None = None
+) -> list[Claim]:
     """Per task: variant `a` against `b` (values of `label`) by final return; then how many tasks
     have a >= b. `paper` gives the paper's reading for some tasks."""
     out, ahead, tasks = [], 0, tasks_of(result)
@@ -80,16 +93,23 @@ def compare_claims(result: SweepResult, label: str, a: Any, b: Any, claim: str,
         ma, mb = final_ci(result, ca, upto), final_ci(result, cb, upto)
         ahead += ma[0] >= mb[0]
         cut = "" if upto == ca.config.iterations else f" (at iteration {upto} of {ca.config.iterations}: cut short)"
-        out.append(Claim(f"{task}: final return, {a} vs {b}{cut}", (paper or {}).get(task, claim),
-                         f"{fmt_ci(ma[0], ma[1:], 0)} vs {fmt_ci(mb[0], mb[1:], 0)}", None))
+        out.append(
+            Claim(
+                f"{task}: final return, {a} vs {b}{cut}",
+                (paper or {}).get(task, claim),
+                f"{fmt_ci(ma[0], ma[1:], 0)} vs {fmt_ci(mb[0], mb[1:], 0)}",
+                None,
+            )
+        )
     out.append(Claim(f"tasks where {a} >= {b} (mean final return)", claim, f"{ahead} of {len(tasks)}", None))
     if result.sweep.configurations[0].config.iterations < 50:
         out.append(Claim("budget", "1M steps per run, 10 seeds", "quick plumbing run: numbers mean nothing", None))
     return out
 
 
-def figures_by_task(result: SweepResult, out: Path, label: str, filename: str, title: str,
-                    extra_metric: str | None = None) -> list[Path]:
+def figures_by_task(
+    result: SweepResult, out: Path, label: str, filename: str, title: str, extra_metric: str | None = None
+) -> list[Path]:
     """One panel per task: mean episode return over env steps, one line per value of `label`, with a
     95% t-band over seeds; `extra_metric` adds a second row (e.g. advantage_std)."""
     from experiments.bandit_plots import pyplot, save
@@ -110,8 +130,11 @@ def figures_by_task(result: SweepResult, out: Path, label: str, filename: str, t
                 mean, low, high = mean_ci_along(values)
                 (line,) = ax.plot(steps, mean, lw=1.4, label=f"{c.labels[label]} (n={values.shape[0]})")
                 ax.fill_between(steps, low, high, color=line.get_color(), alpha=0.2, lw=0)
-            ax.set(title=task, xlabel="environment steps per seed",
-                   ylabel="mean episode return" if metric == "episode_return" else metric)
+            ax.set(
+                title=task,
+                xlabel="environment steps per seed",
+                ylabel="mean episode return" if metric == "episode_return" else metric,
+            )
             ax.legend(frameon=False, fontsize=7)
     for j in range(len(tasks), grid_rows * cols):
         r, col = divmod(j, cols)

@@ -14,8 +14,9 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+from collections.abc import Mapping
 from types import ModuleType
-from typing import Any, Mapping
+from typing import Any
 
 from ppo_jax.core.config import ConfigError, apply_overrides
 
@@ -37,11 +38,11 @@ EXPERIMENTS: dict[str, str] = {
 class Options:
     """What the command line may change about an experiment's set-up."""
 
-    seeds: int | None = None                       # None: the experiment's (the paper's) number
-    quick: bool = False                            # a tiny budget that checks the plumbing
-    config_sets: Mapping[str, str] = dataclasses.field(default_factory=dict)   # --set KEY=VALUE
-    env_sets: Mapping[str, str] = dataclasses.field(default_factory=dict)      # --set env.KEY=VALUE
-    tasks: tuple[str, ...] | None = None           # MJX: the tasks to run (default: the experiment's)
+    seeds: int | None = None  # None: the experiment's (the paper's) number
+    quick: bool = False  # a tiny budget that checks the plumbing
+    config_sets: Mapping[str, str] = dataclasses.field(default_factory=dict)  # --set KEY=VALUE
+    env_sets: Mapping[str, str] = dataclasses.field(default_factory=dict)  # --set env.KEY=VALUE
+    tasks: tuple[str, ...] | None = None  # MJX: the tasks to run (default: the experiment's)
 
 
 def get(name: str) -> ModuleType:
@@ -57,8 +58,14 @@ def seeds_of(options: Options, default: int, quick: int) -> tuple[int, ...]:
     return tuple(range(n))
 
 
-def configure(env_name: str, options: Options, swept: tuple[str, ...], config_changes: Mapping[str, Any],
-              env_params: Mapping[str, Any] | None = None, preset: str | None = None) -> tuple[Any, dict[str, Any]]:
+def configure(
+    env_name: str,
+    options: Options,
+    swept: tuple[str, ...],
+    config_changes: Mapping[str, Any],
+    env_params: Mapping[str, Any] | None = None,
+    preset: str | None = None,
+) -> tuple[Any, dict[str, Any]]:
     """(PPOConfig, env parameters) of one configuration: the env's defaults (or `preset`), then the
     experiment's `config_changes` and `env_params`, then the user's --set values on top. A --set of
     a key the experiment sweeps (`swept`) is refused: it would collapse the sweep."""
@@ -67,8 +74,9 @@ def configure(env_name: str, options: Options, swept: tuple[str, ...], config_ch
 
     for key in list(options.config_sets) + [f"env.{k}" for k in options.env_sets]:
         if key in swept:
-            raise ConfigError(f"--set {key}=... changes what this experiment sweeps; allowed: keys other than "
-                              f"{', '.join(swept)}")
+            raise ConfigError(
+                f"--set {key}=... changes what this experiment sweeps; allowed: keys other than {', '.join(swept)}"
+            )
     spec = get_spec(env_name)
     config = apply_overrides(spec.default_config(preset).replace(**config_changes), options.config_sets).validate()
     env_defaults = make(env_name, **dict(env_params or {}))

@@ -7,9 +7,10 @@ a machine without matplotlib can have its figures and report drawn later (`write
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from pathlib import Path
 from types import ModuleType
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -20,12 +21,12 @@ from experiments.sweep import SweepResult, final_values, summarize
 class Claim:
     """One of the paper's claims beside this project's number for it."""
 
-    what: str                 # e.g. "P(converge) at n = 100, clip"
-    paper: str                # the paper's figure as text; "(ref)": from the authors' code
-    measured: str             # this run's number, with its 95% interval
-    agrees: bool | None       # within the stated tolerance; None: nothing to compare numerically
-    tolerance: str = ""       # what "agrees" was tested against
-    note: str = ""            # why it differs, where known (shown when it does)
+    what: str  # e.g. "P(converge) at n = 100, clip"
+    paper: str  # the paper's figure as text; "(ref)": from the authors' code
+    measured: str  # this run's number, with its 95% interval
+    agrees: bool | None  # within the stated tolerance; None: nothing to compare numerically
+    tolerance: str = ""  # what "agrees" was tested against
+    note: str = ""  # why it differs, where known (shown when it does)
 
 
 def fmt_ci(mean: float, interval: Any, digits: int = 2) -> str:
@@ -61,19 +62,35 @@ def write_outputs(module: ModuleType, result: SweepResult, out: Path, figures: b
     for c in result.sweep.configurations:
         values = per_seed[c.name]
         for s, seed in enumerate(c.seeds):
-            rows.append({"configuration": c.name, **c.labels, "seed": seed,
-                         **{k: _scalar(v[s]) for k, v in values.items()}})
-        configurations.append({"name": c.name, "labels": dict(c.labels), "env": c.env_name,
-                               "seeds": len(c.seeds), **result.timing.get(c.name, {}), **summarize(values)})
+            rows.append(
+                {"configuration": c.name, **c.labels, "seed": seed, **{k: _scalar(v[s]) for k, v in values.items()}}
+            )
+        configurations.append(
+            {
+                "name": c.name,
+                "labels": dict(c.labels),
+                "env": c.env_name,
+                "seeds": len(c.seeds),
+                **result.timing.get(c.name, {}),
+                **summarize(values),
+            }
+        )
     # Configurations of one sweep may record different values (a discrete bandit beside a
     # continuous one): one header for all, empty cells where a configuration has no such value.
     header = list(dict.fromkeys(k for row in rows for k in row))
     rows = [{k: row.get(k, "") for k in header} for row in rows]
     atomic_write(out / "results.csv", lambda f: f.write(csv_text(rows)))
-    write_json(out / "summary.json", {"experiment": result.sweep.experiment, "command": result.command,
-                                      "device": result.device, "wall_seconds": result.wall_seconds,
-                                      "final_return_window": result.sweep.final_window,
-                                      "configurations": configurations})
+    write_json(
+        out / "summary.json",
+        {
+            "experiment": result.sweep.experiment,
+            "command": result.command,
+            "device": result.device,
+            "wall_seconds": result.wall_seconds,
+            "final_return_window": result.sweep.final_window,
+            "configurations": configurations,
+        },
+    )
     drawn: list[Path] = []
     missing = None
     if figures:
@@ -92,16 +109,24 @@ def _scalar(v: Any) -> Any:
     return int(v) if isinstance(v, bool) else v
 
 
-def report_text(module: ModuleType, result: SweepResult, figures: list[Path], out: Path,
-                missing: str | None = None) -> str:
+def report_text(
+    module: ModuleType, result: SweepResult, figures: list[Path], out: Path, missing: str | None = None
+) -> str:
     claims = module.claims(result)
     mark = {True: "yes", False: "**no**", None: "-"}
-    lines = [f"# {result.sweep.experiment}", "", module.DESCRIPTION, "",
-             f"- command: `{result.command}`" if result.command else "- command: (not recorded)",
-             f"- device: {result.device}; wall time {result.wall_seconds:.0f} s (compilation included)",
-             f"- configurations: {len(result.sweep.configurations)}, seeds each: "
-             f"{sorted({len(c.seeds) for c in result.sweep.configurations})}", "",
-             "| claim | paper | measured here (95% CI) | agrees | tolerance |", "|---|---|---|---|---|"]
+    lines = [
+        f"# {result.sweep.experiment}",
+        "",
+        module.DESCRIPTION,
+        "",
+        f"- command: `{result.command}`" if result.command else "- command: (not recorded)",
+        f"- device: {result.device}; wall time {result.wall_seconds:.0f} s (compilation included)",
+        f"- configurations: {len(result.sweep.configurations)}, seeds each: "
+        f"{sorted({len(c.seeds) for c in result.sweep.configurations})}",
+        "",
+        "| claim | paper | measured here (95% CI) | agrees | tolerance |",
+        "|---|---|---|---|---|",
+    ]
     lines += [f"| {c.what} | {c.paper} | {c.measured} | {mark[c.agrees]} | {c.tolerance} |" for c in claims]
     differ = [c for c in claims if c.agrees is False]
     lines += ["", "## Where the numbers differ", ""]

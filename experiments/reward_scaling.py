@@ -1,4 +1,4 @@
-"""reward-scaling: rewards divided by the running std of the discounted return, against a constant scale and none (MJX, Gaussian, clip).
+"""reward-scaling: rewards over the running std of the discounted return, a constant scale, and none (MJX).
 
 The paper: a constant scale does as well as the return-std scaling; scaling matters most on
 Humanoid, Walker and Hopper. The paper does not state its constant; 0.1 is used here (MuJoCo's
@@ -17,9 +17,11 @@ NAME = "reward-scaling"
 KIND = "mjx"
 DESCRIPTION = "MuJoCo on MJX: return-std reward scaling vs a constant scale (0.1) vs none; constant matches return-std."
 CONSTANT = 0.1
-VARIANTS = [({"scaling": "return-std"}, {"reward_scaling": "return-std"}),
-            ({"scaling": "constant"}, {"reward_scaling": "constant", "reward_scale": CONSTANT}),
-            ({"scaling": "none"}, {"reward_scaling": "none"})]
+VARIANTS = [
+    ({"scaling": "return-std"}, {"reward_scaling": "return-std"}),
+    ({"scaling": "constant"}, {"reward_scaling": "constant", "reward_scale": CONSTANT}),
+    ({"scaling": "none"}, {"reward_scaling": "none"}),
+]
 
 
 def plan(options: Options) -> Sweep:
@@ -27,8 +29,9 @@ def plan(options: Options) -> Sweep:
 
 
 def claims(result: SweepResult):
-    return (compare_claims(result, "scaling", "constant", "return-std", "constant matches return-std")
-            + compare_claims(result, "scaling", "return-std", "none", "scaling helps; most on humanoid, walker2d, hopper"))
+    return compare_claims(result, "scaling", "constant", "return-std", "constant matches return-std") + compare_claims(
+        result, "scaling", "return-std", "none", "scaling helps; most on humanoid, walker2d, hopper"
+    )
 
 
 def figures(result: SweepResult, out: Path):

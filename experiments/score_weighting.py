@@ -1,4 +1,4 @@
-"""score-weighting: one PPO iteration's per-sample gradient weights, Gaussian vs a Beta of about the same shape (paper Fig. 8).
+"""score-weighting: one iteration's per-sample gradient weights, Gaussian vs a Beta of about the same shape (Fig. 8).
 
 Set-up: single-peak with bounds [-3, 0] (wide, so that the bounds do not matter); a Gaussian
 N(-0.9, 0.1^2), concentrated on the peak as in failure mode 1 just before it drifts off, and the
@@ -27,9 +27,11 @@ from ppo_jax.io.stats import bootstrap_ci
 
 NAME = "score-weighting"
 KIND = "bandit"
-DESCRIPTION = ("Why Gaussian policies fail in mode 1: the Gaussian score function weights samples in the tails "
-               "heavily (growing like (a - mu)^2 / sigma^2), so a few tail samples dominate an update; a Beta of "
-               "the same shape weights its samples more evenly.")
+DESCRIPTION = (
+    "Why Gaussian policies fail in mode 1: the Gaussian score function weights samples in the tails "
+    "heavily (growing like (a - mu)^2 / sigma^2), so a few tail samples dominate an update; a Beta of "
+    "the same shape weights its samples more evenly."
+)
 BOUNDS = (-3.0, 0.0)
 MEAN, STD = -0.9, 0.1
 BATCH = 512
@@ -49,8 +51,10 @@ def policy_params(policy: str) -> dict[str, np.ndarray]:
         return {"loc": np.array([MEAN], np.float32), "log_scale": np.array([np.log(STD)], np.float32)}
     alpha, beta = beta_matching(MEAN, STD, *BOUNDS)
     inverse_softplus = lambda y: y + np.log(-np.expm1(-y))  # noqa: E731  the x with softplus(x) = y
-    return {"alpha_raw": np.array([inverse_softplus(alpha - 1.0)], np.float32),
-            "beta_raw": np.array([inverse_softplus(beta - 1.0)], np.float32)}
+    return {
+        "alpha_raw": np.array([inverse_softplus(alpha - 1.0)], np.float32),
+        "beta_raw": np.array([inverse_softplus(beta - 1.0)], np.float32),
+    }
 
 
 def plan(options: Options) -> Sweep:
@@ -59,10 +63,13 @@ def plan(options: Options) -> Sweep:
     for policy in ("gaussian", "beta"):
         # The Gaussian's parameters below are loc and log_scale of an unsquashed N(MEAN, STD^2):
         # tanh_squash and gaussian_scale are held at their defaults like the swept keys.
-        config, env_params = configure("single-peak", options, ("policy", "env.low", "env.high", "batch_size",
-                                                                "tanh_squash", "gaussian_scale"),
-                                       {"policy": policy, "batch_size": BATCH},
-                                       {"low": BOUNDS[0], "high": BOUNDS[1]})
+        config, env_params = configure(
+            "single-peak",
+            options,
+            ("policy", "env.low", "env.high", "batch_size", "tanh_squash", "gaussian_scale"),
+            {"policy": policy, "batch_size": BATCH},
+            {"low": BOUNDS[0], "high": BOUNDS[1]},
+        )
         configurations.append(Configuration(policy, {"policy": policy}, "single-peak", env_params, config, seeds))
     return Sweep(NAME, tuple(configurations))
 
@@ -86,16 +93,22 @@ def one_iteration(configuration: Configuration):
         actions = jax.vmap(lambda k: family.sample(params, k))(jax.random.split(sample_key, BATCH))
         rewards = env.mean_reward(family.env_action(actions)) + env.noise * jax.random.normal(noise_key, (BATCH,))
         advantages = normalize(rewards - jnp.mean(rewards))
-        grads = flat(score(params, actions))                      # [B, P]
+        grads = flat(score(params, actions))  # [B, P]
         per_sample = advantages[:, None] * grads / BATCH
         total = jnp.sum(per_sample, axis=0)
-        return {"action": actions[:, 0], "reward": rewards, "advantage": advantages,
-                "weight": jnp.linalg.norm(grads, axis=1),
-                "contribution": per_sample @ total / jnp.sum(total ** 2)}
+        return {
+            "action": actions[:, 0],
+            "reward": rewards,
+            "advantage": advantages,
+            "weight": jnp.linalg.norm(grads, axis=1),
+            "contribution": per_sample @ total / jnp.sum(total**2),
+        }
 
     def curve(grid):
         a = grid[:, None]
-        return jnp.exp(jax.vmap(lambda x: family.log_prob(params, x))(a)), jnp.linalg.norm(flat(score(params, a)), axis=1)
+        return jnp.exp(jax.vmap(lambda x: family.log_prob(params, x))(a)), jnp.linalg.norm(
+            flat(score(params, a)), axis=1
+        )
 
     return jax.jit(jax.vmap(batch)), jax.jit(curve)
 
@@ -115,7 +128,9 @@ def run(sweep: Sweep, log=print) -> SweepResult:
         out = {k: np.asarray(v) for k, v in jax.device_get(batch(seed_keys(c.seeds))).items()}
         density, weight = (np.asarray(x) for x in curve(grid))
         S = len(c.seeds)
-        out.update(grid=np.tile(grid, (S, 1)), grid_density=np.tile(density, (S, 1)), grid_weight=np.tile(weight, (S, 1)))
+        out.update(
+            grid=np.tile(grid, (S, 1)), grid_density=np.tile(density, (S, 1)), grid_weight=np.tile(weight, (S, 1))
+        )
         metrics[c.name] = out
         timing[c.name] = {"seconds": time.perf_counter() - t0}
         log(f"  {c.name}: {S} batches of {BATCH} in {timing[c.name]['seconds']:.1f} s")
@@ -128,8 +143,7 @@ def seed_values(result: SweepResult, configuration: Configuration) -> dict[str, 
     k = max(1, int(round(TOP_SHARE * share.shape[1])))
     top = np.sort(share, axis=1)[:, -k:].sum(axis=1) / share.sum(axis=1)
     tail = np.abs(m["action"] - MEAN) > 2 * STD
-    return {"top5_contribution_share": top,
-            "tail_contribution_share": (share * tail).sum(axis=1) / share.sum(axis=1)}
+    return {"top5_contribution_share": top, "tail_contribution_share": (share * tail).sum(axis=1) / share.sum(axis=1)}
 
 
 def claims(result: SweepResult) -> list[Claim]:
@@ -138,16 +152,23 @@ def claims(result: SweepResult) -> list[Claim]:
     tg, tb = bootstrap_ci(g["top5_contribution_share"]), bootstrap_ci(b["top5_contribution_share"])
     wg, wb = bootstrap_ci(g["tail_contribution_share"]), bootstrap_ci(b["tail_contribution_share"])
     return [
-        Claim("share of the update from the top 5% of samples: Gaussian vs Beta",
-              "Gaussian: a few tail samples dominate; Beta: even",
-              f"Gaussian {fmt_ci(tg[0], tg[1:])} vs Beta {fmt_ci(tb[0], tb[1:])}", tg[1] > tb[2],
-              "Gaussian's CI above Beta's"),
-        Claim("share of the update from tail samples (|a - mean| > 2 std): Gaussian vs Beta",
-              "Gaussian's tail samples dominate", f"Gaussian {fmt_ci(wg[0], wg[1:])} vs Beta {fmt_ci(wb[0], wb[1:])}",
-              wg[1] > wb[2], "Gaussian's CI above Beta's",
-              "A Beta matched in mean and std to a narrow Gaussian has large alpha and beta (about 130 and 56 "
-              "here) and is itself close to a Gaussian, so the two weightings differ less than in the paper's "
-              "figure, whose exact policies are not stated; the difference grows as the policy widens."),
+        Claim(
+            "share of the update from the top 5% of samples: Gaussian vs Beta",
+            "Gaussian: a few tail samples dominate; Beta: even",
+            f"Gaussian {fmt_ci(tg[0], tg[1:])} vs Beta {fmt_ci(tb[0], tb[1:])}",
+            tg[1] > tb[2],
+            "Gaussian's CI above Beta's",
+        ),
+        Claim(
+            "share of the update from tail samples (|a - mean| > 2 std): Gaussian vs Beta",
+            "Gaussian's tail samples dominate",
+            f"Gaussian {fmt_ci(wg[0], wg[1:])} vs Beta {fmt_ci(wb[0], wb[1:])}",
+            wg[1] > wb[2],
+            "Gaussian's CI above Beta's",
+            "A Beta matched in mean and std to a narrow Gaussian has large alpha and beta (about 130 and 56 "
+            "here) and is itself close to a Gaussian, so the two weightings differ less than in the paper's "
+            "figure, whose exact policies are not stated; the difference grows as the policy widens.",
+        ),
     ]
 
 
@@ -166,14 +187,21 @@ def figures(result: SweepResult, out: Path) -> list[Path]:
         axes[row][1].set(xlabel="action a", ylabel="policy density", title="policy distribution")
         axes[row][2].plot(m["grid"][0], m["grid_weight"][0], color="black", lw=1, label="|grad log pi(a)|")
         axes[row][2].scatter(a, m["weight"][0], s=6, alpha=0.5, color=color, lw=0, label="the samples")
-        axes[row][2].set(xlabel="action a", ylabel="|grad_theta log pi(a)|", yscale="log",
-                         title="per-sample weight in the gradient")
+        axes[row][2].set(
+            xlabel="action a", ylabel="|grad_theta log pi(a)|", yscale="log", title="per-sample weight in the gradient"
+        )
         axes[row][2].legend(frameon=False, fontsize=8)
         axes[row][3].scatter(a, m["contribution"][0], s=6, alpha=0.6, color=color, lw=0)
         axes[row][3].axhline(0, color="black", lw=0.6)
         share = seed_values(result, result.configuration(policy))["top5_contribution_share"][0]
-        axes[row][3].set(xlabel="sampled action a", ylabel="share of the update",
-                         title=f"per-sample contribution (top 5%: {share:.0%} of it)")
-    fig.suptitle(f"One PPO iteration on single-peak with bounds {list(BOUNDS)}: Gaussian N({MEAN}, {STD}^2) vs the "
-                 "Beta with the same mean and std", fontsize=10)
+        axes[row][3].set(
+            xlabel="sampled action a",
+            ylabel="share of the update",
+            title=f"per-sample contribution (top 5%: {share:.0%} of it)",
+        )
+    fig.suptitle(
+        f"One PPO iteration on single-peak with bounds {list(BOUNDS)}: Gaussian N({MEAN}, {STD}^2) vs the "
+        "Beta with the same mean and std",
+        fontsize=10,
+    )
     return [save(fig, Path(out) / "score_weighting.png")]

@@ -1,4 +1,4 @@
-"""The shared sweep runner: an experiment's configurations x seeds, each compiled program run once with all its seeds vmapped.
+"""The shared sweep runner: an experiment's configurations x seeds, each program run once with its seeds vmapped.
 
 An experiment states its set-up as data: a `Sweep` of `Configuration`s (labels such as objective,
 policy, an env parameter; the env; the PPO config; the seeds). `run_sweep` groups configurations
@@ -18,8 +18,9 @@ from __future__ import annotations
 import dataclasses
 import json
 import time
+from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -27,15 +28,15 @@ from ppo_jax.core.config import PPOConfig
 
 SWEEP_VERSION = 1
 PROGRESS_SECONDS = 30.0
-PROGRAM_WORKERS = 2        # programs in flight at once on a GPU (see run_sweep); one at a time on a CPU
+PROGRAM_WORKERS = 2  # programs in flight at once on a GPU (see run_sweep); one at a time on a CPU
 
 
 @dataclasses.dataclass(frozen=True)
 class Configuration:
     """One point of a sweep: its coordinates (`labels`), what it runs, and on which seeds."""
 
-    name: str                          # unique within the sweep; a file name (letters, digits, _ - .)
-    labels: Mapping[str, Any]          # e.g. {"objective": "clip", "policy": "softmax", "num_actions": 10}
+    name: str  # unique within the sweep; a file name (letters, digits, _ - .)
+    labels: Mapping[str, Any]  # e.g. {"objective": "clip", "policy": "softmax", "num_actions": 10}
     env_name: str
     env_params: Mapping[str, Any]
     config: PPOConfig
@@ -47,13 +48,25 @@ class Configuration:
         return make(self.env_name, **self.env_params)
 
     def to_dict(self) -> dict[str, Any]:
-        return {"name": self.name, "labels": dict(self.labels), "env": self.env_name,
-                "env_params": dict(self.env_params), "ppo": self.config.to_dict(), "seeds": list(self.seeds)}
+        return {
+            "name": self.name,
+            "labels": dict(self.labels),
+            "env": self.env_name,
+            "env_params": dict(self.env_params),
+            "ppo": self.config.to_dict(),
+            "seeds": list(self.seeds),
+        }
 
     @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> "Configuration":
-        return cls(data["name"], dict(data["labels"]), data["env"], dict(data["env_params"]),
-                   PPOConfig.from_dict(data["ppo"]), tuple(data["seeds"]))
+    def from_dict(cls, data: Mapping[str, Any]) -> Configuration:
+        return cls(
+            data["name"],
+            dict(data["labels"]),
+            data["env"],
+            dict(data["env_params"]),
+            PPOConfig.from_dict(data["ppo"]),
+            tuple(data["seeds"]),
+        )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,8 +81,8 @@ class Sweep:
 @dataclasses.dataclass
 class SweepResult:
     sweep: Sweep
-    metrics: dict[str, dict[str, np.ndarray]]     # configuration name -> metric -> [seeds, iterations, ...]
-    timing: dict[str, dict[str, Any]]             # configuration name -> its program's timing
+    metrics: dict[str, dict[str, np.ndarray]]  # configuration name -> metric -> [seeds, iterations, ...]
+    timing: dict[str, dict[str, Any]]  # configuration name -> its program's timing
     command: str = ""
     wall_seconds: float = 0.0
     device: str = ""
@@ -79,11 +92,11 @@ class SweepResult:
 
     def select(self, **labels: Any) -> list[Configuration]:
         """The configurations whose labels include all of `labels`."""
-        return [c for c in self.sweep.configurations
-                if all(c.labels.get(k) == v for k, v in labels.items())]
+        return [c for c in self.sweep.configurations if all(c.labels.get(k) == v for k, v in labels.items())]
 
 
 # ---- env parameters that may vary inside one program ---------------------------------------------
+
 
 def _restrict_arms(env: Any, state: Any, num_active: Any) -> Any:
     """One run's initial state on only `num_active` of the env's arms: a task drawn for that many
@@ -96,7 +109,10 @@ def _restrict_arms(env: Any, state: Any, num_active: Any) -> Any:
     tasks = jax.tree_util.tree_map(lambda x: jax.numpy.broadcast_to(x, (num_envs,) + x.shape), task)
     params = dict(state.params)
     policy = params["policy"]["params"]  # the tabular softmax's one table (flax's "params" collection)
-    params["policy"] = {**params["policy"], "params": {**policy, "logits": env.mask_absent_logits(policy["logits"], task)}}
+    params["policy"] = {
+        **params["policy"],
+        "params": {**policy, "logits": env.mask_absent_logits(policy["logits"], task)},
+    }
     return state.replace(key=key, params=params, env_state=state.env_state.replace(task=tasks))
 
 
@@ -113,7 +129,7 @@ class Program:
 
     configurations: tuple[Configuration, ...]
     env_params: Mapping[str, Any]
-    vmapped: str | None              # the env parameter that varies between its runs, if any
+    vmapped: str | None  # the env parameter that varies between its runs, if any
 
     @property
     def config(self) -> PPOConfig:
@@ -167,8 +183,14 @@ def _setup_for(program: Program, env: Any) -> Callable[[Any], Any] | None:
 
 # ---- running ------------------------------------------------------------------------------------
 
-def run_sweep(sweep: Sweep, log: Callable[[str], None] = print, command: str = "",
-              workers: int | None = None, should_stop: Callable[[], bool] | None = None) -> SweepResult:
+
+def run_sweep(
+    sweep: Sweep,
+    log: Callable[[str], None] = print,
+    command: str = "",
+    workers: int | None = None,
+    should_stop: Callable[[], bool] | None = None,
+) -> SweepResult:
     """Runs every program of the sweep (each compiled once, all its runs vmapped), `workers` at a
     time. Once `should_stop()` says True, the programs running finish their chunk in flight and
     stop, programs not yet started are skipped, and the result holds the configurations that ran
@@ -200,8 +222,9 @@ def run_sweep(sweep: Sweep, log: Callable[[str], None] = print, command: str = "
     return SweepResult(ran, metrics, timing, command, time.perf_counter() - start, device_description())
 
 
-def _run_program(index: int, program: Program, count: int, log: Callable[[str], None],
-                 should_stop: Callable[[], bool]) -> tuple[dict[str, dict[str, np.ndarray]], dict[str, dict[str, Any]]]:
+def _run_program(
+    index: int, program: Program, count: int, log: Callable[[str], None], should_stop: Callable[[], bool]
+) -> tuple[dict[str, dict[str, np.ndarray]], dict[str, dict[str, Any]]]:
     """One program through run_seeds; its metrics and timing split back per configuration."""
     from envs.registry import make
     from ppo_jax.run.runner import run_seeds
@@ -218,28 +241,40 @@ def _run_program(index: int, program: Program, count: int, log: Callable[[str], 
         if chunk is None or done >= config.iterations or time.perf_counter() - last_line[0] < PROGRESS_SECONDS:
             return
         last_line[0] = time.perf_counter()
-        log(f"  [{index + 1}/{count}] {label}: iteration {done}/{config.iterations}, "
-            f"mean return {float(np.mean(chunk['episode_return'][:, -1])):.3f}")
+        log(
+            f"  [{index + 1}/{count}] {label}: iteration {done}/{config.iterations}, "
+            f"mean return {float(np.mean(chunk['episode_return'][:, -1])):.3f}"
+        )
 
-    result = run_seeds(config, env, program.seeds, progress=progress, setup=_setup_for(program, env),
-                       should_stop=should_stop)
+    result = run_seeds(
+        config, env, program.seeds, progress=progress, setup=_setup_for(program, env), should_stop=should_stop
+    )
     metrics, timing, offset = {}, {}, 0
     for c in program.configurations:
         rows = slice(offset, offset + len(c.seeds))
         offset += len(c.seeds)
         metrics[c.name] = {k: np.asarray(v[rows]) for k, v in result.metrics.items()}
-        timing[c.name] = {"program": index, "program_runs": len(program.seeds),
-                          "compile_seconds": result.compile_seconds, "run_seconds": result.run_seconds,
-                          "steps_per_second": result.steps_per_second, "iterations_done": result.done}
+        timing[c.name] = {
+            "program": index,
+            "program_runs": len(program.seeds),
+            "compile_seconds": result.compile_seconds,
+            "run_seconds": result.run_seconds,
+            "steps_per_second": result.steps_per_second,
+            "iterations_done": result.done,
+        }
     returns = np.asarray(result.metrics["episode_return"])[:, -1]
-    stopped = "" if result.done == config.iterations else \
-        f" (stopped at iteration {result.done} of {config.iterations})"
-    log(f"  [{index + 1}/{count}] {label}: {len(program.seeds)} runs in one program{stopped}, compile "
-        f"{result.compile_seconds:.1f} s, run {result.run_seconds:.1f} s, final mean return {returns.mean():.3f}")
+    stopped = (
+        "" if result.done == config.iterations else f" (stopped at iteration {result.done} of {config.iterations})"
+    )
+    log(
+        f"  [{index + 1}/{count}] {label}: {len(program.seeds)} runs in one program{stopped}, compile "
+        f"{result.compile_seconds:.1f} s, run {result.run_seconds:.1f} s, final mean return {returns.mean():.3f}"
+    )
     return metrics, timing
 
 
 # ---- files --------------------------------------------------------------------------------------
+
 
 def save_sweep(result: SweepResult, out: Path) -> None:
     """sweep.json and metrics/NAME.npz (each written atomically)."""
@@ -249,11 +284,20 @@ def save_sweep(result: SweepResult, out: Path) -> None:
     for name, metrics in result.metrics.items():
         arrays = {k: np.asarray(v) for k, v in metrics.items()}
         atomic_write(out / "metrics" / f"{name}.npz", lambda f, a=arrays: np.savez_compressed(f, **a), binary=True)
-    write_json(out / "sweep.json", {
-        "version": SWEEP_VERSION, "experiment": result.sweep.experiment, "command": result.command,
-        "final_window": result.sweep.final_window, "wall_seconds": result.wall_seconds, "device": result.device,
-        "configurations": [dict(c.to_dict(), timing=result.timing.get(c.name, {}))
-                           for c in result.sweep.configurations]})
+    write_json(
+        out / "sweep.json",
+        {
+            "version": SWEEP_VERSION,
+            "experiment": result.sweep.experiment,
+            "command": result.command,
+            "final_window": result.sweep.final_window,
+            "wall_seconds": result.wall_seconds,
+            "device": result.device,
+            "configurations": [
+                dict(c.to_dict(), timing=result.timing.get(c.name, {})) for c in result.sweep.configurations
+            ],
+        },
+    )
 
 
 def load_sweep(out: Path) -> SweepResult:
@@ -264,8 +308,9 @@ def load_sweep(out: Path) -> SweepResult:
     try:
         data = json.loads((out / "sweep.json").read_text())
         if data.get("version") != SWEEP_VERSION:
-            raise ConfigError(f"{str(out)!r}: sweep.json has version {data.get('version')!r}; "
-                              f"allowed: version {SWEEP_VERSION}")
+            raise ConfigError(
+                f"{str(out)!r}: sweep.json has version {data.get('version')!r}; allowed: version {SWEEP_VERSION}"
+            )
         configurations = tuple(Configuration.from_dict(c) for c in data["configurations"])
         metrics = {}
         for c in configurations:
@@ -274,15 +319,19 @@ def load_sweep(out: Path) -> SweepResult:
     except (OSError, ValueError, KeyError, TypeError) as err:
         if isinstance(err, ConfigError):
             raise
-        raise ConfigError(f"{str(out)!r} holds no readable experiment results ({type(err).__name__}: {err}); "
-                          "allowed: a folder written by ppo-jax experiment") from None
+        raise ConfigError(
+            f"{str(out)!r} holds no readable experiment results ({type(err).__name__}: {err}); "
+            "allowed: a folder written by ppo-jax experiment"
+        ) from None
     sweep = Sweep(data["experiment"], configurations, data.get("final_window", 1))
     timing = {c["name"]: c.get("timing", {}) for c in data["configurations"]}
-    return SweepResult(sweep, metrics, timing, data.get("command", ""), data.get("wall_seconds", 0.0),
-                       data.get("device", ""))
+    return SweepResult(
+        sweep, metrics, timing, data.get("command", ""), data.get("wall_seconds", 0.0), data.get("device", "")
+    )
 
 
 # ---- per-seed values and their summaries -------------------------------------------------------
+
 
 def final_values(metrics: Mapping[str, np.ndarray], window: int) -> dict[str, np.ndarray]:
     """Per-seed values [S] at the end of a run: the final return (ppo_jax.io.results.final_return

@@ -17,7 +17,7 @@ import tempfile
 
 import pytest
 
-_OURS = "PPO_JAX_CACHE_BY_TESTS"   # marks a folder set here (the xdist controller runs this file too)
+_OURS = "PPO_JAX_CACHE_BY_TESTS"  # marks a folder set here (the xdist controller runs this file too)
 if "PPO_JAX_CACHE" not in os.environ or os.environ.get(_OURS):
     worker = os.environ.get("PYTEST_XDIST_WORKER", "main")
     os.environ["PPO_JAX_CACHE"] = tempfile.mkdtemp(prefix=f"ppo-jax-xla-{worker}-")
@@ -31,17 +31,27 @@ configure_runtime()
 # pytest-xdist's `--dist loadfile` hands files to workers in collection order once its own
 # reordering (by the number of tests in a file, which put the few-test notebook files last) is off,
 # so starting these first keeps a worker from picking up a two-minute file at the end.
-SLOWEST_FIRST = ("test_mjx.py", "test_notebooks.py", "test_playground.py", "test_bench.py",
-                 "test_experiments.py", "test_checkpoint.py", "test_distributed.py", "test_sharding.py",
-                 "test_policies.py", "test_train.py", "test_cli.py")
+SLOWEST_FIRST = (
+    "test_mjx.py",
+    "test_notebooks.py",
+    "test_playground.py",
+    "test_bench.py",
+    "test_experiments.py",
+    "test_checkpoint.py",
+    "test_distributed.py",
+    "test_sharding.py",
+    "test_policies.py",
+    "test_train.py",
+    "test_cli.py",
+)
 
 
 def pytest_collection_modifyitems(config, items):
     rank = {name: i for i, name in enumerate(SLOWEST_FIRST)}
-    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))   # stable: files stay whole
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: files stay whole
 
 
-@pytest.hookimpl(optionalhook=True)   # an xdist hook: pytest without xdist (-p no:xdist) must still run
+@pytest.hookimpl(optionalhook=True)  # an xdist hook: pytest without xdist (-p no:xdist) must still run
 def pytest_xdist_auto_num_workers(config):
     """`-n auto`: one worker more than the cores this process may use. The suite is XLA compiling
     nearly throughout, but each worker also waits (child processes and notebook kernels starting,
@@ -50,5 +60,5 @@ def pytest_xdist_auto_num_workers(config):
 
 
 def pytest_configure(config):
-    if hasattr(config.option, "loadscopereorder"):   # pytest-xdist's --loadscope-reorder, on by default
+    if hasattr(config.option, "loadscopereorder"):  # pytest-xdist's --loadscope-reorder, on by default
         config.option.loadscopereorder = False

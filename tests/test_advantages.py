@@ -18,7 +18,7 @@ def _gae_reference(rewards, values, next_values, terminated, truncated, gamma, l
     t_len, n = rewards.shape
     a = np.zeros((t_len, n))
     for j in range(n):
-        following = 0.0                        # A_{t+1}; zero past the end of the rollout
+        following = 0.0  # A_{t+1}; zero past the end of the rollout
         for t in reversed(range(t_len)):
             term = 1.0 if terminated[t, j] else 0.0
             done = 1.0 if (terminated[t, j] or truncated[t, j]) else 0.0
@@ -39,7 +39,7 @@ def _random_rollout():
     terminated[5, 1] = True
     truncated[3, 2] = True
     truncated[6, 0] = True
-    terminated[1, 2] = truncated[1, 2] = True   # both flags at once: no bootstrap, recursion stops
+    terminated[1, 2] = truncated[1, 2] = True  # both flags at once: no bootstrap, recursion stops
     return rewards, values, next_values, terminated, truncated
 
 
@@ -48,9 +48,15 @@ def test_gae_matches_numpy_loop(short_recursion, monkeypatch):
     """Both ways `gae` runs its recursion: as a loop (0: never unrolled) and unrolled (T = 7 steps)."""
     monkeypatch.setattr(adv, "SHORT_RECURSION", short_recursion)
     rewards, values, next_values, terminated, truncated = _random_rollout()
-    got_a, got_ret = adv.gae(jnp.asarray(rewards, jnp.float32), jnp.asarray(values, jnp.float32),
-                             jnp.asarray(next_values, jnp.float32), jnp.asarray(terminated),
-                             jnp.asarray(truncated), GAMMA, LAMBDA)
+    got_a, got_ret = adv.gae(
+        jnp.asarray(rewards, jnp.float32),
+        jnp.asarray(values, jnp.float32),
+        jnp.asarray(next_values, jnp.float32),
+        jnp.asarray(terminated),
+        jnp.asarray(truncated),
+        GAMMA,
+        LAMBDA,
+    )
     ref_a, ref_ret = _gae_reference(rewards, values, next_values, terminated, truncated, GAMMA, LAMBDA)
     assert got_a.shape == (T, N) and got_ret.shape == (T, N)
     np.testing.assert_allclose(np.asarray(got_a), ref_a, rtol=1e-5, atol=1e-5)
@@ -62,15 +68,26 @@ def test_gae_in_segments_is_gae_of_each_segment_on_its_own(segment):
     """Brax's GAE over unrolls: each segment of `segment` steps is its own rollout, bootstrapped
     from the value after its last step (the reference runs on each slice separately)."""
     rewards, values, next_values, terminated, truncated = _random_rollout()
-    got_a, got_ret = adv.gae(jnp.asarray(rewards, jnp.float32), jnp.asarray(values, jnp.float32),
-                             jnp.asarray(next_values, jnp.float32), jnp.asarray(terminated),
-                             jnp.asarray(truncated), GAMMA, LAMBDA, segment=segment)
-    pieces = [_gae_reference(*(x[t:t + segment] for x in (rewards, values, next_values, terminated, truncated)),
-                             GAMMA, LAMBDA) for t in range(0, T, segment)]
+    got_a, got_ret = adv.gae(
+        jnp.asarray(rewards, jnp.float32),
+        jnp.asarray(values, jnp.float32),
+        jnp.asarray(next_values, jnp.float32),
+        jnp.asarray(terminated),
+        jnp.asarray(truncated),
+        GAMMA,
+        LAMBDA,
+        segment=segment,
+    )
+    pieces = [
+        _gae_reference(
+            *(x[t : t + segment] for x in (rewards, values, next_values, terminated, truncated)), GAMMA, LAMBDA
+        )
+        for t in range(0, T, segment)
+    ]
     np.testing.assert_allclose(np.asarray(got_a), np.concatenate([a for a, _ in pieces]), rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(np.asarray(got_ret), np.concatenate([r for _, r in pieces]), rtol=1e-5, atol=1e-5)
     whole, _ = _gae_reference(rewards, values, next_values, terminated, truncated, GAMMA, LAMBDA)
-    assert np.abs(np.asarray(got_a) - whole).max() > 1e-2   # the cut changes the estimate
+    assert np.abs(np.asarray(got_a) - whole).max() > 1e-2  # the cut changes the estimate
 
 
 def test_gae_reference_is_not_trivial():
@@ -92,8 +109,15 @@ def test_truncation_bootstraps_termination_does_not():
     next_values = np.array([[4.0, 4.0], [3.0, 3.0]])
     terminated = np.array([[False, True], [False, False]])
     truncated = np.array([[True, False], [False, False]])
-    a, ret = adv.gae(jnp.asarray(rewards), jnp.asarray(values), jnp.asarray(next_values),
-                     jnp.asarray(terminated), jnp.asarray(truncated), 0.5, 0.5)
+    a, ret = adv.gae(
+        jnp.asarray(rewards),
+        jnp.asarray(values),
+        jnp.asarray(next_values),
+        jnp.asarray(terminated),
+        jnp.asarray(truncated),
+        0.5,
+        0.5,
+    )
     a, ret = np.asarray(a), np.asarray(ret)
     # t=1 (both): delta = 2 + 0.5 * 3 - 1 = 2.5, nothing after it -> A = 2.5
     # t=0 env 0 (truncated): delta = 1 + 0.5 * 4 - 0.5 = 2.5; recursion stops -> A = 2.5
@@ -104,8 +128,15 @@ def test_truncation_bootstraps_termination_does_not():
 
 def test_gae_recursion_continues_within_an_episode():
     # one env, no episode end: A_1 = 2 + 0.5*3 - 1 = 2.5; A_0 = (1 + 0.5*4 - 0.5) + 0.25 * 2.5 = 3.125
-    a, _ = adv.gae(jnp.asarray([[1.0], [2.0]]), jnp.asarray([[0.5], [1.0]]), jnp.asarray([[4.0], [3.0]]),
-                   jnp.zeros((2, 1), bool), jnp.zeros((2, 1), bool), 0.5, 0.5)
+    a, _ = adv.gae(
+        jnp.asarray([[1.0], [2.0]]),
+        jnp.asarray([[0.5], [1.0]]),
+        jnp.asarray([[4.0], [3.0]]),
+        jnp.zeros((2, 1), bool),
+        jnp.zeros((2, 1), bool),
+        0.5,
+        0.5,
+    )
     np.testing.assert_allclose(np.asarray(a)[:, 0], [3.125, 2.5], rtol=1e-6)
 
 
@@ -124,8 +155,9 @@ def test_batch_mean_advantages_multi_step_reward_to_go():
     # one env, episode of 2 steps then one of 1 step; gamma = 0.5
     rewards = np.array([[1.0], [2.0], [4.0]])
     terminated = np.array([[False], [True], [True]])
-    got = np.asarray(adv.batch_mean_advantages(jnp.asarray(rewards), jnp.asarray(terminated),
-                                               jnp.zeros((3, 1), bool), 0.5))
+    got = np.asarray(
+        adv.batch_mean_advantages(jnp.asarray(rewards), jnp.asarray(terminated), jnp.zeros((3, 1), bool), 0.5)
+    )
     to_go = np.array([[1.0 + 0.5 * 2.0], [2.0], [4.0]])
     np.testing.assert_allclose(got, to_go - to_go.mean(), rtol=1e-6)
 

@@ -18,6 +18,7 @@ from envs.base import AutoReset, Box, Env, initial_state
 
 def _rewards(env, actions, key=0):
     """Reward of one step from a fresh reset, one reset key per action (vmapped)."""
+
     @jax.jit
     def rewards(actions, key):
         keys = jax.random.split(key, actions.shape[0])
@@ -29,6 +30,7 @@ def _rewards(env, actions, key=0):
 
 
 # ---- single peak -----------------------------------------------------------------------------
+
 
 def test_single_peak_mean_reward_is_the_open_interval():
     env = envs.make("single-peak", noise=0.0)
@@ -73,6 +75,7 @@ def test_bandit_step_is_one_step_episode():
 
 
 # ---- double peak -----------------------------------------------------------------------------
+
 
 def test_double_peak_formula():
     env = envs.make("double-peak", noise=0.0)
@@ -173,6 +176,7 @@ def test_discrete_bandit_policy_metrics():
 
 # ---- AutoReset ---------------------------------------------------------------------------------
 
+
 def test_autoreset_bandit_one_step():
     env = AutoReset(envs.make("contextual-bandit", noise=0.0))
     assert env.observation_size == 4 and env.action_space.n == 10
@@ -202,11 +206,12 @@ def test_autoreset_contextual_fresh_contexts():
         nxt = env.step(s, action)
         return nxt, (s.obs, nxt.final_obs, nxt.obs, nxt.reward, nxt.completed_return, nxt.done)
 
-    _, (before, final, after, reward, completed, done) = jax.jit(
-        lambda s: jax.lax.scan(body, s, None, length=steps))(state)
+    _, (before, final, after, reward, completed, done) = jax.jit(lambda s: jax.lax.scan(body, s, None, length=steps))(
+        state
+    )
     before, final, after = map(np.asarray, (before, final, after))
-    np.testing.assert_array_equal(final, before)            # final_obs: what the step acted on
-    np.testing.assert_array_equal(after[:-1], before[1:])   # the next step acts on the fresh obs
+    np.testing.assert_array_equal(final, before)  # final_obs: what the step acted on
+    np.testing.assert_array_equal(after[:-1], before[1:])  # the next step acts on the fresh obs
     assert np.all(np.asarray(done))
     # Acting on the shown context is always right: rewards come from that context, not a stale one.
     np.testing.assert_array_equal(np.asarray(reward), np.ones(steps, np.float32))
@@ -232,8 +237,13 @@ class Counter(Env):
     def step(self, state, action):
         t = state.obs + 1.0
         terminated = jnp.zeros((), bool) if self.terminate_at is None else t[0] >= self.terminate_at
-        return state.replace(obs=t, reward=(state.obs[0] + 1.0).astype(jnp.float32),
-                             terminated=terminated, truncated=jnp.zeros((), bool), final_obs=t)
+        return state.replace(
+            obs=t,
+            reward=(state.obs[0] + 1.0).astype(jnp.float32),
+            terminated=terminated,
+            truncated=jnp.zeros((), bool),
+            final_obs=t,
+        )
 
 
 def _run(env, steps):
@@ -281,6 +291,7 @@ def test_autoreset_termination_is_not_truncation(terminate_at, limit):
 
 # ---- parameter validation -----------------------------------------------------------------------
 
+
 def test_env_parameter_validation():
     assert ppo_jax.ConfigError is envs.registry.ConfigError
     with pytest.raises(ppo_jax.ConfigError, match="num_actions"):
@@ -294,7 +305,7 @@ def test_env_parameter_validation():
     with pytest.raises(ppo_jax.ConfigError, match="noise"):
         envs.make("double-peak", noise=-0.1)
     for name in ("single-peak", "double-peak", "discrete-bandit", "contextual-bandit"):
-        for bad in (float("inf"), float("nan")):   # inf passes a bare ">= 0" check
+        for bad in (float("inf"), float("nan")):  # inf passes a bare ">= 0" check
             with pytest.raises(ppo_jax.ConfigError, match="env.noise=.*finite"):
                 envs.make(name, noise=bad)
     with pytest.raises(ppo_jax.ConfigError, match="low"):

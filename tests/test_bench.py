@@ -19,8 +19,27 @@ from ppo_jax.run import bench
 @pytest.fixture(scope="module")
 def bandit_bench(tmp_path_factory):
     out = tmp_path_factory.mktemp("bench")
-    code = main(["bench", "double-peak", "--seeds", "1", "3", "--envs", "16", "--steps", "256", "--repeats", "2",
-                 "--eval-envs", "8", "--set", "env.noise=0", "--out", str(out)])
+    code = main(
+        [
+            "bench",
+            "double-peak",
+            "--seeds",
+            "1",
+            "3",
+            "--envs",
+            "16",
+            "--steps",
+            "256",
+            "--repeats",
+            "2",
+            "--eval-envs",
+            "8",
+            "--set",
+            "env.noise=0",
+            "--out",
+            str(out),
+        ]
+    )
     assert code == 0
     return json.loads((out / "bench.json").read_text())
 
@@ -54,11 +73,20 @@ def test_bench_json_records_device_versions_and_every_measurement(bandit_bench):
 
 
 def test_equal_step_evals_pick_brax_evaluation_nearest_each_of_ours():
-    ours = {"what": "ppo-jax trainer", "seeds": 1, "envs_per_seed": 4, "eval_steps": [100, 200],
-            "eval_returns": [[1.0], [2.0]]}
+    ours = {
+        "what": "ppo-jax trainer",
+        "seeds": 1,
+        "envs_per_seed": 4,
+        "eval_steps": [100, 200],
+        "eval_returns": [[1.0], [2.0]],
+    }
     other_envs = dict(ours, envs_per_seed=8, eval_returns=[[5.0], [6.0]])
-    brax = {"what": "brax.training.agents.ppo", "envs": 4, "eval_steps": [0, 90, 180, 270],
-            "eval_returns": [10.0, 11.0, 12.0, 13.0]}
+    brax = {
+        "what": "brax.training.agents.ppo",
+        "envs": 4,
+        "eval_steps": [0, 90, 180, 270],
+        "eval_returns": [10.0, 11.0, 12.0, 13.0],
+    }
     (header, body), (header8, body8) = bench.equal_step_tables([ours, other_envs, brax])
     assert header == ("env steps per seed", "ppo-jax 1 seed x 4 envs", "brax")
     assert body == [("100", "1.0", "11.0 (at 90)"), ("200", "2.0", "12.0 (at 180)")]
@@ -94,8 +122,13 @@ def test_stand_in_for_device_put_replicated_stacks_one_copy_per_device():
 def test_brax_trainer_is_timed_after_its_compiling_epochs():
     from brax import envs as brax_envs
 
-    settings = dataclasses.replace(bench.BraxSettings.from_preset(episode_length=50), num_envs=8, batch_size=8,
-                                   num_minibatches=2, num_updates_per_batch=1)
+    settings = dataclasses.replace(
+        bench.BraxSettings.from_preset(episode_length=50),
+        num_envs=8,
+        batch_size=8,
+        num_minibatches=2,
+        num_updates_per_batch=1,
+    )
     row = bench.brax_throughput(brax_envs.get_environment("fast"), 5 * settings.steps_per_iteration, settings)
     assert row["eval_steps"][0] == 0 and row["eval_steps"][-1] == row["env_steps"] >= 5 * settings.steps_per_iteration
     assert len(row["steps_per_second_own_metric"]) == 5
@@ -107,21 +140,31 @@ def test_brax_settings_match_our_iteration_at_any_env_count():
     from ppo_jax.core.config import PRESETS, PPOConfig
 
     preset = PPOConfig(**PRESETS["brax"])
-    assert bench.BraxSettings.matching(preset, 1000) == bench.BraxSettings.from_preset()   # 4096 envs: Brax's own
+    assert bench.BraxSettings.matching(preset, 1000) == bench.BraxSettings.from_preset()  # 4096 envs: Brax's own
     small = preset.replace(num_envs=256, batch_size=256 * 80)
     settings = bench.BraxSettings.matching(small, 1000)
     assert settings.num_envs == 256 and settings.batch_size == 128
-    assert settings.steps_per_iteration == small.batch_size   # not 2048 x 32 x 5 = 1280 steps per env
+    assert settings.steps_per_iteration == small.batch_size  # not 2048 x 32 x 5 = 1280 steps per env
     with pytest.raises(ValueError, match="do not split"):
         bench.BraxSettings.matching(preset.replace(num_envs=255, batch_size=255 * 80), 1000)
 
 
-
 # The settings Brax publishes for its PPO on the MuJoCo tasks (Ant in Brax's training notebook), which
 # the Brax preset (ppo_jax.core.config.PRESETS["brax"]) exists to match for side-by-side runs.
-BRAX_PUBLISHED = dict(num_envs=4096, episode_length=1000, unroll_length=5, batch_size=2048, num_minibatches=32,
-                      num_updates_per_batch=4, discounting=0.97, learning_rate=3e-4, entropy_cost=1e-2,
-                      reward_scaling=10.0, normalize_observations=True, action_repeat=1)
+BRAX_PUBLISHED = dict(
+    num_envs=4096,
+    episode_length=1000,
+    unroll_length=5,
+    batch_size=2048,
+    num_minibatches=32,
+    num_updates_per_batch=4,
+    discounting=0.97,
+    learning_rate=3e-4,
+    entropy_cost=1e-2,
+    reward_scaling=10.0,
+    normalize_observations=True,
+    action_repeat=1,
+)
 
 
 def test_brax_settings_of_the_preset_are_braxs_published_ones():
@@ -132,28 +175,51 @@ def test_brax_settings_of_the_preset_are_braxs_published_ones():
 def test_brax_settings_take_the_batch_shape_of_the_config_and_the_rest_of_the_preset():
     from ppo_jax.core.config import PRESETS, PPOConfig
 
-    paper = PPOConfig(**PRESETS["paper"])   # 32 envs x 64 steps, no unroll length, 10 epochs, gamma 0.99
+    paper = PPOConfig(**PRESETS["paper"])  # 32 envs x 64 steps, no unroll length, 10 epochs, gamma 0.99
     settings = bench.BraxSettings.matching(paper, 500)
-    assert (settings.num_envs, settings.unroll_length, settings.batch_size, settings.num_minibatches,
-            settings.num_updates_per_batch, settings.episode_length) == (32, 64, 1, 32, 10, 500)
+    assert (
+        settings.num_envs,
+        settings.unroll_length,
+        settings.batch_size,
+        settings.num_minibatches,
+        settings.num_updates_per_batch,
+        settings.episode_length,
+    ) == (32, 64, 1, 32, 10, 500)
     assert (settings.discounting, settings.learning_rate, settings.entropy_cost, settings.reward_scaling) == (
-        0.97, 3e-4, 1e-2, 10.0)
+        0.97,
+        3e-4,
+        1e-2,
+        10.0,
+    )
     # from_config maps every field of the config itself.
-    own = bench.BraxSettings.from_config(paper.replace(gamma=0.9, lr=1e-3, entropy_coef=0.5, reward_scale=2.0,
-                                                       normalize_observations=False), 500)
-    assert (own.discounting, own.learning_rate, own.entropy_cost, own.reward_scaling,
-            own.normalize_observations) == (0.9, 1e-3, 0.5, 2.0, False)
+    own = bench.BraxSettings.from_config(
+        paper.replace(gamma=0.9, lr=1e-3, entropy_coef=0.5, reward_scale=2.0, normalize_observations=False), 500
+    )
+    assert (own.discounting, own.learning_rate, own.entropy_cost, own.reward_scaling, own.normalize_observations) == (
+        0.9,
+        1e-3,
+        0.5,
+        2.0,
+        False,
+    )
 
-@pytest.mark.parametrize("argv, message", [
-    (["bench", "ant", "--preset", "paper", "--envs", "48", "--vs-brax"], "--vs-brax: 48 envs x 64 steps do not split"),
-    (["bench", "double-peak", "--seeds", "0"], "--seeds 0 is invalid"),
-    (["bench", "double-peak", "--envs", "x"], "--envs 'x' is not an integer"),
-    (["bench", "double-peak", "--steps", "-5"], "--steps -5 is invalid"),
-    (["bench", "double-peak", "--vs-brax"], "--vs-brax needs an MJX task"),
-    (["bench", "swimmer", "--vs-brax"], "brax has no MJX swimmer"),
-    (["bench", "hopper", "--preset", "fast"], "--preset 'fast' does not apply"),
-    (["bench", "double-peak", "--envs", "3", "--set", "minibatches=2"], "not divisible into minibatches"),
-])
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (
+            ["bench", "ant", "--preset", "paper", "--envs", "48", "--vs-brax"],
+            "--vs-brax: 48 envs x 64 steps do not split",
+        ),
+        (["bench", "double-peak", "--seeds", "0"], "--seeds 0 is invalid"),
+        (["bench", "double-peak", "--envs", "x"], "--envs 'x' is not an integer"),
+        (["bench", "double-peak", "--steps", "-5"], "--steps -5 is invalid"),
+        (["bench", "double-peak", "--vs-brax"], "--vs-brax needs an MJX task"),
+        (["bench", "swimmer", "--vs-brax"], "brax has no MJX swimmer"),
+        (["bench", "hopper", "--preset", "fast"], "--preset 'fast' does not apply"),
+        (["bench", "double-peak", "--envs", "3", "--set", "minibatches=2"], "not divisible into minibatches"),
+    ],
+)
 def test_bad_input_is_one_line_and_exit_2(argv, message, capsys):
     assert main(argv) == 2
     err = capsys.readouterr().err.strip()
@@ -168,20 +234,50 @@ def test_bench_times_the_trainer_on_each_device_count(tmp_path):
     from pathlib import Path
 
     root = Path(__file__).resolve().parents[1]
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu",
-               PPO_JAX_CACHE="0")
-    proc = subprocess.run([sys.executable, "-m", "ppo_jax.cli.main", "bench", "discrete-bandit", "--seeds", "4",
-                           "--steps", "128", "--repeats", "1", "--eval-envs", "2", "--devices", "1", "2", "--no-raw",
-                           "--out", str(tmp_path)], cwd=root, env=env, capture_output=True, text=True, timeout=600)
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu", PPO_JAX_CACHE="0")
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "ppo_jax.cli.main",
+            "bench",
+            "discrete-bandit",
+            "--seeds",
+            "4",
+            "--steps",
+            "128",
+            "--repeats",
+            "1",
+            "--eval-envs",
+            "2",
+            "--devices",
+            "1",
+            "2",
+            "--no-raw",
+            "--out",
+            str(tmp_path),
+        ],
+        cwd=root,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     rows = [r for r in json.loads((tmp_path / "bench.json").read_text())["results"] if "devices" in r]
     assert [r["devices"] for r in rows] == [1, 2]
-    assert [r["mesh"]["axes"]["seeds"] for r in rows] == [1, 2]       # the seeds really were split
+    assert [r["mesh"]["axes"]["seeds"] for r in rows] == [1, 2]  # the seeds really were split
     assert rows[0]["scaling_efficiency"] == 1.0 and rows[1]["scaling_efficiency"] > 0
     assert "scaling efficiency" in proc.stdout
     # More devices than this process sees: one line, exit 2, before anything is timed.
-    bad = subprocess.run([sys.executable, "-m", "ppo_jax.cli.main", "bench", "discrete-bandit", "--devices", "3"],
-                         cwd=root, env=env, capture_output=True, text=True, timeout=300)
+    bad = subprocess.run(
+        [sys.executable, "-m", "ppo_jax.cli.main", "bench", "discrete-bandit", "--devices", "3"],
+        cwd=root,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert bad.returncode == 2 and "--devices 3 is invalid" in bad.stderr
 
 
@@ -196,8 +292,11 @@ def test_gae_recursion_bench_times_both_ways_and_restores_the_threshold(capsys):
     default = advantages.SHORT_RECURSION
     bench_gae_recursion.main(["--env", "double-peak", "--envs", "8", "--repeats", "2"])
     lines = capsys.readouterr().out.splitlines()
-    rates = {m.group(1): float(m.group(2).replace(",", "")) for m in
-             (re.match(r"(looped|unrolled) GAE: .* = ([\d,]+) env steps/s", line) for line in lines) if m}
+    rates = {
+        m.group(1): float(m.group(2).replace(",", ""))
+        for m in (re.match(r"(looped|unrolled) GAE: .* = ([\d,]+) env steps/s", line) for line in lines)
+        if m
+    }
     assert set(rates) == {"looped", "unrolled"} and min(rates.values()) > 0
     assert advantages.SHORT_RECURSION == default
 
@@ -218,21 +317,47 @@ def test_the_baselines_are_measured_before_our_trainer_so_a_cut_short_run_keeps_
         saved = json.loads(out.joinpath("bench.json").read_text()) if calls else {"results": []}
         assert [r["what"] for r in saved["results"]] == calls
         calls.append("brax")
-        return {"what": "brax.training.agents.ppo", "envs": settings.num_envs, "steps_per_second": 1.0,
-                "eval_steps": [0], "eval_returns": [0.0]}
+        return {
+            "what": "brax.training.agents.ppo",
+            "envs": settings.num_envs,
+            "steps_per_second": 1.0,
+            "eval_steps": [0],
+            "eval_returns": [0.0],
+        }
 
     def ours(config, env, seeds, chunks, eval_envs):
         calls.append(f"ours x{seeds}")
-        return {"what": "ppo-jax trainer", "seeds": seeds, "envs_per_seed": config.envs_per_seed,
-                "steps_per_second": 1.5}
+        return {
+            "what": "ppo-jax trainer",
+            "seeds": seeds,
+            "envs_per_seed": config.envs_per_seed,
+            "steps_per_second": 1.5,
+        }
 
     monkeypatch.setattr(bench, "raw_stepping", raw)
     monkeypatch.setattr(bench, "brax_throughput", brax)
     monkeypatch.setattr(bench, "trainer_throughput", ours)
     monkeypatch.setattr(type(envs.make("inverted-pendulum")), "brax_env", None)  # never built here
     out = tmp_path / "all"
-    assert main(["bench", "inverted-pendulum", "--seeds", "1", "2", "--envs", "64", "--steps", "64000",
-                 "--vs-brax", "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "bench",
+                "inverted-pendulum",
+                "--seeds",
+                "1",
+                "2",
+                "--envs",
+                "64",
+                "--steps",
+                "64000",
+                "--vs-brax",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     assert calls == ["raw stepping", "raw stepping + auto-reset", "brax", "ours x1", "ours x2"]
     saved = json.loads((out / "bench.json").read_text())
     assert saved["complete"] is True and [r["what"] for r in saved["results"]][2] == "brax.training.agents.ppo"
@@ -240,9 +365,28 @@ def test_the_baselines_are_measured_before_our_trainer_so_a_cut_short_run_keeps_
     # --no-raw (for a short device window) leaves out exactly the two raw rows, and the ratio to raw.
     calls.clear()
     out = tmp_path / "no-raw"
-    assert main(["bench", "inverted-pendulum", "--seeds", "2", "--envs", "64", "--steps", "64000",
-                 "--vs-brax", "--no-raw", "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "bench",
+                "inverted-pendulum",
+                "--seeds",
+                "2",
+                "--envs",
+                "64",
+                "--steps",
+                "64000",
+                "--vs-brax",
+                "--no-raw",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     assert calls == ["brax", "ours x2"]
     table = json.loads((out / "bench.json").read_text())["table"]
     assert [(r["measured"], r["/ raw"], r["/ brax"]) for r in table] == [
-        ("brax.training.agents.ppo", "", "1.00"), ("ppo-jax trainer", "", "1.50")]
+        ("brax.training.agents.ppo", "", "1.00"),
+        ("ppo-jax trainer", "", "1.50"),
+    ]

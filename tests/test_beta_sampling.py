@@ -41,14 +41,15 @@ def test_the_second_tier_does_not_bias_the_elements_it_redraws(shape):
 
 def test_only_elements_that_reject_every_proposal_fall_back():
     shape, n = 1.0, 400_000
-    d = np.float32(shape) - np.float32(1.0 / 3.0)   # the fallback, as the sampler computes it
+    d = np.float32(shape) - np.float32(1.0 / 3.0)  # the fallback, as the sampler computes it
     g = np.asarray(gamma_at_least_one(jax.random.key(7), jnp.full(n, shape), rounds=1, extra_rounds=1, slots=n))
     fell_back = np.mean(g == d)
     # Marsaglia-Tsang accepts ~95.1% of proposals at shape 1: two rejections in a row ~0.0024.
-    reject = np.mean(np.asarray(gamma_at_least_one(jax.random.key(8), jnp.full(n, shape), rounds=1,
-                                                   extra_rounds=0)) == d)
+    reject = np.mean(
+        np.asarray(gamma_at_least_one(jax.random.key(8), jnp.full(n, shape), rounds=1, extra_rounds=0)) == d
+    )
     assert 0.03 < reject < 0.07
-    np.testing.assert_allclose(fell_back, reject ** 2, rtol=0.15)
+    np.testing.assert_allclose(fell_back, reject**2, rtol=0.15)
 
 
 def test_each_element_has_its_own_shape():
@@ -60,7 +61,7 @@ def test_each_element_has_its_own_shape():
 def test_elements_beyond_the_slots_fall_back_and_the_rest_are_redrawn():
     shape, n = 1.0, 100_000
     d = np.float32(shape) - np.float32(1.0 / 3.0)
-    key = jax.random.key(9)   # the same key: the same first-tier rejections in both calls
+    key = jax.random.key(9)  # the same key: the same first-tier rejections in both calls
     failed = np.sum(np.asarray(gamma_at_least_one(key, jnp.full(n, shape), rounds=1, extra_rounds=0)) == d)
     g = np.asarray(gamma_at_least_one(key, jnp.full(n, shape), rounds=1, slots=10))
     assert failed > 1000 and np.sum(g == d) == failed - 10

@@ -27,9 +27,9 @@ import pytest
 import envs
 from envs.bandits import DiscreteBandit
 from envs.registry import ENVS, EnvSpec
-from ppo_jax.run import checkpoint as ckpt
 from ppo_jax.cli import common
 from ppo_jax.cli import main as cli
+from ppo_jax.run import checkpoint as ckpt
 from ppo_jax.run.runner import CheckpointPlan, chunk_length, run_seeds
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -84,6 +84,7 @@ def assert_same_run(a, b) -> None:
 
 # ---- determinism: chunk size, checkpoint interval, alone vs batched ------------------------------
 
+
 @pytest.fixture(scope="module")
 def reference(small):
     env, config = small
@@ -98,8 +99,9 @@ def checkpointed(small, tmp_path_factory):
     env, config = small
     runs = {}
     for every, chunk in INTERVALS.items():
-        plan = CheckpointPlan(tmp_path_factory.mktemp(f"every{every}") / "checkpoints", {"run": "test"},
-                              every=every, keep=2)
+        plan = CheckpointPlan(
+            tmp_path_factory.mktemp(f"every{every}") / "checkpoints", {"run": "test"}, every=every, keep=2
+        )
         runs[every] = plan, run_seeds(config, env, SEEDS, chunk=chunk, checkpoints=plan)
     return runs
 
@@ -156,14 +158,22 @@ def test_chunk_length_divides_iterations_and_interval():
 
 # ---- stop and resume in process ----------------------------------------------------------------
 
+
 def test_stop_then_resume_in_process_is_bit_identical(small, reference, tmp_path):
     env, config = small
     plan = CheckpointPlan(tmp_path / "checkpoints", {"run": "resume"}, every=4)
     seen = []
     # Asked before each chunk is dispatched: True once the first chunk's metrics reached the host,
     # so the chunk in flight (iterations 2-3) is finished and checkpointed before it stops.
-    stopped = run_seeds(config, env, SEEDS, chunk=2, checkpoints=plan,
-                        progress=lambda done, m: seen.append(done), should_stop=lambda: 2 in seen)
+    stopped = run_seeds(
+        config,
+        env,
+        SEEDS,
+        chunk=2,
+        checkpoints=plan,
+        progress=lambda done, m: seen.append(done),
+        should_stop=lambda: 2 in seen,
+    )
     assert stopped.stop_reason == "interrupted" and not stopped.completed
     assert stopped.iterations_done == 4
     assert [it for it, _ in ckpt.complete_checkpoints(plan.directory)] == [4]
@@ -192,8 +202,11 @@ def test_incomplete_checkpoint_is_skipped_and_damaged_one_refused(checkpointed, 
     folder, manifest = ckpt.latest(plan.directory)
     assert folder.name == ckpt.checkpoint_name(4) and manifest["iteration"] == 4
     # A damaged file under a complete marker is refused, not restored.
-    data = sorted(p for p in (plan.directory / ckpt.checkpoint_name(4)).rglob("*") if p.is_file()
-                  and p.name != ckpt.MARKER and p.stat().st_size > 0)
+    data = sorted(
+        p
+        for p in (plan.directory / ckpt.checkpoint_name(4)).rglob("*")
+        if p.is_file() and p.name != ckpt.MARKER and p.stat().st_size > 0
+    )
     victim = max(data, key=lambda p: p.stat().st_size)
     raw = bytearray(victim.read_bytes())
     raw[len(raw) // 2] ^= 0xFF
@@ -206,6 +219,7 @@ def test_incomplete_checkpoint_is_skipped_and_damaged_one_refused(checkpointed, 
 
 
 # ---- the divergence guard ------------------------------------------------------------------------
+
 
 @dataclasses.dataclass(frozen=True)
 class SickBandit(DiscreteBandit):
@@ -226,12 +240,32 @@ class SickBandit(DiscreteBandit):
 
 
 def test_divergence_guard_stops_names_seeds_and_keeps_last_good_checkpoint(monkeypatch, tmp_path, capsys):
-    monkeypatch.setitem(ENVS, "sick-bandit", EnvSpec("sick-bandit", f"{__name__}:SickBandit", "test only",
-                                                     ENVS["discrete-bandit"].ppo_defaults))
+    monkeypatch.setitem(
+        ENVS,
+        "sick-bandit",
+        EnvSpec("sick-bandit", f"{__name__}:SickBandit", "test only", ENVS["discrete-bandit"].ppo_defaults),
+    )
     out = tmp_path / "run"
     # Every env steps once per iteration (32 envs, batch 32): rewards turn NaN in iteration 5.
-    rc = cli.main(["train", "sick-bandit", "--seeds", "4", "--iterations", "8", "--checkpoint-every", "2",
-                   "--set", "env.num_actions=5", "--set", "epochs=2", "--out", str(out), "--no-progress"])
+    rc = cli.main(
+        [
+            "train",
+            "sick-bandit",
+            "--seeds",
+            "4",
+            "--iterations",
+            "8",
+            "--checkpoint-every",
+            "2",
+            "--set",
+            "env.num_actions=5",
+            "--set",
+            "epochs=2",
+            "--out",
+            str(out),
+            "--no-progress",
+        ]
+    )
     captured = capsys.readouterr()
     assert rc == common.EXIT_DIVERGED == 3
     assert captured.err.count("\n") == 1 and captured.err.startswith("ppo-jax: diverged:"), captured.err
@@ -262,13 +296,30 @@ def test_divergence_guard_stops_names_seeds_and_keeps_last_good_checkpoint(monke
 
 # ---- real processes: SIGKILL and SIGTERM, then --resume ----------------------------------------
 
-RUN_ARGS = ["train", "discrete-bandit", "--seeds", "2", "--iterations", "400", "--checkpoint-every", "40",
-            "--set", "env.num_actions=5", "--no-progress"]
+RUN_ARGS = [
+    "train",
+    "discrete-bandit",
+    "--seeds",
+    "2",
+    "--iterations",
+    "400",
+    "--checkpoint-every",
+    "40",
+    "--set",
+    "env.num_actions=5",
+    "--no-progress",
+]
 
 
 def cli_process(env: dict, *args: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "ppo_jax.cli.main", *args], cwd=ROOT, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(
+        [sys.executable, "-m", "ppo_jax.cli.main", *args],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
 
 
 def wait_for_checkpoint_after(iteration: int, folder: Path, proc: subprocess.Popen, timeout: float = 90.0) -> int:
@@ -307,16 +358,24 @@ def interrupted_runs(tmp_path_factory):
     wait_for_checkpoint_after(0, run / "checkpoints", proc)
     proc.send_signal(signal.SIGKILL)
     proc.communicate()
-    record["kill"] = dict(rc=proc.returncode, summary_exists=(run / "summary.json").exists(),
-                          checkpoint=ckpt.latest(run / "checkpoints")[1]["iteration"])
+    record["kill"] = dict(
+        rc=proc.returncode,
+        summary_exists=(run / "summary.json").exists(),
+        checkpoint=ckpt.latest(run / "checkpoints")[1]["iteration"],
+    )
 
     proc = cli_process(env, "train", "--resume", str(run), "--no-progress")
     wait_for_checkpoint_after(record["kill"]["checkpoint"], run / "checkpoints", proc)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=120)
     with np.load(run / "metrics.npz") as npz:
-        record["term"] = dict(rc=proc.returncode, err=err, summary=json.loads((run / "summary.json").read_text()),
-                              metrics=dict(npz), checkpoint=ckpt.latest(run / "checkpoints")[1]["iteration"])
+        record["term"] = dict(
+            rc=proc.returncode,
+            err=err,
+            summary=json.loads((run / "summary.json").read_text()),
+            metrics=dict(npz),
+            checkpoint=ckpt.latest(run / "checkpoints")[1]["iteration"],
+        )
 
     proc = cli_process(env, "train", "--resume", str(run), "--no-progress")
     _, err = proc.communicate(timeout=120)
@@ -330,7 +389,7 @@ def test_sigkill_then_resume_is_bit_identical(interrupted_runs):
     whole, run, record = interrupted_runs
     kill, end = record["kill"], record["end"]
     assert kill["rc"] == -signal.SIGKILL
-    assert not kill["summary_exists"]            # killed mid-run, long before its end
+    assert not kill["summary_exists"]  # killed mid-run, long before its end
     assert 40 <= kill["checkpoint"] < 400
     assert end["rc"] == 0, end["err"]
     assert end["summary"]["completed"] is True

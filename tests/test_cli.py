@@ -59,13 +59,17 @@ ERRORS = {
     "seeds not an integer": (DB + ["--seeds", "two"], ["--seeds", "'two'"]),
     "gamma above 1": (DB + ["--set", "gamma=2"], ["gamma=2"]),
     "batch not divisible": (DB + ["--set", "minibatches=5"], ["batch_size=32", "minibatches=5"]),
-    "batch not divisible (both set)": (SP + ["--set", "batch_size=100", "--set", "minibatches=16"],
-                                       ["batch_size=100", "minibatches=16"]),
+    "batch not divisible (both set)": (
+        SP + ["--set", "batch_size=100", "--set", "minibatches=16"],
+        ["batch_size=100", "minibatches=16"],
+    ),
     "set without =": (DB + ["--set", "lr"], ["'lr'", "KEY=VALUE"]),
     "unknown gaussian_scale": (SP + ["--set", "gaussian_scale=foo"], ["gaussian_scale='foo'", "exp", "softplus"]),
     "tanh_squash not a bool": (SP + ["--set", "tanh_squash=maybe"], ["tanh_squash=", "'maybe'", "true/false"]),
-    "iterations and total-steps": (DB + ["--iterations", "4", "--total-steps", "100"],
-                                   ["--iterations", "--total-steps"]),
+    "iterations and total-steps": (
+        DB + ["--iterations", "4", "--total-steps", "100"],
+        ["--iterations", "--total-steps"],
+    ),
     "iterations zero": (DB + ["--iterations", "0"], ["--iterations 0"]),
     "total-steps below one batch": (DB + ["--total-steps", "10"], ["--total-steps 10"]),
     "single-peak low >= high": (SP + ["--set", "env.low=2"], ["env.low=2"]),
@@ -78,8 +82,8 @@ ERRORS = {
 @pytest.fixture
 def no_compile(monkeypatch):
     """Training would fail the test: input errors must be found before anything is built or compiled."""
-    import ppo_jax.run.runner
     import ppo_jax.core.train
+    import ppo_jax.run.runner
 
     def refuse(*args, **kwargs):
         raise AssertionError("training started for bad input")
@@ -105,8 +109,13 @@ def test_error_messages_quote_newlines_on_one_line(capsys, tmp_path, no_compile)
 
 
 def test_subprocess_error_is_one_line():
-    proc = subprocess.run([sys.executable, "-m", "ppo_jax.cli.main", "train", "discrete-bandit", "--set", "lr=abc"],
-                          capture_output=True, text=True, env=ENV, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-m", "ppo_jax.cli.main", "train", "discrete-bandit", "--set", "lr=abc"],
+        capture_output=True,
+        text=True,
+        env=ENV,
+        timeout=120,
+    )
     assert proc.returncode == 2
     assert_one_line_error(proc.stderr, "lr=", "'abc'")
     assert proc.stdout == ""
@@ -116,13 +125,19 @@ def test_console_script_error_is_one_line():
     script = Path(sys.executable).parent / "ppo-jax"
     if not script.exists():
         pytest.skip(f"no console script at {script}")
-    proc = subprocess.run([str(script), "train", "single-peak", "--policy", "softmax", "--seeds", "2"],
-                          capture_output=True, text=True, env=ENV, timeout=120)
+    proc = subprocess.run(
+        [str(script), "train", "single-peak", "--policy", "softmax", "--seeds", "2"],
+        capture_output=True,
+        text=True,
+        env=ENV,
+        timeout=120,
+    )
     assert proc.returncode == 2
     assert_one_line_error(proc.stderr, "'softmax'")
 
 
 # ---- planning without running ---------------------------------------------------------------
+
 
 def plan(argv):
     return train.plan_train(cli.build_parser().parse_args(argv))
@@ -137,8 +152,23 @@ def test_total_steps_rounds_up_to_whole_iterations(total, iterations):
 
 
 def test_plan_applies_sets_and_choices(tmp_path):
-    p = plan(DB + ["--objective", "all", "--seeds", "3", "--seed0", "5", "--set", "lr=0.001",
-                   "--set", "env.num_actions=7", "--out", str(tmp_path)])
+    p = plan(
+        DB
+        + [
+            "--objective",
+            "all",
+            "--seeds",
+            "3",
+            "--seed0",
+            "5",
+            "--set",
+            "lr=0.001",
+            "--set",
+            "env.num_actions=7",
+            "--out",
+            str(tmp_path),
+        ]
+    )
     assert [c.objective for c in p.configs] == ["clip", "kl-forward", "kl-reverse"]
     assert all(c.lr == 0.001 and c.policy == "softmax" for c in p.configs)
     assert p.env.num_actions == 7 and p.seeds == (5, 6, 7) and p.out == tmp_path
@@ -152,12 +182,17 @@ def test_plan_parses_the_gaussian_options():
 
 # ---- envs and help ------------------------------------------------------------------------------
 
+
 def test_envs_lists_bandits_with_action_spaces(capsys):
     rc, out, err = run_cli(capsys, ["envs"])
     assert rc == 0 and "Traceback" not in err
     rows = {line.split()[0]: line for line in out.splitlines()[2:] if line.strip()}
-    expected = {"single-peak": "Box([-1.5, 1.5]^1)", "double-peak": "Box([-5, 5]^1)",
-                "discrete-bandit": "Discrete(100)", "contextual-bandit": "Discrete(10)"}
+    expected = {
+        "single-peak": "Box([-1.5, 1.5]^1)",
+        "double-peak": "Box([-5, 5]^1)",
+        "discrete-bandit": "Discrete(100)",
+        "contextual-bandit": "Discrete(10)",
+    }
     for name, space in expected.items():
         assert name in rows, out
         assert space in rows[name], rows[name]
@@ -170,13 +205,25 @@ def test_train_help_lists_every_key(capsys):
     out = capsys.readouterr().out
     for field in dataclasses.fields(PPOConfig):
         assert field.name in out, field.name
-    for key in ("env.num_actions", "env.noise", "env.permute", "env.num_contexts", "env.peak_low",
-                "--set", "--total-steps", "--iterations", "--seeds", "kl-forward", "kl-reverse"):
+    for key in (
+        "env.num_actions",
+        "env.noise",
+        "env.permute",
+        "env.num_contexts",
+        "env.peak_low",
+        "--set",
+        "--total-steps",
+        "--iterations",
+        "--seeds",
+        "kl-forward",
+        "kl-reverse",
+    ):
         assert key in out, key
 
 
-@pytest.mark.parametrize("argv", [["--help"], ["bench", "--help"], ["experiment", "--help"], ["eval", "--help"],
-                                  ["render", "--help"]])
+@pytest.mark.parametrize(
+    "argv", [["--help"], ["bench", "--help"], ["experiment", "--help"], ["eval", "--help"], ["render", "--help"]]
+)
 def test_every_help_prints_and_exits_0(capsys, argv):
     with pytest.raises(SystemExit) as exit_info:
         cli.main(argv)
@@ -189,9 +236,11 @@ def test_every_help_prints_and_exits_0(capsys, argv):
 
 
 def test_help_and_bad_input_import_no_jax():
-    code = ("import sys; from ppo_jax.cli import main; main.build_parser(); "
-            "rc = main.main(['train', '--resume', '/nonexistent/run']); "
-            "print(rc, sorted(m for m in ('jax', 'numpy', 'scipy') if m in sys.modules))")
+    code = (
+        "import sys; from ppo_jax.cli import main; main.build_parser(); "
+        "rc = main.main(['train', '--resume', '/nonexistent/run']); "
+        "print(rc, sorted(m for m in ('jax', 'numpy', 'scipy') if m in sys.modules))"
+    )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=ENV, timeout=120)
     assert proc.stdout.split("\n")[0] == "2 []", proc.stdout + proc.stderr
     assert "is not a run folder (no such folder)" in proc.stderr
@@ -199,16 +248,43 @@ def test_help_and_bad_input_import_no_jax():
 
 # ---- end to end -----------------------------------------------------------------------------------
 
-SUMMARY_KEYS = {"env", "objective", "policy", "seeds", "iterations", "env_steps", "final_return",
-                "steps_per_second", "compile_seconds", "device", "jax_version", "p_optimal",
-                "converged_fraction"}
+SUMMARY_KEYS = {
+    "env",
+    "objective",
+    "policy",
+    "seeds",
+    "iterations",
+    "env_steps",
+    "final_return",
+    "steps_per_second",
+    "compile_seconds",
+    "device",
+    "jax_version",
+    "p_optimal",
+    "converged_fraction",
+}
 
 
 @pytest.fixture(scope="module")
 def two_config_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("run") / "out"
-    rc = cli.main(["train", "discrete-bandit", "--objective", "clip,kl-reverse", "--seeds", "3",
-                   "--iterations", "4", "--set", "env.num_actions=10", "--out", str(out), "--no-progress"])
+    rc = cli.main(
+        [
+            "train",
+            "discrete-bandit",
+            "--objective",
+            "clip,kl-reverse",
+            "--seeds",
+            "3",
+            "--iterations",
+            "4",
+            "--set",
+            "env.num_actions=10",
+            "--out",
+            str(out),
+            "--no-progress",
+        ]
+    )
     return rc, out
 
 
@@ -242,6 +318,7 @@ def test_train_end_to_end_summary_and_metrics(two_config_run, objective):
     assert summary["steps_per_second"] > 0 and summary["compile_seconds"] > 0
     assert isinstance(summary["device"], str) and summary["device"]
     import jax
+
     assert summary["jax_version"] == jax.__version__
     p = np.array(summary["p_optimal"])
     assert np.all((p >= 0) & (p <= 1))
@@ -273,9 +350,24 @@ def test_train_end_to_end_summary_and_metrics(two_config_run, objective):
 
 def test_single_config_writes_into_out(tmp_path, capsys):
     out = tmp_path / "single"
-    rc, stdout, err = run_cli(capsys, ["train", "discrete-bandit", "--objective", "kl-reverse", "--seeds", "2",
-                                       "--iterations", "2", "--set", "env.num_actions=10", "--out", str(out),
-                                       "--no-progress"])
+    rc, stdout, err = run_cli(
+        capsys,
+        [
+            "train",
+            "discrete-bandit",
+            "--objective",
+            "kl-reverse",
+            "--seeds",
+            "2",
+            "--iterations",
+            "2",
+            "--set",
+            "env.num_actions=10",
+            "--out",
+            str(out),
+            "--no-progress",
+        ],
+    )
     assert rc == 0, err
     for name in ("config.json", "metrics.npz", "metrics.csv", "summary.json", "curves.png"):
         assert (out / name).is_file(), name

@@ -20,8 +20,21 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 # With evaluation envs, so that each process's evaluation columns (its own seeds) are gathered too.
-ARGS = ["train", "discrete-bandit", "--seeds", "3", "--iterations", "4", "--set", "env.num_actions=10",
-        "--set", "epochs=2", "--set", "eval_envs=4", "--no-progress"]
+ARGS = [
+    "train",
+    "discrete-bandit",
+    "--seeds",
+    "3",
+    "--iterations",
+    "4",
+    "--set",
+    "env.num_actions=10",
+    "--set",
+    "epochs=2",
+    "--set",
+    "eval_envs=4",
+    "--no-progress",
+]
 
 
 def _free_port() -> int:
@@ -33,15 +46,22 @@ def _free_port() -> int:
 def _start(out: Path, **env_vars: str) -> subprocess.Popen:
     env = {k: v for k, v in os.environ.items() if not k.startswith(("JAX_", "XLA_FLAGS"))}
     env.update(PPO_JAX_CACHE="0", JAX_PLATFORMS="cpu", **env_vars)
-    return subprocess.Popen([sys.executable, "-m", "ppo_jax.cli.main", *ARGS, "--out", str(out)], cwd=ROOT, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    return subprocess.Popen(
+        [sys.executable, "-m", "ppo_jax.cli.main", *ARGS, "--out", str(out)],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
 
 
 def test_two_processes_gather_into_one_run_folder(tmp_path):
     address = f"127.0.0.1:{_free_port()}"
     multi = tmp_path / "multi"
-    procs = [_start(multi, JAX_COORDINATOR_ADDRESS=address, JAX_NUM_PROCESSES="2", JAX_PROCESS_ID=str(k))
-             for k in range(2)]
+    procs = [
+        _start(multi, JAX_COORDINATOR_ADDRESS=address, JAX_NUM_PROCESSES="2", JAX_PROCESS_ID=str(k)) for k in range(2)
+    ]
     single = _start(tmp_path / "single")
     outputs = []
     try:
@@ -52,7 +72,7 @@ def test_two_processes_gather_into_one_run_folder(tmp_path):
             if proc.poll() is None:
                 proc.kill()
     assert [p.returncode for p in procs + [single]] == [0, 0, 0], "\n----\n".join(o[-3000:] for o in outputs)
-    assert "wrote" in outputs[0] and "wrote" not in outputs[1]   # process 0 reports and writes the run
+    assert "wrote" in outputs[0] and "wrote" not in outputs[1]  # process 0 reports and writes the run
 
     assert sorted(p.name for p in multi.iterdir()) == sorted(p.name for p in (tmp_path / "single").iterdir())
     with np.load(multi / "metrics.npz") as got, np.load(tmp_path / "single" / "metrics.npz") as want:

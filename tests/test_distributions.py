@@ -107,8 +107,10 @@ def test_gaussian_kl_vs_monte_carlo(gaussian):
     # the sampler's moments are those of p
     np.testing.assert_allclose(x.mean(0), G_P["loc"], atol=5 * np.exp(G_P["log_scale"]).max() / math.sqrt(MC_SAMPLES))
     np.testing.assert_allclose(x.std(0), np.exp(G_P["log_scale"]), rtol=1e-2)
-    llr = (stats.norm.logpdf(x, G_P["loc"], np.exp(G_P["log_scale"]))
-           - stats.norm.logpdf(x, G_Q["loc"], np.exp(G_Q["log_scale"]))).sum(-1)
+    llr = (
+        stats.norm.logpdf(x, G_P["loc"], np.exp(G_P["log_scale"]))
+        - stats.norm.logpdf(x, G_Q["loc"], np.exp(G_Q["log_scale"]))
+    ).sum(-1)
     _assert_mc(llr, float(D.kl(gaussian, _jnp(G_P), _jnp(G_Q))))
 
 
@@ -125,6 +127,7 @@ def test_gaussian_env_action_clips_to_bounds():
 # Gaussian, tanh-squashed into the box (a = l + (r - l)(tanh(u) + 1)/2) and/or softplus scale
 # ---------------------------------------------------------------------------------------------
 
+
 def _squash_np(u, low, high):
     return low + (high - low) * (np.tanh(u) + 1.0) / 2.0
 
@@ -132,7 +135,7 @@ def _squash_np(u, low, high):
 def _squashed_log_density_np(a, loc, std, low, high):
     """log p(a) of a = f(u), u ~ N(loc, std^2), by change of variables in float64 (for scipy's quad)."""
     x = 2.0 * (a - low) / (high - low) - 1.0
-    with np.errstate(divide="ignore", invalid="ignore"):     # -inf/nan where a rounds onto a bound
+    with np.errstate(divide="ignore", invalid="ignore"):  # -inf/nan where a rounds onto a bound
         u = np.arctanh(x)
         log_du_da = -np.log((high - low) / 2.0) - np.log((1.0 - x) * (1.0 + x))
         return stats.norm.logpdf(u, loc, std) + log_du_da
@@ -187,7 +190,7 @@ def test_squashed_log_prob_is_the_change_of_variables_density_and_finite_far_out
     # log|da/du| = log((r - l)/2) + log(1 - tanh(u)^2) = log((r - l)/2) - 2 log cosh(u), in float64.
     log_det = np.log((high - low) / 2.0) - 2.0 * np.log(np.cosh(u))
     ref = (stats.norm.logpdf(u, loc, np.exp(log_scale)) - log_det).sum(-1)
-    assert np.all(np.isfinite(got))     # float32 tanh(12)^2 is 1: a naive log(1 - tanh^2) is -inf
+    assert np.all(np.isfinite(got))  # float32 tanh(12)^2 is 1: a naive log(1 - tanh^2) is -inf
     np.testing.assert_allclose(got, ref, rtol=1e-5, atol=1e-3)
 
 
@@ -203,15 +206,18 @@ def test_squashed_env_action_is_the_affine_tanh_map_inside_the_box():
     low, high = (-3.0, -0.4, 2.0), (1.0, 0.4, 2.5)
     rng = np.random.default_rng(3)
     u = np.concatenate([rng.normal(scale=4.0, size=(200, 3)), [[30.0, -30.0, 0.0]]]).astype(np.float32)
-    for clip_actions in (True, False):   # clip_actions is moot once squashed
+    for clip_actions in (True, False):  # clip_actions is moot once squashed
         family = _family("gaussian", Box(low, high), tanh_squash=True, clip_actions=clip_actions)
         a = np.asarray(family.env_action(jnp.asarray(u)))
-        assert np.all(a >= np.float32(low)) and np.all(a <= np.float32(high))   # the bounds as float32 holds them
+        assert np.all(a >= np.float32(low)) and np.all(a <= np.float32(high))  # the bounds as float32 holds them
         np.testing.assert_allclose(a, _squash_np(u.astype(np.float64), np.array(low), np.array(high)), atol=1e-6)
         np.testing.assert_allclose(a[-1], [1.0, -0.4, 2.25], atol=1e-6)
         params = _jnp({"loc": [0.7, -2.0, 0.1], "log_scale": [0.0, 0.0, 0.0]})
-        np.testing.assert_allclose(np.asarray(family.env_action(family.deterministic(params))),
-                                   _squash_np(np.array([0.7, -2.0, 0.1]), np.array(low), np.array(high)), atol=1e-6)
+        np.testing.assert_allclose(
+            np.asarray(family.env_action(family.deterministic(params))),
+            _squash_np(np.array([0.7, -2.0, 0.1]), np.array(low), np.array(high)),
+            atol=1e-6,
+        )
 
 
 def test_softplus_scale_params_std_log_prob_and_entropy():
@@ -224,8 +230,11 @@ def test_softplus_scale_params_std_log_prob_and_entropy():
     np.testing.assert_allclose(np.asarray(family.stddev(params)), std, rtol=1e-6)
     np.testing.assert_allclose(float(family.stddev(_jnp({"loc": [0.0], "scale_raw": [0.0]}))[0]), 0.6941472, rtol=1e-6)
     x = np.array([0.1, 0.2, -0.4])
-    np.testing.assert_allclose(float(family.log_prob(params, jnp.asarray(x, jnp.float32))),
-                               stats.norm.logpdf(x, [0.3, -0.5, 1.1], std).sum(), rtol=1e-5)
+    np.testing.assert_allclose(
+        float(family.log_prob(params, jnp.asarray(x, jnp.float32))),
+        stats.norm.logpdf(x, [0.3, -0.5, 1.1], std).sum(),
+        rtol=1e-5,
+    )
     np.testing.assert_allclose(float(family.entropy(params)), stats.norm.entropy(scale=std).sum(), rtol=1e-5)
 
 
@@ -237,12 +246,13 @@ def test_softplus_kl_is_the_gaussian_closed_form_in_u(tanh_squash):
     sp, sq = _softplus(p["scale_raw"]) + 1e-3, _softplus(q["scale_raw"]) + 1e-3
     # KL(N(mp, sp^2) || N(mq, sq^2)) = log(sq/sp) + (sp^2 + (mp - mq)^2) / (2 sq^2) - 1/2, per dimension;
     # the squash is a bijection, so KL between the squashed distributions is the same.
-    ref = np.sum(np.log(sq / sp) + (sp ** 2 + (p["loc"] - q["loc"]) ** 2) / (2 * sq ** 2) - 0.5)
+    ref = np.sum(np.log(sq / sp) + (sp**2 + (p["loc"] - q["loc"]) ** 2) / (2 * sq**2) - 0.5)
     np.testing.assert_allclose(float(D.kl(family, _jnp(p), _jnp(q))), ref, rtol=1e-5)
     # ... and the Monte-Carlo KL from the family's own (squashed, if so) log-probabilities agrees.
     u = D.sample(family, _broadcast(p, MC_SAMPLES), jax.random.PRNGKey(2))
-    llr = np.asarray(family.log_prob(_broadcast(p, MC_SAMPLES), u) - family.log_prob(_broadcast(q, MC_SAMPLES), u),
-                     np.float64)
+    llr = np.asarray(
+        family.log_prob(_broadcast(p, MC_SAMPLES), u) - family.log_prob(_broadcast(q, MC_SAMPLES), u), np.float64
+    )
     _assert_mc(llr, ref)
 
 
@@ -307,8 +317,10 @@ def _beta_kl_quad(p, q):
             dens = stats.beta.pdf(x, ap[i], bp[i], loc=low, scale=width)
             if dens == 0.0:
                 return 0.0
-            return dens * (stats.beta.logpdf(x, ap[i], bp[i], loc=low, scale=width)
-                           - stats.beta.logpdf(x, aq[i], bq[i], loc=low, scale=width))
+            return dens * (
+                stats.beta.logpdf(x, ap[i], bp[i], loc=low, scale=width)
+                - stats.beta.logpdf(x, aq[i], bq[i], loc=low, scale=width)
+            )
 
         val, _ = integrate.quad(f, B_LOW[i], B_HIGH[i], limit=200, epsabs=1e-11)
         total += val
@@ -477,7 +489,7 @@ def test_discretized_paper_grid_and_env_action():
 
 def test_discretized_env_action_per_dimension(discretized):
     # grid per dim: linspace(low_d, high_d, 6)
-    ref_grid = np.stack([np.linspace(l, h, DZ_BINS) for l, h in zip(DZ_LOW, DZ_HIGH)])
+    ref_grid = np.stack([np.linspace(lo, hi, DZ_BINS) for lo, hi in zip(DZ_LOW, DZ_HIGH)])
     np.testing.assert_allclose(np.asarray(discretized.grid), ref_grid, atol=1e-6)
     idx = np.array([[0, 5], [5, 0], [2, 3]])
     got = np.asarray(discretized.env_action(jnp.asarray(idx)))
@@ -488,6 +500,7 @@ def test_discretized_env_action_per_dimension(discretized):
 # ---------------------------------------------------------------------------------------------
 # make_family validation
 # ---------------------------------------------------------------------------------------------
+
 
 @pytest.mark.parametrize("policy", ["beta", "gaussian", "discretized"])
 def test_continuous_family_on_discrete_space_is_config_error(policy):

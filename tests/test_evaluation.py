@@ -56,8 +56,8 @@ def test_discrete_eval_pays_the_mean_of_the_arm_ranked_first():
     env = envs.make("discrete-bandit", num_actions=10, noise=0.0)
     config = _config("discrete-bandit", iterations=4, eval_envs=3)
     result = run_seeds(config, env, SEEDS, chunk=4)
-    logits = np.asarray(result.state.params["policy"]["params"]["logits"])          # [S, 10]
-    means = np.asarray(result.state.env_state.task["means"])[:, 0]                   # [S, 10]
+    logits = np.asarray(result.state.params["policy"]["params"]["logits"])  # [S, 10]
+    means = np.asarray(result.state.env_state.task["means"])[:, 0]  # [S, 10]
     expected = means[np.arange(len(SEEDS)), logits.argmax(axis=-1)]
     np.testing.assert_allclose(result.metrics["eval_return"][:, -1], expected, rtol=1e-6)
 

@@ -1,4 +1,4 @@
-"""`ppo-jax experiment`: the padded discrete bandit, the sweep runner, the bandit experiments' numbers, files and bad input.
+"""`ppo-jax experiment`: the padded discrete bandit, the sweep runner, the bandit experiments' numbers, files, bad input.
 
 The sweeps here are the experiments' `--quick` forms (failure-discrete: n = 10 and 100, 20 seeds;
 single-peak: Gaussian with clip and kl-reverse, 20 seeds), run once per module and checked
@@ -28,6 +28,7 @@ def run_cli(*args: str) -> int:
 
 
 # ---- the padded bandit ---------------------------------------------------------------------------
+
 
 def test_all_arms_active_is_exactly_the_default_draw():
     env = envs.make("discrete-bandit", num_actions=100)
@@ -62,6 +63,7 @@ def test_arm_counts_of_one_objective_share_one_program():
 
 # ---- failure-discrete ---------------------------------------------------------------------------
 
+
 @pytest.fixture(scope="module")
 def discrete(tmp_path_factory):
     out = tmp_path_factory.mktemp("failure-discrete")
@@ -77,7 +79,7 @@ def test_failure_discrete_shows_failure_mode_3(discrete):
     assert rate["kl-reverse_n100"] >= 0.85
     assert rate["clip_n100"] <= 0.8
     assert rate["kl-reverse_n100"] > rate["clip_n100"] and rate["kl-forward_n100"] >= rate["clip_n100"]
-    assert summary["clip_n100"]["stuck_rate"] >= 0.15      # the failing runs sit on the 0.5-arms
+    assert summary["clip_n100"]["stuck_rate"] >= 0.15  # the failing runs sit on the 0.5-arms
     # With 10 arms (the same program, 90 arms masked) every objective finds the optimal arm.
     assert min(rate[f"{o}_n10"] for o in ("clip", "kl-forward", "kl-reverse")) >= 0.9
     for c in summary.values():
@@ -88,8 +90,16 @@ def test_failure_discrete_shows_failure_mode_3(discrete):
 def test_failure_discrete_files(discrete):
     rows = list(csv.DictReader((discrete / "results.csv").open()))
     assert len(rows) == 6 * 20
-    assert {"configuration", "objective", "num_actions", "seed", "final_return", "p_optimal", "converged",
-            "stuck"} <= set(rows[0])
+    assert {
+        "configuration",
+        "objective",
+        "num_actions",
+        "seed",
+        "final_return",
+        "p_optimal",
+        "converged",
+        "stuck",
+    } <= set(rows[0])
     metrics = np.load(discrete / "metrics" / "clip_n10.npz")
     assert metrics["p_optimal"].shape == (20, 50)
     report = (discrete / "report.md").read_text()
@@ -108,13 +118,14 @@ def test_replot_redraws_from_the_folder_alone(discrete, capsys):
 
 # ---- single peak and score weighting ------------------------------------------------------------
 
+
 def test_failure_single_peak_gaussian_clip_climbs_then_drifts_off(tmp_path):
     assert run_cli("failure-single-peak", "--quick", "--out", str(tmp_path)) == 0
     summary = {c["name"]: c for c in json.loads((tmp_path / "summary.json").read_text())["configurations"]}
     clip, reverse = summary["clip_gaussian"], summary["kl-reverse_gaussian"]
-    assert clip["final_return"] < 0.05             # paper (ref): 0.01
-    assert clip["peak_reward"] > 0.5 and clip["peak_iteration"] <= 30   # ... after climbing onto the peak
-    assert reverse["final_return"] > 0.6           # paper (ref): 0.995; some seeds drift (see report.md)
+    assert clip["final_return"] < 0.05  # paper (ref): 0.01
+    assert clip["peak_reward"] > 0.5 and clip["peak_iteration"] <= 30  # ... after climbing onto the peak
+    assert reverse["final_return"] > 0.6  # paper (ref): 0.995; some seeds drift (see report.md)
     assert (tmp_path / "single_peak.png").exists() and (tmp_path / "single_peak_policies.png").exists()
 
 
@@ -141,7 +152,7 @@ def test_gaussian_mass_per_cell_matches_the_familys_own_samples(tanh_squash, gau
     assert mass.shape == (3, cells)
     np.testing.assert_allclose(mass.sum(axis=1), 1.0, atol=1e-9)
     n = 200_000
-    for i, (loc, raw) in enumerate([(0.0, 0.0), (0.4, -0.5), (-0.9, 0.7)]):   # iteration 0: the initial policy
+    for i, (loc, raw) in enumerate([(0.0, 0.0), (0.4, -0.5), (-0.9, 0.7)]):  # iteration 0: the initial policy
         params = {"loc": jnp.full((n, 1), loc), scale: jnp.full((n, 1), raw)}
         a = np.asarray(family.env_action(family.sample(params, jax.random.PRNGKey(i))))[:, 0]
         cell = np.clip(((a - low) / (high - low) * cells).astype(int), 0, cells - 1)
@@ -150,6 +161,7 @@ def test_gaussian_mass_per_cell_matches_the_familys_own_samples(tanh_squash, gau
 
 # ---- plans and bad input (nothing compiled) -----------------------------------------------------
 
+
 def test_every_experiment_plans_its_paper_set_up():
     for name in registry.EXPERIMENTS:
         module = registry.get(name)
@@ -157,23 +169,31 @@ def test_every_experiment_plans_its_paper_set_up():
         assert sweep.experiment == name and sweep.configurations
         assert all(hasattr(module, f) for f in ("claims", "figures", "DESCRIPTION", "KIND"))
     bvg = registry.get("beta-vs-gaussian").plan(registry.Options(tasks=("humanoid", "hopper")))
-    assert [c.name for c in bvg.configurations] == ["humanoid_beta", "humanoid_gaussian", "hopper_beta",
-                                                     "hopper_gaussian"]
-    assert all(len(c.seeds) == 10 and c.config.iterations * c.config.batch_size >= 1_000_000
-               for c in bvg.configurations)
+    assert [c.name for c in bvg.configurations] == [
+        "humanoid_beta",
+        "humanoid_gaussian",
+        "hopper_beta",
+        "hopper_gaussian",
+    ]
+    assert all(
+        len(c.seeds) == 10 and c.config.iterations * c.config.batch_size >= 1_000_000 for c in bvg.configurations
+    )
 
 
-@pytest.mark.parametrize("args, words", [
-    (["no-such"], "unknown experiment"),
-    ([], "name is missing"),
-    (["failure-discrete", "--set", "objective=clip"], "changes what this experiment sweeps"),
-    (["failure-discrete", "--set", "env.num_actions=many"], "env.num_actions"),
-    (["failure-single-peak", "--set", "lr=-1"], "lr=-1.0 is invalid"),
-    (["failure-single-peak", "--seeds", "0"], "--seeds 0"),
-    (["beta-vs-gaussian", "--tasks", "pong"], "not an MJX task"),
-    (["score-weighting", "--set", "tanh_squash=true"], "changes what this experiment sweeps"),
-    (["--replot", "/nonexistent/folder"], "no readable experiment results"),
-])
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["no-such"], "unknown experiment"),
+        ([], "name is missing"),
+        (["failure-discrete", "--set", "objective=clip"], "changes what this experiment sweeps"),
+        (["failure-discrete", "--set", "env.num_actions=many"], "env.num_actions"),
+        (["failure-single-peak", "--set", "lr=-1"], "lr=-1.0 is invalid"),
+        (["failure-single-peak", "--seeds", "0"], "--seeds 0"),
+        (["beta-vs-gaussian", "--tasks", "pong"], "not an MJX task"),
+        (["score-weighting", "--set", "tanh_squash=true"], "changes what this experiment sweeps"),
+        (["--replot", "/nonexistent/folder"], "no readable experiment results"),
+    ],
+)
 def test_bad_input_is_one_line_and_exit_2(args, words, capsys):
     assert run_cli(*args) == 2
     err = capsys.readouterr().err.strip()
@@ -190,6 +210,7 @@ def test_list_names_every_experiment(capsys):
 
 # ---- stopping (SIGINT/SIGTERM) --------------------------------------------------------------------
 
+
 def test_a_stopped_sweep_keeps_what_ran_and_skips_the_rest():
     from experiments import sweep as sweeps
 
@@ -199,7 +220,7 @@ def test_a_stopped_sweep_keeps_what_ran_and_skips_the_rest():
 
     def should_stop():  # asked once per program before it starts, then before each chunk
         asked.append(1)
-        return len(asked) > 2   # the first program runs one chunk; the others never start
+        return len(asked) > 2  # the first program runs one chunk; the others never start
 
     result = sweeps.run_sweep(sweep, log=lambda line: None, should_stop=should_stop)
     assert len(programs) > 1
@@ -221,7 +242,7 @@ def test_an_experiment_stopped_before_anything_ran_writes_nothing(tmp_path, monk
     assert run_cli("failure-discrete", "--quick", "--out", str(out)) == 128 + signal.SIGTERM
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "stopped by SIGTERM before any configuration ran; nothing written" in err
-    assert not out.exists()   # the folder it had made is removed again
+    assert not out.exists()  # the folder it had made is removed again
 
 
 def test_runs_cut_short_are_compared_at_the_iterations_both_did():
@@ -232,11 +253,13 @@ def test_runs_cut_short_are_compared_at_the_iterations_both_did():
     (beta,), (gaussian,) = ([c for c in sweep.configurations if c.labels["policy"] == p] for p in ("beta", "gaussian"))
     assert beta.config.iterations == gaussian.config.iterations == 3
     seeds = len(beta.seeds)
-    metrics = {beta.name: {"episode_return": np.full((seeds, 2), 5.0)},            # stopped after 2 of 3
-               gaussian.name: {"episode_return": np.tile([1.0, 1.0, 100.0], (seeds, 1))}}
+    metrics = {
+        beta.name: {"episode_return": np.full((seeds, 2), 5.0)},  # stopped after 2 of 3
+        gaussian.name: {"episode_return": np.tile([1.0, 1.0, 100.0], (seeds, 1))},
+    }
     claims = beta_vs_gaussian.claims(SweepResult(sweep, metrics, {}))
     assert claims[0].what.endswith("(at iteration 2 of 3: cut short)")
-    assert claims[0].measured.startswith("5") and " vs 1" in claims[0].measured   # not Gaussian's 34 over 3
+    assert claims[0].measured.startswith("5") and " vs 1" in claims[0].measured  # not Gaussian's 34 over 3
     assert claims[1].measured == "1 of 1"
 
 
@@ -248,7 +271,7 @@ def test_paper_preset_plot_draws_every_curve_and_rejects_a_bad_with(tmp_path):
     evaluated[:, [1, 3]] = 5.0
     np.savez(tmp_path / "curves_beta.npz", episode_return=np.ones((3, 4), np.float32), eval_return=evaluated)
     other = tmp_path / "gaussian.npz"
-    np.savez(other, episode_return=np.zeros((3, 2), np.float32), eval_return=nan[:, :2])   # never evaluated
+    np.savez(other, episode_return=np.zeros((3, 2), np.float32), eval_return=nan[:, :2])  # never evaluated
     assert mjx_paper_preset.main(["--plot", str(tmp_path), "--with", f"Gaussian run={other}"]) == 0
     assert (tmp_path / "returns.png").stat().st_size > 0 and (tmp_path / "returns.svg").exists()
     with pytest.raises(SystemExit) as bad:

@@ -29,8 +29,13 @@ from ppo_jax.io.run_folder import CONFIG_VERSION, write_config
 from ppo_jax.run import checkpoint as ckpt
 
 BANDITS = [name for name, spec in ENVS.items() if not spec.presets]  # MJX tasks take seconds to build
-SETTINGS = settings(max_examples=200, deadline=None, derandomize=True, database=None,
-                    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+SETTINGS = settings(
+    max_examples=200,
+    deadline=None,
+    derandomize=True,
+    database=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+)
 
 
 def fake_run_seeds(config, env, seeds, hparams=None, progress=None, chunk=None, **kwargs):
@@ -67,27 +72,100 @@ def run_main(capsys, argv):
 # ---- random command lines -----------------------------------------------------------------------
 
 CONFIG_KEYS = [f.name for f in dataclasses.fields(PPOConfig)]
-ENV_KEYS = sorted({f"env.{f.name}" for spec in ENVS.values() if not spec.presets
-                   for f in dataclasses.fields(spec.env_class())})
+ENV_KEYS = sorted(
+    {f"env.{f.name}" for spec in ENVS.values() if not spec.presets for f in dataclasses.fields(spec.env_class())}
+)
 JUNK_KEYS = ["", "env.", "env.bogus", "LR", "lr ", " lr", "iterations.x", "=", "env..noise", "__class__"]
-VALUES = ["0", "1", "-1", "2", "3", "5", "7", "16", "31", "32", "64", "100", "512", "2147483648",
-          "nan", "inf", "-inf", "1e400", "1e-300", "1e38", "true", "false", "none", "null", "", " ",
-          "1,2", "64,64", "0,4", ",", "clip", "softmax", "beta", "tabular", "mlp", "batch-mean", "value",
-          "return-std", "constant", "swish", "exp", "softplus", "1_0", " 8 ", "0x10", "1.5", "-0", "1\n2", "\x00", "é"]
+VALUES = [
+    "0",
+    "1",
+    "-1",
+    "2",
+    "3",
+    "5",
+    "7",
+    "16",
+    "31",
+    "32",
+    "64",
+    "100",
+    "512",
+    "2147483648",
+    "nan",
+    "inf",
+    "-inf",
+    "1e400",
+    "1e-300",
+    "1e38",
+    "true",
+    "false",
+    "none",
+    "null",
+    "",
+    " ",
+    "1,2",
+    "64,64",
+    "0,4",
+    ",",
+    "clip",
+    "softmax",
+    "beta",
+    "tabular",
+    "mlp",
+    "batch-mean",
+    "value",
+    "return-std",
+    "constant",
+    "swish",
+    "exp",
+    "softplus",
+    "1_0",
+    " 8 ",
+    "0x10",
+    "1.5",
+    "-0",
+    "1\n2",
+    "\x00",
+    "é",
+]
 
 # Settings that are valid for some or all of the bandits, so that many examples reach a run.
-VALID_SETS = ["lr=0.01", "epochs=2", "minibatches=2", "batch_size=64", "num_envs=16", "objective=kl-reverse",
-              "entropy_coef=0.01", "gamma=0.9", "normalize_advantages=false", "anneal_lr=true",
-              "max_grad_norm=0.5", "reward_scaling=constant", "env.noise=0.5", "env.num_actions=7",
-              "hidden_sizes=8,8", "value_lr=none", "iterations=3", "clip_eps=0.1", "kl_beta=0",
-              "tanh_squash=true", "gaussian_scale=softplus"]
+VALID_SETS = [
+    "lr=0.01",
+    "epochs=2",
+    "minibatches=2",
+    "batch_size=64",
+    "num_envs=16",
+    "objective=kl-reverse",
+    "entropy_coef=0.01",
+    "gamma=0.9",
+    "normalize_advantages=false",
+    "anneal_lr=true",
+    "max_grad_norm=0.5",
+    "reward_scaling=constant",
+    "env.noise=0.5",
+    "env.num_actions=7",
+    "hidden_sizes=8,8",
+    "value_lr=none",
+    "iterations=3",
+    "clip_eps=0.1",
+    "kl_beta=0",
+    "tanh_squash=true",
+    "gaussian_scale=softplus",
+]
 
-hostile_value = st.one_of(st.sampled_from(VALUES), st.integers(-10**12, 10**12).map(str),
-                          st.floats(allow_nan=True, allow_infinity=True).map(repr), st.text(max_size=6))
+hostile_value = st.one_of(
+    st.sampled_from(VALUES),
+    st.integers(-(10**12), 10**12).map(str),
+    st.floats(allow_nan=True, allow_infinity=True).map(repr),
+    st.text(max_size=6),
+)
 set_item = st.one_of(
-    st.sampled_from(VALID_SETS), st.sampled_from(VALID_SETS),
+    st.sampled_from(VALID_SETS),
+    st.sampled_from(VALID_SETS),
     st.tuples(st.sampled_from(CONFIG_KEYS + ENV_KEYS + JUNK_KEYS), hostile_value).map(lambda kv: f"{kv[0]}={kv[1]}"),
-    st.text(max_size=8))
+    st.text(max_size=8),
+)
 
 
 def flag(name: str, valid: list[str], hostile: list[str]):
@@ -131,8 +209,9 @@ def test_any_command_line_is_a_clean_error_or_a_run(argv, no_training, tmp_path,
     event(f"exit {rc}")  # pytest --hypothesis-show-statistics: observed ~12% of the examples run
     if rc == 0:
         assert err == ""
-        summaries = [json.loads(p.read_text()) for p in [out / "summary.json", *out.glob("*/summary.json")]
-                     if p.exists()]
+        summaries = [
+            json.loads(p.read_text()) for p in [out / "summary.json", *out.glob("*/summary.json")] if p.exists()
+        ]
         assert summaries and all(s["completed"] is True for s in summaries)
         configs = [json.loads(p.read_text()) for p in [out / "config.json", *out.glob("*/config.json")] if p.exists()]
         assert configs and all(c["version"] == CONFIG_VERSION for c in configs)
@@ -142,18 +221,26 @@ def test_any_command_line_is_a_clean_error_or_a_run(argv, no_training, tmp_path,
 
 # ---- --resume of things that are not resumable runs ---------------------------------------------
 
+
 @pytest.fixture(scope="module")
 def run_folder(tmp_path_factory):
     """A resumable run folder as `ppo-jax train` leaves it when stopped after iteration 2: config.json
     and one complete checkpoint (of a stand-in state: nothing here restores it)."""
     out = tmp_path_factory.mktemp("resumable") / "run"
-    args = cli.build_parser().parse_args(["train", "discrete-bandit", "--seeds", "2", "--iterations", "4",
-                                          "--checkpoint-every", "2", "--out", str(out)])
+    args = cli.build_parser().parse_args(
+        ["train", "discrete-bandit", "--seeds", "2", "--iterations", "4", "--checkpoint-every", "2", "--out", str(out)]
+    )
     plan = train.plan_train(args)
     recorded = plan.run_config(plan.configs[0])
     write_config(out, recorded)
-    ckpt.save(out / "checkpoints", {"w": np.zeros(3, np.float32)},
-              {"episode_return": np.zeros((2, 2), np.float32)}, iteration=2, chunk=1, run_config=recorded)
+    ckpt.save(
+        out / "checkpoints",
+        {"w": np.zeros(3, np.float32)},
+        {"episode_return": np.zeros((2, 2), np.float32)},
+        iteration=2,
+        chunk=1,
+        run_config=recorded,
+    )
     return out
 
 
@@ -170,8 +257,9 @@ def test_the_stand_in_run_folder_is_resumable(run_folder):
 
 def _corrupt_data_file(run: Path) -> None:
     folder = ckpt.complete_checkpoints(run / "checkpoints")[-1][1]
-    victim = max((p for p in folder.rglob("*") if p.is_file() and p.name != ckpt.MARKER),
-                 key=lambda p: p.stat().st_size)
+    victim = max(
+        (p for p in folder.rglob("*") if p.is_file() and p.name != ckpt.MARKER), key=lambda p: p.stat().st_size
+    )
     raw = bytearray(victim.read_bytes())
     raw[len(raw) // 2] ^= 0x01
     victim.write_bytes(bytes(raw))
@@ -191,18 +279,30 @@ REFUSALS = {
     "no such folder": (lambda run: shutil.rmtree(run), "no such folder"),
     "a file": (lambda run: (shutil.rmtree(run), run.write_text("x")), "not a run folder"),
     "an empty folder": (lambda run: (shutil.rmtree(run), run.mkdir()), "no config.json"),
-    "a folder of runs": (lambda run: (shutil.copytree(run, run.parent / "tmp"), shutil.rmtree(run),
-                                      run.mkdir(), (run.parent / "tmp").rename(run / "clip_softmax")),
-                         "holds several runs"),
+    "a folder of runs": (
+        lambda run: (
+            shutil.copytree(run, run.parent / "tmp"),
+            shutil.rmtree(run),
+            run.mkdir(),
+            (run.parent / "tmp").rename(run / "clip_softmax"),
+        ),
+        "holds several runs",
+    ),
     "config.json not JSON": (lambda run: (run / "config.json").write_text("{not json"), "unreadable"),
     "config.json not UTF-8": (lambda run: (run / "config.json").write_bytes(b"\xff\xfe\x00"), "unreadable"),
     "config version 999": (lambda run: _edit_config(run, lambda d: d.update(version=999)), "version 999"),
-    "config without version (an older ppo-jax)": (lambda run: _edit_config(run, lambda d: d.pop("version")),
-                                                   "version None"),
-    "config with an unknown key": (lambda run: _edit_config(run, lambda d: d["ppo"].update(learning_rate=1)),
-                                   "learning_rate"),
-    "config with a bad env param": (lambda run: _edit_config(run, lambda d: d["env_params"].update(num_actions="x")),
-                                    "config.json"),
+    "config without version (an older ppo-jax)": (
+        lambda run: _edit_config(run, lambda d: d.pop("version")),
+        "version None",
+    ),
+    "config with an unknown key": (
+        lambda run: _edit_config(run, lambda d: d["ppo"].update(learning_rate=1)),
+        "learning_rate",
+    ),
+    "config with a bad env param": (
+        lambda run: _edit_config(run, lambda d: d["env_params"].update(num_actions="x")),
+        "config.json",
+    ),
     "config with bad seeds": (lambda run: _edit_config(run, lambda d: d.update(seeds=[0.5])), "seeds"),
     "config of another run": (lambda run: _edit_config(run, lambda d: d["ppo"].update(lr=0.5)), "another run"),
     "no checkpoints": (lambda run: shutil.rmtree(run / "checkpoints"), "no complete checkpoint"),
@@ -211,7 +311,8 @@ REFUSALS = {
     "checkpoint marker corrupted": (lambda run: _marker(run).write_text('{"format": "ppo-jax-che'), "corrupted"),
     "checkpoint of another format version": (
         lambda run: _marker(run).write_text(json.dumps(dict(json.loads(_marker(run).read_text()), format_version=0))),
-        "format version 0"),
+        "format version 0",
+    ),
     "run already complete": (lambda run: (run / "summary.json").write_text('{"completed": true}'), "already complete"),
 }
 
@@ -224,24 +325,56 @@ def test_resume_refuses_in_one_line(run_folder, tmp_path, capsys, no_training, d
     assert rc == 2 and expected in err, err
 
 
-@pytest.mark.parametrize("extra", [["discrete-bandit"], ["--seeds", "3"], ["--set", "lr=1"], ["--out", "x"],
-                                   ["--iterations", "9"], ["--checkpoint-every", "1"]])
+@pytest.mark.parametrize(
+    "extra",
+    [
+        ["discrete-bandit"],
+        ["--seeds", "3"],
+        ["--set", "lr=1"],
+        ["--out", "x"],
+        ["--iterations", "9"],
+        ["--checkpoint-every", "1"],
+    ],
+)
 def test_resume_takes_no_other_run_settings(run_folder, capsys, no_training, extra):
     rc, _, err = run_main(capsys, ["train", "--resume", run_folder, *extra])
     assert rc == 2 and "--resume" in err
 
 
-json_value = st.recursive(st.none() | st.booleans() | st.integers(-10**6, 10**20) | st.floats() | st.text(max_size=5),
-                          lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=4), inner, max_size=3),
-                          max_leaves=6)
+json_value = st.recursive(
+    st.none() | st.booleans() | st.integers(-(10**6), 10**20) | st.floats() | st.text(max_size=5),
+    lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=4), inner, max_size=3),
+    max_leaves=6,
+)
 
 
 @settings(SETTINGS, max_examples=60)
-@given(where=st.sampled_from(["top", "ppo", "env_params"]), key=st.sampled_from(
-    ["version", "env", "env_params", "seeds", "ppo", "checkpoint_every", "keep_checkpoints", "lr", "iterations",
-     "hidden_sizes", "policy", "num_actions", "noise", "batch_size", "bogus"]), value=json_value)
-def test_resume_of_a_mangled_config_is_a_clean_error_or_a_run(run_folder, tmp_path, capsys, no_training,
-                                                                where, key, value):
+@given(
+    where=st.sampled_from(["top", "ppo", "env_params"]),
+    key=st.sampled_from(
+        [
+            "version",
+            "env",
+            "env_params",
+            "seeds",
+            "ppo",
+            "checkpoint_every",
+            "keep_checkpoints",
+            "lr",
+            "iterations",
+            "hidden_sizes",
+            "policy",
+            "num_actions",
+            "noise",
+            "batch_size",
+            "bogus",
+        ]
+    ),
+    value=json_value,
+)
+def test_resume_of_a_mangled_config_is_a_clean_error_or_a_run(
+    run_folder, tmp_path, capsys, no_training, where, key, value
+):
     run = copy_of(run_folder, tmp_path)
 
     def change(data):
@@ -254,10 +387,28 @@ def test_resume_of_a_mangled_config_is_a_clean_error_or_a_run(run_folder, tmp_pa
 
 # ---- a real run whose rewards overflow float32 --------------------------------------------------
 
+
 def test_a_nan_run_is_not_presented_as_success(tmp_path, capsys):
     out = tmp_path / "run"
-    rc = cli.main(["train", "discrete-bandit", "--seeds", "2", "--iterations", "2", "--set", "env.num_actions=3",
-                   "--set", "env.noise=3e38", "--set", "epochs=1", "--out", str(out), "--no-progress"])
+    rc = cli.main(
+        [
+            "train",
+            "discrete-bandit",
+            "--seeds",
+            "2",
+            "--iterations",
+            "2",
+            "--set",
+            "env.num_actions=3",
+            "--set",
+            "env.noise=3e38",
+            "--set",
+            "epochs=1",
+            "--out",
+            str(out),
+            "--no-progress",
+        ]
+    )
     err = capsys.readouterr().err
     assert rc == common.EXIT_DIVERGED, err
     assert err.count("\n") == 1 and "diverged" in err and "seed(s) 0 (iteration 1), 1 (iteration 1)" in err

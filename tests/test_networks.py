@@ -28,9 +28,9 @@ def _networks():
 
 def test_orthogonal_layers_have_their_gains():
     params = _networks().init(jax.random.key(0), OBS)
-    hidden = np.asarray(params["policy"]["params"]["MLP_0"]["Dense_1"]["kernel"])   # 64 x 64: square
-    np.testing.assert_allclose(hidden.T @ hidden, 2.0 * np.eye(64), atol=1e-5)   # gain sqrt 2
-    value_head = np.asarray(params["value"]["params"]["Dense_0"]["kernel"])   # 64 x 1, gain 1
+    hidden = np.asarray(params["policy"]["params"]["MLP_0"]["Dense_1"]["kernel"])  # 64 x 64: square
+    np.testing.assert_allclose(hidden.T @ hidden, 2.0 * np.eye(64), atol=1e-5)  # gain sqrt 2
+    value_head = np.asarray(params["value"]["params"]["Dense_0"]["kernel"])  # 64 x 1, gain 1
     np.testing.assert_allclose(np.linalg.norm(value_head), 1.0, rtol=1e-5)
 
 
@@ -40,8 +40,7 @@ def test_vmapped_init_equals_each_seed_alone_bit_for_bit():
     together = jax.jit(jax.vmap(lambda k: networks.init(k, OBS)))(keys)
     for i in range(4):
         alone = networks.init(keys[i], OBS)
-        jax.tree.map(lambda a, b: np.testing.assert_array_equal(np.asarray(a)[i], np.asarray(b)),
-                     together, alone)
+        jax.tree.map(lambda a, b: np.testing.assert_array_equal(np.asarray(a)[i], np.asarray(b)), together, alone)
 
 
 def test_vmapped_init_holds_no_batched_qr_even_nested():

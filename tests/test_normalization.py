@@ -44,7 +44,7 @@ def test_normalize_obs_zscore_and_clip():
     got = np.asarray(nz.normalize_obs(stats, jnp.asarray(obs, jnp.float32), clip=clip))
     ref = np.clip((obs - data.mean(0)) / np.sqrt(data.var(0) + 1e-8), -clip, clip)
     np.testing.assert_allclose(got, ref, rtol=1e-4, atol=1e-4)
-    np.testing.assert_allclose(got[1], [clip, -clip])   # clipped exactly at +-clip
+    np.testing.assert_allclose(got[1], [clip, -clip])  # clipped exactly at +-clip
 
 
 def _scale_reference(rewards, dones, gamma, clip, eps=1e-8):
@@ -65,8 +65,8 @@ def _scale_reference(rewards, dones, gamma, clip, eps=1e-8):
 def test_scale_by_return_std_matches_numpy():
     rewards = np.array([[1.0, 0.5], [2.0, -1.0], [0.5, 3.0], [-1.0, 1.0], [4.0, 0.2], [0.3, 0.1]])
     dones = np.zeros(rewards.shape, bool)
-    dones[2, 0] = True      # env 0's return restarts after step 2
-    dones[3, 1] = True      # env 1's after step 3
+    dones[2, 0] = True  # env 0's return restarts after step 2
+    dones[3, 1] = True  # env 1's after step 3
     gamma, clip = 0.9, 2.0
     scaler = nz.init_return_scaler(2)
     got = []

@@ -31,12 +31,12 @@ BETA = 0.7
 
 # (ratio, advantage, clip weight)
 CASES = [
-    (1.05, 0.7, 1.0),    # inside the trust region, A > 0
-    (0.90, -0.5, 1.0),   # inside, A < 0
-    (1.50, 1.3, 0.0),    # above, A > 0: clipped, no gradient
-    (1.40, -0.8, 1.0),   # above, A < 0: sign(r-1) != sign(A), gradient kept
-    (0.60, 0.9, 1.0),    # below, A > 0: gradient kept
-    (0.70, -1.1, 0.0),   # below, A < 0: clipped, no gradient
+    (1.05, 0.7, 1.0),  # inside the trust region, A > 0
+    (0.90, -0.5, 1.0),  # inside, A < 0
+    (1.50, 1.3, 0.0),  # above, A > 0: clipped, no gradient
+    (1.40, -0.8, 1.0),  # above, A < 0: sign(r-1) != sign(A), gradient kept
+    (0.60, 0.9, 1.0),  # below, A > 0: gradient kept
+    (0.70, -1.1, 0.0),  # below, A < 0: clipped, no gradient
 ]
 RATIO = np.array([c[0] for c in CASES])
 ADV = np.array([c[1] for c in CASES])
@@ -69,9 +69,10 @@ def test_clip_loss_value():
     np.testing.assert_allclose(got, expected, rtol=1e-5)
 
 
-@pytest.mark.parametrize("objective, forward_coef, reverse_coef",
-                         [("kl-forward", BETA, 0.0), ("kl-reverse", 0.0, BETA),
-                          ("none", 0.0, 0.0), ("clip", 0.0, 0.0)])
+@pytest.mark.parametrize(
+    "objective, forward_coef, reverse_coef",
+    [("kl-forward", BETA, 0.0), ("kl-reverse", 0.0, BETA), ("none", 0.0, 0.0), ("clip", 0.0, 0.0)],
+)
 def test_kl_inputs_are_used_in_the_right_direction(objective, forward_coef, reverse_coef):
     """d loss / d kl_old_new_i = beta/B only for kl-forward, d loss / d kl_new_old_i only for kl-reverse."""
     b = 4
@@ -79,8 +80,9 @@ def test_kl_inputs_are_used_in_the_right_direction(objective, forward_coef, reve
     adv = jnp.asarray([1.0, -0.5, 0.3, 0.8], jnp.float32)
 
     def loss(kl_fwd, kl_rev):
-        return O.surrogate_loss(objective, O.SurrogateInputs(lr, adv, kl_fwd, kl_rev), jnp.float32(EPS),
-                                jnp.float32(BETA))
+        return O.surrogate_loss(
+            objective, O.SurrogateInputs(lr, adv, kl_fwd, kl_rev), jnp.float32(EPS), jnp.float32(BETA)
+        )
 
     kl0 = jnp.asarray([0.2, 0.1, 0.4, 0.3], jnp.float32)
     g_fwd, g_rev = jax.grad(loss, argnums=(0, 1))(kl0, kl0 * 1.5)
@@ -94,7 +96,7 @@ def test_kl_inputs_are_used_in_the_right_direction(objective, forward_coef, reve
 
 K = 4
 PI_OLD = np.array([1.0, 2.0, 3.0, 2.0]) / 8.0
-ARMS = np.array([0, 1, 1, 2, 2, 2, 3, 3])          # each arm exactly as often as pi_old says
+ARMS = np.array([0, 1, 1, 2, 2, 2, 3, 3])  # each arm exactly as often as pi_old says
 # advantages (nonzero: the table divides by A); the ratio per arm at THETA is [1.58, 0.71, 1.06, 0.91]
 ADVANTAGES = np.array([1.0, 0.8, -0.6, 0.5, -1.2, 0.9, -0.4, 1.1])
 THETA_OLD = np.log(PI_OLD)
@@ -144,7 +146,7 @@ def _table_grad(objective: str, theta: np.ndarray) -> np.ndarray:
         w = 1.0 + (BETA / a) * (PI_OLD[ARMS] / pi[ARMS] - 1.0)
     else:
         raise ValueError(objective)
-    score = np.eye(K)[ARMS] - pi[None, :]          # grad_theta log softmax(theta)[x]
+    score = np.eye(K)[ARMS] - pi[None, :]  # grad_theta log softmax(theta)[x]
     return -np.mean((w * r * a)[:, None] * score, axis=0)
 
 
@@ -168,7 +170,7 @@ def test_forward_and_reverse_gradients_differ(family):
     rev = _project_grad(family, "kl-reverse", THETA)
     # the references differ by much more than the tolerance used above, so a swap would fail
     ref_diff = _table_grad("kl-forward", THETA) - _table_grad("kl-reverse", THETA)
-    assert np.abs(ref_diff).max() > 3e-3     # second order in theta - theta_old, still 1000x the atol
+    assert np.abs(ref_diff).max() > 3e-3  # second order in theta - theta_old, still 1000x the atol
     assert np.abs(fwd - rev).max() > 3e-3
     np.testing.assert_allclose(fwd - rev, ref_diff, rtol=1e-3, atol=1e-5)
 
@@ -184,12 +186,13 @@ def test_kl_objectives_reduce_to_unregularised_at_theta_old(family):
 # clip_fraction and value_loss
 # ---------------------------------------------------------------------------------------------
 
+
 def test_clip_fraction_known_vector():
-    ratios = np.array([1.0, 1.1, 1.25, 0.7, 0.85, 1.5, 0.95, 0.5])   # outside (0.8, 1.2): 1.25, 0.7, 1.5, 0.5
+    ratios = np.array([1.0, 1.1, 1.25, 0.7, 0.85, 1.5, 0.95, 0.5])  # outside (0.8, 1.2): 1.25, 0.7, 1.5, 0.5
     got = float(O.clip_fraction(jnp.asarray(np.log(ratios), jnp.float32), jnp.float32(0.2)))
     assert got == pytest.approx(0.5, abs=1e-7)
     got = float(O.clip_fraction(jnp.asarray(np.log(ratios), jnp.float32), jnp.float32(0.4)))
-    assert got == pytest.approx(2 / 8, abs=1e-7)                       # only 1.5 and 0.5
+    assert got == pytest.approx(2 / 8, abs=1e-7)  # only 1.5 and 0.5
 
 
 VALUES = np.array([1.0, 2.0, -0.5, 0.3])

@@ -32,9 +32,23 @@ from ppo_jax.io.tensorboard import read_scalars
 from ppo_jax.run import checkpoint as ckpt
 
 TASK = "playground:CartpoleBalance"
-STEPS = 8          # episode limit (env.episode_length) = steps per env per iteration
-TRAIN = ["--seeds", "2", "--iterations", "2", "--set", "batch_size=32", "--set", "num_envs=4",
-         "--set", "minibatches=2", "--set", "epochs=2", "--set", f"env.episode_length={STEPS}"]
+STEPS = 8  # episode limit (env.episode_length) = steps per env per iteration
+TRAIN = [
+    "--seeds",
+    "2",
+    "--iterations",
+    "2",
+    "--set",
+    "batch_size=32",
+    "--set",
+    "num_envs=4",
+    "--set",
+    "minibatches=2",
+    "--set",
+    "epochs=2",
+    "--set",
+    f"env.episode_length={STEPS}",
+]
 
 
 def assert_one_line_error(rc, err, *names):
@@ -48,8 +62,9 @@ def assert_one_line_error(rc, err, *names):
 def run(tmp_path_factory):
     pytest.importorskip("mujoco_playground")
     out = tmp_path_factory.mktemp("playground") / "cartpole"
-    rc = cli.main(["train", TASK, *TRAIN, "--checkpoint-every", "2", "--tensorboard", "--out", str(out),
-                   "--no-progress"])
+    rc = cli.main(
+        ["train", TASK, *TRAIN, "--checkpoint-every", "2", "--tensorboard", "--out", str(out), "--no-progress"]
+    )
     assert rc == 0
     return out
 
@@ -79,11 +94,11 @@ def test_saved_policies_act_bitwise_as_the_trained_parameters(run):
     keys = ppo_jax.seed_keys(recorded["seeds"])
     template = jax.eval_shape(jax.vmap(trainer.init, in_axes=(0, None)), keys, None)
     folder, manifest = ckpt.latest(run / "checkpoints")
-    state, _, iteration = ckpt.restore(folder, manifest, template)   # the trained state, as training left it
+    state, _, iteration = ckpt.restore(folder, manifest, template)  # the trained state, as training left it
     assert iteration == 2
     batch = ppo_jax.load_policies(run)
     for i, seed in enumerate(recorded["seeds"]):
-        obs = state.env_state.obs[i]                                   # real observations of that seed
+        obs = state.env_state.obs[i]  # real observations of that seed
         stats = jax.tree_util.tree_map(lambda x: x[i], state.obs_stats)
         params = jax.tree_util.tree_map(lambda x: x[i], state.params["policy"])
         dist = trainer.networks.policy.apply(params, normalize_obs(stats, obs, config.obs_clip))
@@ -102,7 +117,7 @@ def test_eval_runs_whole_episodes_of_every_seed(run, capsys):
     report = json.loads((run / "eval.json").read_text())
     assert report["env"] == TASK and report["seeds"] == [0, 1] and report["deterministic"] is True
     for r in report["per_seed"]:
-        assert r["lengths"] == [STEPS] * 3                        # one whole episode each, to the limit
+        assert r["lengths"] == [STEPS] * 3  # one whole episode each, to the limit
         assert all(0 < x <= STEPS for x in r["returns"])
         assert r["ci95"][0] <= r["mean_return"] <= r["ci95"][1]
     assert "all 2" in out
@@ -118,8 +133,9 @@ def test_render_pipeline_writes_one_captioned_frame_per_step_plus_the_first_and_
     seen = {}
 
     def stand_in(mj_model, trace, count, width, height, camera, captions):
-        seen.update(nq=mj_model.nq, qpos=np.asarray(trace["qpos"]), count=count, size=(width, height),
-                    captions=list(captions))
+        seen.update(
+            nq=mj_model.nq, qpos=np.asarray(trace["qpos"]), count=count, size=(width, height), captions=list(captions)
+        )
         return [render.caption(np.full((height, width, 3), 20 * t, np.uint8), captions[t]) for t in range(count)]
 
     video = run / "stand-in.gif"
@@ -132,7 +148,7 @@ def test_render_pipeline_writes_one_captioned_frame_per_step_plus_the_first_and_
     assert 0 < info["return"] <= STEPS and info["fps"] == min(1 / info["seconds_per_step"], render.GIF_MAX_FPS)
     assert json.loads(Path(f"{video}.json").read_text()) == json.loads(json.dumps(info))
     assert render.count_frames(video) == STEPS + 1
-    with Image.open(video) as image:             # the frames in order, each as drawn (a corner below the caption)
+    with Image.open(video) as image:  # the frames in order, each as drawn (a corner below the caption)
         levels = []
         for t in range(STEPS + 1):
             image.seek(t)
@@ -172,11 +188,23 @@ def test_render_without_an_offscreen_opengl_is_one_line_naming_the_fix_and_exit_
     env["LD_LIBRARY_PATH"] = os.pathsep.join(filter(None, [str(blocked), env.get("LD_LIBRARY_PATH")]))
     env["PPO_JAX_CACHE"] = str(tmp_path / "xla")
     video = tmp_path / "x.gif"
-    done = subprocess.run([sys.executable, "-m", "ppo_jax.cli.main", "render", str(run), "--seed", "0", "--out",
-                           str(video)], env=env, capture_output=True, text=True, timeout=600, stdin=subprocess.DEVNULL)
-    assert_one_line_error(done.returncode, done.stderr, "rendering needs an offscreen OpenGL",
-                          "MUJOCO_GL=osmesa: libOSMesa not found", "MUJOCO_GL=egl: libEGL not found",
-                          "apt-get install libosmesa6", "MUJOCO_GL=egl beside a GPU")
+    done = subprocess.run(
+        [sys.executable, "-m", "ppo_jax.cli.main", "render", str(run), "--seed", "0", "--out", str(video)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        stdin=subprocess.DEVNULL,
+    )
+    assert_one_line_error(
+        done.returncode,
+        done.stderr,
+        "rendering needs an offscreen OpenGL",
+        "MUJOCO_GL=osmesa: libOSMesa not found",
+        "MUJOCO_GL=egl: libEGL not found",
+        "apt-get install libosmesa6",
+        "MUJOCO_GL=egl beside a GPU",
+    )
     assert not video.exists() and not list((tmp_path / "xla").glob("*-cache"))
 
 

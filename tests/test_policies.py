@@ -16,9 +16,9 @@ import pytest
 import envs
 import ppo_jax
 from ppo_jax.cli import main as cli
-from ppo_jax.io import policies
 from ppo_jax.core import distributions as D
 from ppo_jax.core.normalization import normalize_obs
+from ppo_jax.io import policies
 from ppo_jax.io.tensorboard import read_scalars
 
 
@@ -47,8 +47,7 @@ def train_api(name, seeds, **changes):
 def contextual(tmp_path_factory):
     """An MLP policy with observation normalisation (so the saved statistics matter), saved."""
     seeds = [5, 9, 11]
-    env, config, trainer, state = train_api("contextual-bandit", seeds, iterations=6,
-                                            normalize_observations=True)
+    env, config, trainer, state = train_api("contextual-bandit", seeds, iterations=6, normalize_observations=True)
     run = tmp_path_factory.mktemp("contextual")
     policies.save_policies(run, "contextual-bandit", env, config, state, seeds, iterations_done=6, completed=True)
     return run, env, config, trainer, state, seeds
@@ -66,6 +65,7 @@ def training_action(trainer, state, i, obs, key=None):
 
 # ---- saved policies ---------------------------------------------------------------------------------
 
+
 def test_loaded_policy_acts_bitwise_as_the_trained_one(contextual):
     run, env, config, trainer, state, seeds = contextual
     obs = jax.random.normal(jax.random.key(1), (64, env.observation_size)) * 2.0
@@ -75,8 +75,9 @@ def test_loaded_policy_acts_bitwise_as_the_trained_one(contextual):
         assert act.seeds == (seed,)
         # Same bits in, same function: the same actions and the same sampled actions.
         assert np.array_equal(np.asarray(act(obs)), np.asarray(training_action(trainer, state, i, obs)))
-        assert np.array_equal(np.asarray(act(obs, key, deterministic=False)),
-                              np.asarray(training_action(trainer, state, i, obs, key)))
+        assert np.array_equal(
+            np.asarray(act(obs, key, deterministic=False)), np.asarray(training_action(trainer, state, i, obs, key))
+        )
         # The normaliser statistics are those of training's final state, bit for bit.
         assert np.array_equal(np.asarray(act.obs_stats.m2), np.asarray(state.obs_stats.m2[i]))
         assert np.array_equal(np.asarray(act.task["best"]), np.asarray(state.env_state.task["best"][i, 0]))
@@ -94,8 +95,10 @@ def test_load_policies_is_one_batch_that_vmap_maps_over(contextual):
     for i, seed in enumerate(seeds):
         one = ppo_jax.load_policy(run, seed=seed)
         assert np.array_equal(np.asarray(actions[i]), np.asarray(one(obs[i], keys[i], deterministic=False)))
-    assert np.array_equal(np.asarray(batch.seed(seeds[1]).params["policy"]["params"]["logits"]["kernel"]),
-                          np.asarray(state.params["policy"]["params"]["logits"]["kernel"][1]))
+    assert np.array_equal(
+        np.asarray(batch.seed(seeds[1]).params["policy"]["params"]["logits"]["kernel"]),
+        np.asarray(state.params["policy"]["params"]["logits"]["kernel"][1]),
+    )
 
 
 def test_policies_folder_is_replaced_whole_and_checked(contextual, tmp_path):
@@ -103,7 +106,7 @@ def test_policies_folder_is_replaced_whole_and_checked(contextual, tmp_path):
     copy = tmp_path / "run"
     policies.save_policies(copy, "contextual-bandit", env, config, state, seeds, iterations_done=3, completed=False)
     policies.save_policies(copy, "contextual-bandit", env, config, state, seeds, iterations_done=6, completed=True)
-    assert sorted(p.name for p in copy.iterdir()) == ["policies"]      # no temporary folder left behind
+    assert sorted(p.name for p in copy.iterdir()) == ["policies"]  # no temporary folder left behind
     manifest = json.loads((copy / "policies" / "policy.json").read_text())
     assert manifest["iterations_done"] == 6 and manifest["completed"] is True
     assert manifest["ppo"]["normalize_observations"] is True and manifest["seeds"] == seeds
@@ -125,25 +128,26 @@ def test_a_diverged_run_saves_no_policies(tmp_path):
 
 # ---- eval ---------------------------------------------------------------------------------------------
 
+
 def test_eval_of_a_discrete_bandit_pays_the_mean_of_the_trained_arm(tmp_path):
     seeds = [0, 1, 2, 3]
     env, config, trainer, state = train_api("discrete-bandit", seeds, iterations=8)
     policies.save_policies(tmp_path, "discrete-bandit", env, config, state, seeds, iterations_done=8, completed=True)
-    means = np.asarray(state.env_state.task["means"][:, 0])              # [seeds, arms]: the trained-on task
-    logits = np.asarray(state.params["policy"]["params"]["logits"])       # [seeds, arms]
+    means = np.asarray(state.env_state.task["means"][:, 0])  # [seeds, arms]: the trained-on task
+    logits = np.asarray(state.params["policy"]["params"]["logits"])  # [seeds, arms]
     assert cli.main(["eval", str(tmp_path), "--episodes", "64"]) == 0
     report = json.loads((tmp_path / "eval.json").read_text())
     got = [r["mean_return"] for r in report["per_seed"]]
     # Deterministic: the most probable arm every episode; noise 1e-3 per sample.
     expected = means[np.arange(len(seeds)), logits.argmax(axis=1)]
     assert np.allclose(got, expected, atol=2e-3), (got, expected)
-    assert not np.allclose(expected, expected[0])       # different arms: a task drawn afresh would not match
+    assert not np.allclose(expected, expected[0])  # different arms: a task drawn afresh would not match
     assert cli.main(["eval", str(tmp_path), "--episodes", "4000", "--stochastic"]) == 0
     report = json.loads((tmp_path / "eval.json").read_text())
     probs = np.exp(logits - logits.max(axis=1, keepdims=True))
     probs /= probs.sum(axis=1, keepdims=True)
     expected = (probs * means).sum(axis=1)
-    spread = np.sqrt((probs * means ** 2).sum(axis=1) - expected ** 2) / np.sqrt(4000)
+    spread = np.sqrt((probs * means**2).sum(axis=1) - expected**2) / np.sqrt(4000)
     got = np.array([r["mean_return"] for r in report["per_seed"]])
     assert np.all(np.abs(got - expected) < 5 * spread + 1e-3), (got, expected, spread)
     assert report["deterministic"] is False and len(report["per_seed"][0]["returns"]) == 4000
@@ -153,8 +157,23 @@ def test_eval_of_a_discrete_bandit_pays_the_mean_of_the_trained_arm(tmp_path):
 def double_peak(tmp_path_factory):
     """A CLI run (policies and TensorBoard written by `ppo-jax train`)."""
     out = tmp_path_factory.mktemp("double-peak") / "run"
-    assert cli.main(["train", "double-peak", "--seeds", "3", "--iterations", "6", "--tensorboard",
-                     "--out", str(out), "--no-progress"]) == 0
+    assert (
+        cli.main(
+            [
+                "train",
+                "double-peak",
+                "--seeds",
+                "3",
+                "--iterations",
+                "6",
+                "--tensorboard",
+                "--out",
+                str(out),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     return out
 
 
@@ -163,7 +182,7 @@ def test_eval_of_a_gaussian_bandit_pays_the_closed_form_reward_at_the_policy_mea
     assert rc == 0, err
     report = json.loads((double_peak / "eval.json").read_text())
     with np.load(double_peak / "metrics.npz") as data:
-        loc = data["policy/loc"][:, -1, 0]                      # what training recorded, not the saved file
+        loc = data["policy/loc"][:, -1, 0]  # what training recorded, not the saved file
     expected = 1.1 * np.exp(-1.2 * (loc + 2) ** 2) + 0.9 * np.exp(-0.9 * (loc - 1) ** 2)
     got = np.array([r["mean_return"] for r in report["per_seed"]])
     # Noise N(0, 0.1^2): the mean of 400 episodes is within 0.025 (5 standard errors).
@@ -175,12 +194,15 @@ def test_eval_of_a_gaussian_bandit_pays_the_closed_form_reward_at_the_policy_mea
     assert "all 3" in out and "return (mean [95% CI])" in out
 
 
-@pytest.mark.parametrize("argv, names", [
-    (["eval", "/nonexistent/run"], ["'/nonexistent/run'", "no such folder"]),
-    (["eval", "RUN", "--episodes", "0"], ["--episodes 0"]),
-    (["render", "RUN", "--seed", "7", "--out", "x.png"], ["--seed 7", "allowed: 0, 1, 2"]),
-    (["render", "RUN", "--out", "x.mp4"], ["'x.mp4'", ".png"]),
-])
+@pytest.mark.parametrize(
+    "argv, names",
+    [
+        (["eval", "/nonexistent/run"], ["'/nonexistent/run'", "no such folder"]),
+        (["eval", "RUN", "--episodes", "0"], ["--episodes 0"]),
+        (["render", "RUN", "--seed", "7", "--out", "x.png"], ["--seed 7", "allowed: 0, 1, 2"]),
+        (["render", "RUN", "--out", "x.mp4"], ["'x.mp4'", ".png"]),
+    ],
+)
 def test_bad_eval_and_render_input_is_one_line_and_exit_2(double_peak, capsys, argv, names):
     argv = [str(double_peak) if a == "RUN" else a for a in argv]
     rc, _, err = run_cli(capsys, argv)
@@ -194,6 +216,7 @@ def test_eval_needs_saved_policies(tmp_path, capsys):
 
 
 # ---- render (bandit heat map) -----------------------------------------------------------------------
+
 
 def test_render_of_a_bandit_draws_its_density_over_iterations(double_peak, capsys):
     rc, out, err = run_cli(capsys, ["render", double_peak, "--seed", "1", "--out", double_peak / "heat.png"])
@@ -209,14 +232,16 @@ def test_render_of_a_bandit_draws_its_density_over_iterations(double_peak, capsy
     grid, density, _ = render.density_over_iterations(batch.family, tables)
     assert density.shape == (grid.size, 6)
     mass = density.sum(axis=0) * (grid[1] - grid[0])
-    assert np.all(mass <= 1.0 + 1e-2) and mass[0] > 0.6    # N(0, 1) on [-5, 5] at the start
+    assert np.all(mass <= 1.0 + 1e-2) and mass[0] > 0.6  # N(0, 1) on [-5, 5] at the start
 
 
 def test_render_density_of_a_squashed_gaussian_is_the_action_density():
     from ppo_jax.io import render
 
-    family = D.make_family(ppo_jax.PPOConfig(policy="gaussian", tanh_squash=True, gaussian_scale="softplus"),
-                           envs.make("double-peak").action_space)
+    family = D.make_family(
+        ppo_jax.PPOConfig(policy="gaussian", tanh_squash=True, gaussian_scale="softplus"),
+        envs.make("double-peak").action_space,
+    )
     tables = {"loc": np.array([[0.3], [-1.0]]), "scale_raw": np.array([[0.0], [-1.0]])}
     grid, density, what = render.density_over_iterations(family, tables, np.linspace(-5.0, 5.0, 20001))
     assert what == "density" and density.shape == (20001, 2)
@@ -232,6 +257,7 @@ def test_render_density_of_a_squashed_gaussian_is_the_action_density():
 
 
 # ---- TensorBoard ------------------------------------------------------------------------------------
+
 
 def test_tensorboard_event_files_hold_every_metric_per_iteration_per_seed(double_peak):
     folder = double_peak / "tensorboard"

@@ -16,8 +16,7 @@ from ppo_jax.io import results, run_folder
 # ---- the final return and the final eval return -------------------------------------------------
 
 # 2 seeds x 5 iterations.
-RETURNS = np.array([[1.0, 2.0, 4.0, 8.0, 16.0],
-                    [-3.0, 0.0, 3.0, 6.0, 0.5]], np.float32)
+RETURNS = np.array([[1.0, 2.0, 4.0, 8.0, 16.0], [-3.0, 0.0, 3.0, 6.0, 0.5]], np.float32)
 
 
 def test_final_return_is_the_mean_of_the_last_window_iterations_per_seed():
@@ -38,8 +37,9 @@ def test_final_return_refuses_a_window_that_is_not_a_positive_integer(window):
 
 def test_final_eval_return_is_every_seed_at_the_newest_evaluated_iteration():
     nan = np.nan
-    evals = np.array([[nan, 5.0, nan, 7.0, nan],
-                      [nan, 6.0, nan, nan, nan]])   # seed 1 has no finite value at iteration 4 (it diverged)
+    evals = np.array(
+        [[nan, 5.0, nan, 7.0, nan], [nan, 6.0, nan, nan, nan]]
+    )  # seed 1 has no finite value at iteration 4 (it diverged)
     values, iteration = results.final_eval_return({"eval_return": evals})
     assert iteration == 4
     np.testing.assert_array_equal(values, [7.0, nan])
@@ -63,6 +63,7 @@ def test_the_train_summary_and_the_experiments_use_the_same_final_return():
 
 # ---- config.json --------------------------------------------------------------------------------
 
+
 def _recorded() -> dict:
     env = envs.make("discrete-bandit", num_actions=7)
     config = envs.get_spec("discrete-bandit").default_config().replace(iterations=4)
@@ -80,12 +81,15 @@ def test_config_json_round_trip(tmp_path):
     assert run.env.num_actions == 7 and run.config.iterations == 4
 
 
-@pytest.mark.parametrize("change, expected", [
-    (lambda d: d.update(version=2), "has version 2"),
-    (lambda d: d["ppo"].update(lr=-1.0), "config.json: lr=-1.0"),
-    (lambda d: d.update(seeds=[]), "seeds=[] is invalid"),
-    (lambda d: d.pop("env"), "is not a ppo-jax run config (KeyError"),
-])
+@pytest.mark.parametrize(
+    "change, expected",
+    [
+        (lambda d: d.update(version=2), "has version 2"),
+        (lambda d: d["ppo"].update(lr=-1.0), "config.json: lr=-1.0"),
+        (lambda d: d.update(seeds=[]), "seeds=[] is invalid"),
+        (lambda d: d.pop("env"), "is not a ppo-jax run config (KeyError"),
+    ],
+)
 def test_a_bad_config_json_is_one_line_naming_the_field(tmp_path, change, expected):
     recorded = _recorded()
     change(recorded)
@@ -107,8 +111,10 @@ def test_what_is_not_a_run_folder(tmp_path):
         run_folder.check_run_folder(tmp_path / "empty")
     for name in ("kl-reverse_softmax", "clip_softmax"):
         run_folder.write_config(tmp_path / "multi" / name, _recorded())
-    assert run_folder.sub_runs(tmp_path / "multi") == [tmp_path / "multi" / "clip_softmax",
-                                                       tmp_path / "multi" / "kl-reverse_softmax"]
+    assert run_folder.sub_runs(tmp_path / "multi") == [
+        tmp_path / "multi" / "clip_softmax",
+        tmp_path / "multi" / "kl-reverse_softmax",
+    ]
     with pytest.raises(run_folder.RunFolderError, match="holds several runs.*clip_softmax"):
         run_folder.check_run_folder(tmp_path / "multi")
     (tmp_path / "bad").mkdir()

@@ -93,15 +93,19 @@ print("envs split: max abs difference", out["envs"]["max_abs"], file=sys.stderr)
 @pytest.fixture(scope="module")
 def child(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("mesh")
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", PPO_JAX_CACHE=str(tmp / "cache"),
-               RUN_DIR=str(tmp / "run"), JAX_PLATFORMS="cpu")
+    env = dict(
+        os.environ,
+        XLA_FLAGS="--xla_force_host_platform_device_count=4",
+        PPO_JAX_CACHE=str(tmp / "cache"),
+        RUN_DIR=str(tmp / "run"),
+        JAX_PLATFORMS="cpu",
+    )
     env.pop("JAX_COORDINATOR_ADDRESS", None)
-    proc = subprocess.run([sys.executable, "-c", CHILD], cwd=ROOT, env=env, capture_output=True, text=True,
-                          timeout=300)
+    proc = subprocess.run([sys.executable, "-c", CHILD], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-4000:]
     print(proc.stderr.splitlines()[-1])
     line = next(line for line in proc.stdout.splitlines() if line.startswith("RESULT "))
-    return {"out": json.loads(line[len("RESULT "):]), "stderr": proc.stderr, "run": tmp / "run"}
+    return {"out": json.loads(line[len("RESULT ") :]), "stderr": proc.stderr, "run": tmp / "run"}
 
 
 def test_four_devices_give_the_one_device_seeds_bit_for_bit(child):
@@ -153,6 +157,7 @@ def test_bench_scaling_rows(child):
 
 
 # ---- in this process (one device): the layout's arithmetic and validation --------------------------
+
 
 def test_padding_keeps_two_seeds_per_device_unless_the_run_has_one():
     from ppo_jax.run import sharding

@@ -56,11 +56,13 @@ def bit_identical(a, b) -> bool:
 
 # ---- the small set-up: discrete bandit, 10 arms, 6 iterations, batch 256, 1 minibatch, 2 epochs ----
 
+
 @pytest.fixture(scope="module")
 def small():
     env = envs.make("discrete-bandit", num_actions=10)
-    config = envs.get_spec("discrete-bandit").default_config().replace(iterations=ITERATIONS, epochs=2,
-                                                                         batch_size=BATCH)
+    config = (
+        envs.get_spec("discrete-bandit").default_config().replace(iterations=ITERATIONS, epochs=2, batch_size=BATCH)
+    )
     assert (config.minibatches, config.lr) == (1, 0.1)
     trainer = ppo_jax.make_trainer(config, env)
     return env, config, trainer
@@ -82,8 +84,21 @@ def single_train(small):
 
 def test_metrics_shapes_and_finite(vmapped):
     state, metrics = vmapped
-    for name in ("episode_return", "reward", "loss", "policy_loss", "entropy", "kl_old_new", "kl_new_old",
-                 "clip_fraction", "grad_norm", "p_optimal", "p_half", "episodes", "lr"):
+    for name in (
+        "episode_return",
+        "reward",
+        "loss",
+        "policy_loss",
+        "entropy",
+        "kl_old_new",
+        "kl_new_old",
+        "clip_fraction",
+        "grad_norm",
+        "p_optimal",
+        "p_half",
+        "episodes",
+        "lr",
+    ):
         assert name in metrics, name
     for name, value in metrics.items():
         value = np.asarray(value)
@@ -161,8 +176,9 @@ def test_hyperparams_vmapped(small, single_train):
         assert_trees_close(s.params, take(state.params, i))
     # The lr does change the run.
     assert not np.allclose(metrics["p_optimal"][0], metrics["p_optimal"][1], atol=1e-3)
-    assert not np.allclose(state.params["policy"]["params"]["logits"][0],
-                           state.params["policy"]["params"]["logits"][1], atol=1e-3)
+    assert not np.allclose(
+        state.params["policy"]["params"]["logits"][0], state.params["policy"]["params"]["logits"][1], atol=1e-3
+    )
 
 
 def readme_grid_example() -> str:
@@ -205,25 +221,28 @@ def test_hyperparams_from_config_broadcasts_the_fields_not_swept_so_vmap_takes_t
     np.testing.assert_array_equal(np.asarray(grid.lr), np.asarray(lrs))
     for name in ("clip_eps", "kl_beta", "entropy_coef"):
         np.testing.assert_array_equal(np.asarray(getattr(grid, name)), np.full(4, getattr(config, name), np.float32))
-    shapes = jax.eval_shape(jax.vmap(trainer.train), seed_keys(range(4)), grid)   # traced, not compiled
+    shapes = jax.eval_shape(jax.vmap(trainer.train), seed_keys(range(4)), grid)  # traced, not compiled
     assert shapes[1]["lr"].shape == (4, ITERATIONS)
     # Nothing swept: scalars, as one run takes them.
     assert all(np.shape(x) == () for x in ppo_jax.Hyperparams.from_config(config, lr=0.5))
 
 
-@pytest.mark.parametrize("changes, names", [
-    (dict(lr=[0.1, 0.2], clip_eps=[0.1, 0.2, 0.3]), ("clip_eps", "3 values", "2 values")),
-    (dict(kl_beta=[[1.0, 2.0], [3.0, 4.0]]), ("kl_beta", "(2, 2)", "1-d")),
-    (dict(lr=[]), ("lr", "0 values")),
-    (dict(learning_rate=[0.1]), ("learning_rate", "lr, clip_eps, kl_beta, entropy_coef")),
-])
+@pytest.mark.parametrize(
+    "changes, names",
+    [
+        (dict(lr=[0.1, 0.2], clip_eps=[0.1, 0.2, 0.3]), ("clip_eps", "3 values", "2 values")),
+        (dict(kl_beta=[[1.0, 2.0], [3.0, 4.0]]), ("kl_beta", "(2, 2)", "1-d")),
+        (dict(lr=[]), ("lr", "0 values")),
+        (dict(learning_rate=[0.1]), ("learning_rate", "lr, clip_eps, kl_beta, entropy_coef")),
+    ],
+)
 def test_hyperparams_refuse_what_vmap_could_not_take_in_one_line(small, changes, names):
     from ppo_jax.core.config import ConfigError
 
     _, config, _ = small
     for build in ("from_config", "grid"):
         if build == "grid" and "clip_eps" in changes:
-            continue   # a grid takes lists of any lengths
+            continue  # a grid takes lists of any lengths
         with pytest.raises(ConfigError) as err:
             getattr(ppo_jax.Hyperparams, build)(config, **changes)
         message = str(err.value)
@@ -254,6 +273,7 @@ def test_hyperparams_grid_is_the_cartesian_product_in_field_order(small):
 
 
 # ---- learning (qualitative, with tolerance) -----------------------------------------------------
+
 
 def test_discrete_bandit_learns_with_paper_config():
     """kl-reverse at the paper's lr 0.1 finds the optimal arm of 10; lr 1e-5 stays near uniform."""
@@ -335,6 +355,7 @@ def test_single_peak_failure_mode_1(single_peak_runs):
 
 # ---- the Brax preset's Gaussian: tanh-squashed, std = softplus(head) + 1e-3 ------------------------
 
+
 @pytest.mark.parametrize("task", ["ant", "hopper"])
 def test_a_preset_is_that_preset_and_the_task_policy_with_nothing_of_the_other(task):
     """The MJX tasks' defaults are the paper preset; `--preset brax` once started from them, so the
@@ -364,21 +385,23 @@ def test_brax_preset_policy_starts_near_std_0694_with_a_state_dependent_scale_he
     hidden = config.hidden_sizes[-1]
     assert params["loc"]["kernel"].shape == (hidden, d) and params["scale_raw"]["kernel"].shape == (hidden, d)
     assert not any(k.startswith("log_scale") for k in params)
-    obs = jax.random.normal(jax.random.PRNGKey(1), (64, obs_size))     # as after observation normalisation
+    obs = jax.random.normal(jax.random.PRNGKey(1), (64, obs_size))  # as after observation normalisation
     dist = nets.policy.apply({"params": params}, obs)
     std = np.asarray(family.stddev(dist))
     assert std.shape == (64, d)
     # softplus(0) + 1e-3 = 0.694, give or take what the gain-0.01 head adds.
     np.testing.assert_allclose(std, np.log(2.0) + 1e-3, atol=0.02)
     assert abs(std.mean() - (np.log(2.0) + 1e-3)) < 5e-3
-    assert np.ptp(std, axis=0).min() > 0                                  # it varies with the observation
+    assert np.ptp(std, axis=0).min() > 0  # it varies with the observation
     # The default Gaussian keeps its state-independent log-std vector at exp(0) = 1.
     plain = PPOConfig()
     plain_family = D.make_family(plain, Box((-1.0,) * d, (1.0,) * d))
     plain_nets = make_networks(plain, plain_family)
     plain_params = plain_nets.init(jax.random.PRNGKey(0), obs_size)
     assert plain_params["policy"]["params"]["log_scale"].shape == (d,)
-    np.testing.assert_allclose(np.asarray(plain_family.stddev(plain_nets.policy.apply(plain_params["policy"], obs))), 1.0)
+    np.testing.assert_allclose(
+        np.asarray(plain_family.stddev(plain_nets.policy.apply(plain_params["policy"], obs))), 1.0
+    )
     # ... and with state_dependent_std=False the softplus scale is such a vector too, at std 0.694.
     vector = config.replace(state_dependent_std=False)
     vector_params = make_networks(vector, family).init(jax.random.PRNGKey(0), obs_size)
@@ -392,8 +415,9 @@ def test_brax_gaussian_trains_two_finite_iterations_on_a_bandit(network):
     env = envs.make("double-peak")
     spec = envs.get_spec("double-peak")
     config = PPOConfig(**dict(spec.ppo_defaults, **PRESETS["brax"])).replace(
-        iterations=2, batch_size=80, num_envs=16, minibatches=4, eval_envs=0)   # one unroll of 5 per env
-    if network == "tabular":   # exercises the tabular diagnostics (policy_std from the family's scale)
+        iterations=2, batch_size=80, num_envs=16, minibatches=4, eval_envs=0
+    )  # one unroll of 5 per env
+    if network == "tabular":  # exercises the tabular diagnostics (policy_std from the family's scale)
         config = config.replace(network="tabular", baseline="batch-mean", recompute_advantages=False)
     trainer = ppo_jax.make_trainer(config, env)
     state, metrics = jax.device_get(compile_(trainer.train, seed_keys([0])[0])(seed_keys([0])[0]))
@@ -436,8 +460,9 @@ def test_unrolls_keep_each_envs_steps_in_order_so_their_gae_is_the_segmented_gae
     assert pieces[0].shape == (steps // length * n, length)
     np.testing.assert_array_equal(np.asarray(pieces[0][1]), np.asarray(rollout[0][:length, 1]))  # env 1, steps 0..3
     per_unroll, _ = gae(*(jnp.swapaxes(x, 0, 1) for x in pieces), 0.9, 0.8)
-    np.testing.assert_allclose(np.asarray(jnp.swapaxes(per_unroll, 0, 1)), np.asarray(split_into_unrolls(whole, length)),
-                               rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(
+        np.asarray(jnp.swapaxes(per_unroll, 0, 1)), np.asarray(split_into_unrolls(whole, length)), rtol=1e-6, atol=1e-6
+    )
 
 
 @pytest.mark.parametrize("minibatches", [1, 4])
@@ -448,8 +473,15 @@ def test_recomputed_advantages_match_the_rollouts_until_the_value_net_moves(mini
 
     env = envs.make("double-peak")
     config = PPOConfig(**envs.get_spec("double-peak").ppo_defaults).replace(
-        iterations=1, batch_size=64, num_envs=8, epochs=1, minibatches=minibatches, unroll_length=4,
-        network="mlp", baseline="value")
+        iterations=1,
+        batch_size=64,
+        num_envs=8,
+        epochs=1,
+        minibatches=minibatches,
+        unroll_length=4,
+        network="mlp",
+        baseline="value",
+    )
     key = seed_keys([0])[0]
     params, metrics = {}, {}
     for recompute in (False, True):
@@ -460,7 +492,7 @@ def test_recomputed_advantages_match_the_rollouts_until_the_value_net_moves(mini
     # A recomputing run reports the minibatches' own advantages (before normalisation); with one
     # minibatch of the whole batch they are the rollout's.
     stats = {r: np.array([metrics[r]["advantage_mean"][0], metrics[r]["advantage_std"][0]]) for r in metrics}
-    assert stats[False][1] > 0.1   # not normalised (that would be mean 0, std 1)
+    assert stats[False][1] > 0.1  # not normalised (that would be mean 0, std 1)
     if minibatches == 1:
         assert max(gaps) < 1e-5
         np.testing.assert_allclose(stats[True], stats[False], rtol=1e-5, atol=1e-6)

@@ -22,9 +22,9 @@ from typing import Any
 from ppo_jax.cli.common import print_table, split_sets
 from ppo_jax.core.config import ConfigError
 
-CHUNKS = 4          # the trainer's run is split into 4 equal chunks: 1 warm-up, 3 timed
-RAW_STEPS = 100     # env steps per raw-stepping program: a jitted 100-step scan of vmap(env.step), as raw MJX
-                    # throughput is usually quoted
+CHUNKS = 4  # the trainer's run is split into 4 equal chunks: 1 warm-up, 3 timed
+RAW_STEPS = 100  # env steps per raw-stepping program: a jitted 100-step scan of vmap(env.step), as raw MJX
+# throughput is usually quoted
 
 
 def _counts(values: list[str] | None, default: list[int], flag: str) -> list[int]:
@@ -67,8 +67,10 @@ def plan_bench(args: argparse.Namespace) -> dict[str, Any]:
     if args.eval_envs < 1:
         raise ConfigError(f"--eval-envs {args.eval_envs} is invalid; allowed: an integer >= 1")
     if args.vs_brax and not spec.presets:
-        raise ConfigError(f"--vs-brax needs an MJX task; {args.env!r} is not one (allowed: "
-                          "walker2d, humanoid, hopper, halfcheetah, ant, ...)")
+        raise ConfigError(
+            f"--vs-brax needs an MJX task; {args.env!r} is not one (allowed: "
+            "walker2d, humanoid, hopper, halfcheetah, ant, ...)"
+        )
     if args.vs_brax and args.env == "swimmer":
         raise ConfigError("--vs-brax: brax has no MJX swimmer (ours is built here); allowed: another MJX task")
     configs = []
@@ -79,27 +81,36 @@ def plan_bench(args: argparse.Namespace) -> dict[str, Any]:
         config = base.replace(num_envs=envs_per_seed, batch_size=batch, iterations=iterations).validate()
         make_family(config, env.action_space)
         if args.vs_brax:
-            from ppo_jax.run.bench import BraxSettings   # brax itself is imported only when it runs
+            from ppo_jax.run.bench import BraxSettings  # brax itself is imported only when it runs
 
             try:
                 BraxSettings.matching(config, env.max_episode_steps)
             except ValueError as error:
-                raise ConfigError(f"--vs-brax: {error}; allowed: --envs E with E x {config.steps_per_env} "
-                                  "divisible by the unroll length x minibatches")
+                raise ConfigError(
+                    f"--vs-brax: {error}; allowed: --envs E with E x {config.steps_per_env} "
+                    "divisible by the unroll length x minibatches"
+                ) from None
         configs.append(config)
     devices = _counts(args.devices, [], "--devices") if args.devices else []
     out = Path(args.out) if args.out else Path("runs") / f"bench-{args.env}-{datetime.datetime.now():%Y%m%d-%H%M%S}"
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out {str(out)!r} exists and is not a folder; allowed: a folder path")
-    return {"env_name": args.env, "env": env, "preset": preset, "seeds": seeds, "configs": configs, "out": out,
-            "devices": devices}
+    return {
+        "env_name": args.env,
+        "env": env,
+        "preset": preset,
+        "seeds": seeds,
+        "configs": configs,
+        "out": out,
+        "devices": devices,
+    }
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
     plan = plan_bench(args)
 
-    from ppo_jax.run import bench, sharding
     from ppo_jax.io import atomic
+    from ppo_jax.run import bench, sharding
 
     sharding.check_devices(max(plan["devices"], default=None))
     from ppo_jax.run.runtime import configure_runtime
@@ -109,12 +120,19 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
     def record() -> dict[str, Any]:
         table = bench.format_table(rows)
-        return {"env": plan["env_name"], "preset": plan["preset"], "device": bench.device_info(),
-                "versions": bench.versions(), "python": sys.version.split()[0],
-                "configs": [c.to_dict() for c in plan["configs"]], "results": rows,
-                "table": [dict(zip(bench.TABLE_HEADER, r)) for r in table],
-                "eval_at_equal_steps": [[dict(zip(header, r)) for r in body]
-                                        for header, body in bench.equal_step_tables(rows)]}
+        return {
+            "env": plan["env_name"],
+            "preset": plan["preset"],
+            "device": bench.device_info(),
+            "versions": bench.versions(),
+            "python": sys.version.split()[0],
+            "configs": [c.to_dict() for c in plan["configs"]],
+            "results": rows,
+            "table": [dict(zip(bench.TABLE_HEADER, r)) for r in table],
+            "eval_at_equal_steps": [
+                [dict(zip(header, r)) for r in body] for header, body in bench.equal_step_tables(rows)
+            ],
+        }
 
     def report(row: dict[str, Any]) -> None:
         rows.append(row)
@@ -127,8 +145,11 @@ def cmd_bench(args: argparse.Namespace) -> int:
         print(f"{plan['env_name']}: {envs_per_seed} envs per seed", file=sys.stderr, flush=True)
         if not args.no_raw:
             report(bench.raw_stepping(env, envs_per_seed, RAW_STEPS, args.repeats))
-            report(bench.raw_stepping(env, envs_per_seed, RAW_STEPS, args.repeats, auto_reset=True,
-                                      episode_steps=config.max_episode_steps))
+            report(
+                bench.raw_stepping(
+                    env, envs_per_seed, RAW_STEPS, args.repeats, auto_reset=True, episode_steps=config.max_episode_steps
+                )
+            )
         # The baselines before our rows: a call cut off by a device time limit keeps what ours is
         # measured against (bench.json is rewritten after every row).
         if args.vs_brax:
@@ -142,9 +163,15 @@ def cmd_bench(args: argparse.Namespace) -> int:
                 base = next((r["steps_per_second"] for r in rows_k if r["devices"] == 1), None)
                 for r in rows_k:
                     k = r["devices"]
-                    report(dict(r, what=f"ppo-jax trainer on {k} device{'s' if k > 1 else ''}", seeds=seeds,
-                                envs_per_seed=envs_per_seed,
-                                scaling_efficiency=r["steps_per_second"] / (k * base) if base else None))
+                    report(
+                        dict(
+                            r,
+                            what=f"ppo-jax trainer on {k} device{'s' if k > 1 else ''}",
+                            seeds=seeds,
+                            envs_per_seed=envs_per_seed,
+                            scaling_efficiency=r["steps_per_second"] / (k * base) if base else None,
+                        )
+                    )
 
     print()
     print_table(bench.TABLE_HEADER, bench.format_table(rows))
@@ -160,23 +187,38 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 def add_parser(sub: Any) -> None:
-    bench = sub.add_parser("bench", help="env steps/s: raw stepping, this trainer, and Brax's PPO (--vs-brax)",
-                           formatter_class=argparse.RawDescriptionHelpFormatter, description=__doc__)
+    bench = sub.add_parser(
+        "bench",
+        help="env steps/s: raw stepping, this trainer, and Brax's PPO (--vs-brax)",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description=__doc__,
+    )
     bench.add_argument("env", help="environment name (see `ppo-jax envs`)")
     bench.add_argument("--preset", help="MJX tasks: 'brax' (the default here) or 'paper'")
     bench.add_argument("--seeds", nargs="+", metavar="S", help="seed counts to time, vmapped (default 1)")
     bench.add_argument("--envs", nargs="+", metavar="E", help="parallel envs per seed (default: the preset's)")
-    bench.add_argument("--steps", type=int, metavar="T",
-                       help=f"env steps per seed of each trainer run (rounded up to {CHUNKS} equal chunks; "
-                            f"default {2 * CHUNKS} iterations)")
+    bench.add_argument(
+        "--steps",
+        type=int,
+        metavar="T",
+        help=f"env steps per seed of each trainer run (rounded up to {CHUNKS} equal chunks; "
+        f"default {2 * CHUNKS} iterations)",
+    )
     bench.add_argument("--repeats", type=int, default=5, help="timed repeats of raw stepping (default 5)")
-    bench.add_argument("--no-raw", action="store_true",
-                       help="leave out the raw-stepping rows (on the GPU about a minute of compilation per "
-                            "env count, for a short device window; the '/ raw' column is then empty)")
+    bench.add_argument(
+        "--no-raw",
+        action="store_true",
+        help="leave out the raw-stepping rows (on the GPU about a minute of compilation per "
+        "env count, for a short device window; the '/ raw' column is then empty)",
+    )
     bench.add_argument("--eval-envs", type=int, default=128, help="envs of the final evaluation (default 128)")
-    bench.add_argument("--devices", nargs="+", metavar="N",
-                       help="also time the trainer (ppo_jax.run.runner, seeds laid over a mesh) on N local devices "
-                            "for each N, with the scaling efficiency steps/s(N) / (N x steps/s(1))")
+    bench.add_argument(
+        "--devices",
+        nargs="+",
+        metavar="N",
+        help="also time the trainer (ppo_jax.run.runner, seeds laid over a mesh) on N local devices "
+        "for each N, with the scaling efficiency steps/s(N) / (N x steps/s(1))",
+    )
     bench.add_argument("--vs-brax", action="store_true", help="also time brax.training.agents.ppo.train")
     bench.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config or env.* key")
     bench.add_argument("--out", help="output folder (default runs/bench-ENV-TIMESTAMP)")

@@ -14,8 +14,8 @@ from collections.abc import Iterator, Sequence
 
 from ppo_jax.core.config import ConfigError
 
-EXIT_USAGE = 2       # bad input: one line on stderr, nothing compiled
-EXIT_DIVERGED = 3    # a seed's losses, returns or parameters went NaN/Inf
+EXIT_USAGE = 2  # bad input: one line on stderr, nothing compiled
+EXIT_DIVERGED = 3  # a seed's losses, returns or parameters went NaN/Inf
 EXIT_INTERRUPTED = 130
 
 
@@ -48,8 +48,9 @@ def split_sets(items: Sequence[str]) -> tuple[dict[str, str], dict[str, str]]:
     env_sets: dict[str, str] = {}
     for item in items:
         if "=" not in item:
-            raise ConfigError(f"--set {item!r} is not KEY=VALUE; allowed: e.g. --set lr=0.001 "
-                              "or --set env.num_actions=1000")
+            raise ConfigError(
+                f"--set {item!r} is not KEY=VALUE; allowed: e.g. --set lr=0.001 or --set env.num_actions=1000"
+            )
         key, value = item.split("=", 1)
         key = key.strip()
         if key.startswith("env."):

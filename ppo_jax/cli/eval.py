@@ -28,13 +28,22 @@ MAX_EPISODES = 1 << 20
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     # argparse %-formats help strings: the percent sign is doubled.
-    p = subparsers.add_parser("eval", help="run the saved policies of a run for whole episodes (per seed, 95%% CI)",
-                              formatter_class=argparse.RawDescriptionHelpFormatter, description=__doc__)
+    p = subparsers.add_parser(
+        "eval",
+        help="run the saved policies of a run for whole episodes (per seed, 95%% CI)",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description=__doc__,
+    )
     p.add_argument("dir", help="a run folder written by ppo-jax train (holding policies/)")
     p.add_argument("--episodes", type=int, default=10, help="episodes per seed (one eval env each; default 10)")
     mode = p.add_mutually_exclusive_group()
-    mode.add_argument("--deterministic", dest="deterministic", action="store_true", default=True,
-                      help="the family's deterministic action: Gaussian/Beta mean, most probable bin or arm (default)")
+    mode.add_argument(
+        "--deterministic",
+        dest="deterministic",
+        action="store_true",
+        default=True,
+        help="the family's deterministic action: Gaussian/Beta mean, most probable bin or arm (default)",
+    )
     mode.add_argument("--stochastic", dest="deterministic", action="store_false", help="sample the policy")
     p.add_argument("--eval-seed", type=int, default=0, help="PRNG seed of the evaluation episodes (default 0)")
     p.set_defaults(func=cmd_eval)
@@ -61,10 +70,10 @@ def evaluate_run(run_dir: Path, episodes: int, deterministic: bool, eval_seed: i
     import jax
     import numpy as np
 
-    from ppo_jax.io import policies
     from ppo_jax.core.evaluation import make_evaluate
-    from ppo_jax.run.runtime import compiler_options, device_description
+    from ppo_jax.io import policies
     from ppo_jax.io.stats import mean_ci
+    from ppo_jax.run.runtime import compiler_options, device_description
 
     batch = policies.load_policies(run_dir)
     manifest = policies.read_manifest(run_dir)
@@ -79,14 +88,21 @@ def evaluate_run(run_dir: Path, episodes: int, deterministic: bool, eval_seed: i
     out = jax.device_get(program(*args))
     run_seconds = time.perf_counter() - start
 
-    returns = np.asarray(out["episode_return"], np.float64)     # [seeds, episodes]
+    returns = np.asarray(out["episode_return"], np.float64)  # [seeds, episodes]
     lengths = np.asarray(out["episode_length"])
     per_seed = []
     for i, seed in enumerate(batch.seeds):
         mean, low, high = mean_ci(returns[i])
-        per_seed.append({"seed": seed, "mean_return": mean, "ci95": [low, high],
-                         "mean_length": float(np.mean(lengths[i])),
-                         "returns": returns[i].tolist(), "lengths": lengths[i].tolist()})
+        per_seed.append(
+            {
+                "seed": seed,
+                "mean_return": mean,
+                "ci95": [low, high],
+                "mean_length": float(np.mean(lengths[i])),
+                "returns": returns[i].tolist(),
+                "lengths": lengths[i].tolist(),
+            }
+        )
     return {
         "env": manifest["env"],
         "objective": config.objective,
@@ -109,8 +125,8 @@ def evaluate_run(run_dir: Path, episodes: int, deterministic: bool, eval_seed: i
 
 def cmd_eval(args: argparse.Namespace) -> int:
     from ppo_jax.io import atomic, policies
-    from ppo_jax.run import runtime
     from ppo_jax.io.stats import format_ci
+    from ppo_jax.run import runtime
 
     if not 1 <= args.episodes <= MAX_EPISODES:
         raise ConfigError(f"--episodes {args.episodes} is invalid; allowed: an integer in [1, {MAX_EPISODES}]")
@@ -124,13 +140,19 @@ def cmd_eval(args: argparse.Namespace) -> int:
         report = evaluate_run(folder, args.episodes, args.deterministic, args.eval_seed)
         atomic.write_json(folder / "eval.json", report)
         mode = "deterministic" if args.deterministic else "stochastic"
-        print(f"{folder}: {report['env']}, {report['objective']} / {report['policy']}, {args.episodes} "
-              f"{mode} episode(s) per seed, after {report['iterations_done']} iterations"
-              + ("" if report["completed"] else " (the run stopped early)"))
-        rows = [(str(r["seed"]), format_ci(r["mean_return"], *r["ci95"]), f"{r['mean_length']:.1f}")
-                for r in report["per_seed"]]
+        print(
+            f"{folder}: {report['env']}, {report['objective']} / {report['policy']}, {args.episodes} "
+            f"{mode} episode(s) per seed, after {report['iterations_done']} iterations"
+            + ("" if report["completed"] else " (the run stopped early)")
+        )
+        rows = [
+            (str(r["seed"]), format_ci(r["mean_return"], *r["ci95"]), f"{r['mean_length']:.1f}")
+            for r in report["per_seed"]
+        ]
         rows.append((f"all {len(report['seeds'])}", format_ci(*report["mean_return_over_seeds_ci95"]), ""))
         print_table(("seed", "return (mean [95% CI])", "episode length"), rows)
-        print(f"wrote {folder / 'eval.json'} (compile {report['compile_seconds']:.1f} s, "
-              f"run {report['run_seconds']:.2f} s)\n")
+        print(
+            f"wrote {folder / 'eval.json'} (compile {report['compile_seconds']:.1f} s, "
+            f"run {report['run_seconds']:.2f} s)\n"
+        )
     return 0

@@ -31,20 +31,29 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     from experiments.registry import EXPERIMENTS
 
     p = subparsers.add_parser(
-        "experiment", help="run one of the paper's experiments (figure, numbers, report)",
+        "experiment",
+        help="run one of the paper's experiments (figure, numbers, report)",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         description="Run one of the paper's experiments: its sweep, each configuration compiled once with all "
-                    "its seeds vmapped; then its figure(s), results.csv, summary.json and report.md.\n\n"
-                    "experiments: " + ", ".join(EXPERIMENTS))
+        "its seeds vmapped; then its figure(s), results.csv, summary.json and report.md.\n\n"
+        "experiments: " + ", ".join(EXPERIMENTS),
+    )
     p.add_argument("name", nargs="?", help="experiment name (see --list)")
     p.add_argument("--list", action="store_true", help="list the experiments")
     p.add_argument("--seeds", type=int, help="seeds per configuration (default: the paper's)")
-    p.add_argument("--quick", action="store_true",
-                   help="a small budget: bandits fewer configurations; MuJoCo a tiny inverted pendulum run "
-                        "that checks the plumbing on a CPU")
-    p.add_argument("--set", action="append", metavar="KEY=VALUE",
-                   help="override a config or env.* key of every run (repeatable), e.g. --set lr=0.001 "
-                        "or --set env.num_actions=1000")
+    p.add_argument(
+        "--quick",
+        action="store_true",
+        help="a small budget: bandits fewer configurations; MuJoCo a tiny inverted pendulum run "
+        "that checks the plumbing on a CPU",
+    )
+    p.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="override a config or env.* key of every run (repeatable), e.g. --set lr=0.001 "
+        "or --set env.num_actions=1000",
+    )
     p.add_argument("--tasks", help="MuJoCo experiments: comma-separated tasks (default: the paper's eight)")
     p.add_argument("--out", help="output folder (default runs/experiments/NAME-TIMESTAMP)")
     p.add_argument("--replot", metavar="DIR", help="redraw the figures and report of the results in DIR")
@@ -90,10 +99,11 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     if args.replot is not None:
         return _replot(args)
     if args.name is None:
-        raise ConfigError("the experiment name is missing; allowed: ppo-jax experiment NAME (see --list), "
-                          "or --list, or --replot DIR")
+        raise ConfigError(
+            "the experiment name is missing; allowed: ppo-jax experiment NAME (see --list), or --list, or --replot DIR"
+        )
     module = registry.get(args.name)
-    sweep = module.plan(_options(args))   # every input error surfaces here, before compiling
+    sweep = module.plan(_options(args))  # every input error surfaces here, before compiling
     stamp = f"{datetime.datetime.now():%Y%m%d-%H%M%S}"
     out = Path(args.out) if args.out else Path("runs") / "experiments" / f"{args.name}-{stamp}"
     try:
@@ -104,14 +114,15 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     except (OSError, ValueError) as err:
         raise ConfigError(f"--out {str(out)!r} cannot be created ({err}); allowed: a writable folder path") from None
 
-    from experiments import report, sweep as sweeps
+    from experiments import report
+    from experiments import sweep as sweeps
     from ppo_jax.run.runtime import configure_runtime
 
     configure_runtime()
     runs = sum(len(c.seeds) for c in sweep.configurations)
     print(f"{args.name}: {len(sweep.configurations)} configurations, {runs} runs")
     with common.stop_on_signals() as received:
-        if hasattr(module, "run"):   # an experiment of one tiny program (score-weighting): no stopping
+        if hasattr(module, "run"):  # an experiment of one tiny program (score-weighting): no stopping
             result = module.run(sweep, log=print)
         else:
             result = sweeps.run_sweep(sweep, log=print, should_stop=lambda: bool(received))
@@ -119,48 +130,72 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     if received and not result.sweep.configurations:
         if created:
             out.rmdir()
-        print(f"ppo-jax: experiment stopped by {signal.Signals(received[0]).name} before any configuration ran; "
-              "nothing written", file=sys.stderr)
+        print(
+            f"ppo-jax: experiment stopped by {signal.Signals(received[0]).name} before any configuration ran; "
+            "nothing written",
+            file=sys.stderr,
+        )
         return 128 + received[0]
     sweeps.save_sweep(result, out)
     figures = report.write_outputs(module, result, out, figures=not args.no_figures)
     _print_claims(module, result)
-    print(f"\nwrote {out}/ (results.csv, summary.json, report.md, sweep.json, metrics/) in {result.wall_seconds:.0f} s"
-          + (f"; figures: {', '.join(str(f) for f in figures)}" if figures else "; no figures drawn"))
+    print(
+        f"\nwrote {out}/ (results.csv, summary.json, report.md, sweep.json, metrics/) in {result.wall_seconds:.0f} s"
+        + (f"; figures: {', '.join(str(f) for f in figures)}" if figures else "; no figures drawn")
+    )
     if received:
         left = len(sweep.configurations) - len(result.sweep.configurations)
-        cut = [c.name for c in result.sweep.configurations
-               if result.timing[c.name].get("iterations_done", c.config.iterations) < c.config.iterations]
-        print(f"ppo-jax: experiment stopped by {signal.Signals(received[0]).name}: {len(cut)} configuration(s) cut "
-              f"short ({', '.join(cut) or 'none'}), {left} not run; what ran is in {out}/", file=sys.stderr)
+        cut = [
+            c.name
+            for c in result.sweep.configurations
+            if result.timing[c.name].get("iterations_done", c.config.iterations) < c.config.iterations
+        ]
+        print(
+            f"ppo-jax: experiment stopped by {signal.Signals(received[0]).name}: {len(cut)} configuration(s) cut "
+            f"short ({', '.join(cut) or 'none'}), {left} not run; what ran is in {out}/",
+            file=sys.stderr,
+        )
         return 128 + received[0]
     return 0
 
 
 def _replot(args: argparse.Namespace) -> int:
-    from experiments import registry, report, sweep as sweeps
+    from experiments import registry, report
+    from experiments import sweep as sweeps
 
-    for flag, value in (("--seeds", args.seeds), ("--quick", args.quick or None), ("--set", args.set),
-                        ("--tasks", args.tasks), ("--out", args.out)):
+    for flag, value in (
+        ("--seeds", args.seeds),
+        ("--quick", args.quick or None),
+        ("--set", args.set),
+        ("--tasks", args.tasks),
+        ("--out", args.out),
+    ):
         if value is not None:
-            raise ConfigError(f"{flag} was given with --replot, which redraws DIR's results as they are; "
-                              "allowed: ppo-jax experiment [NAME] --replot DIR")
+            raise ConfigError(
+                f"{flag} was given with --replot, which redraws DIR's results as they are; "
+                "allowed: ppo-jax experiment [NAME] --replot DIR"
+            )
     out = Path(args.replot)
     result = sweeps.load_sweep(out)
     if args.name is not None and args.name != result.sweep.experiment:
-        raise ConfigError(f"--replot {str(out)!r} holds {result.sweep.experiment!r}, not {args.name!r}; "
-                          f"allowed: ppo-jax experiment {result.sweep.experiment} --replot DIR")
+        raise ConfigError(
+            f"--replot {str(out)!r} holds {result.sweep.experiment!r}, not {args.name!r}; "
+            f"allowed: ppo-jax experiment {result.sweep.experiment} --replot DIR"
+        )
     module = registry.get(result.sweep.experiment)
     figures = report.write_outputs(module, result, out, figures=not args.no_figures)
     _print_claims(module, result)
-    print(f"\nredrew {out}/ (results.csv, summary.json, report.md)"
-          + (f"; figures: {', '.join(str(f) for f in figures)}" if figures else ""))
+    print(
+        f"\nredrew {out}/ (results.csv, summary.json, report.md)"
+        + (f"; figures: {', '.join(str(f) for f in figures)}" if figures else "")
+    )
     return 0
 
 
 def _print_claims(module, result) -> None:
-    rows = [(c.what, c.paper, c.measured, {True: "yes", False: "no", None: "-"}[c.agrees])
-            for c in module.claims(result)]
+    rows = [
+        (c.what, c.paper, c.measured, {True: "yes", False: "no", None: "-"}[c.agrees]) for c in module.claims(result)
+    ]
     print()
     common.print_table(("claim", "paper", "measured (95% CI)", "agrees"), rows)
 

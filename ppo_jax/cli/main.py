@@ -22,8 +22,13 @@ from collections.abc import Sequence
 from ppo_jax.cli.common import Parser, print_table, run_parser
 
 # Modules that each define `add_parser(subparsers)` for one more command, in the order `--help` lists them.
-COMMAND_MODULES: tuple[str, ...] = ("ppo_jax.cli.train", "ppo_jax.cli.bench", "ppo_jax.cli.experiment",
-                                    "ppo_jax.cli.eval", "ppo_jax.cli.render")
+COMMAND_MODULES: tuple[str, ...] = (
+    "ppo_jax.cli.train",
+    "ppo_jax.cli.bench",
+    "ppo_jax.cli.experiment",
+    "ppo_jax.cli.eval",
+    "ppo_jax.cli.render",
+)
 
 
 def cmd_envs(args: argparse.Namespace) -> int:
@@ -40,14 +45,17 @@ def cmd_envs(args: argparse.Namespace) -> int:
         rows.append((name, str(env.action_space), obs, defaults.get("policy", ""), params, spec.description))
     print_table(("env", "action space", "obs", "default policy", "parameters (--set env.KEY=...)", "what"), rows)
     extra = "installed" if playground.installed() else f"not installed: {playground.EXTRA_HINT}"
-    print(f"\nMuJoCo Playground suite tasks (optional extra, {extra}; --set env.episode_length=N): "
-          + ", ".join(playground.PREFIX + t for t in playground.TASKS))
+    print(
+        f"\nMuJoCo Playground suite tasks (optional extra, {extra}; --set env.episode_length=N): "
+        + ", ".join(playground.PREFIX + t for t in playground.TASKS)
+    )
     return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = Parser(prog="ppo-jax",
-                    description="PPO in JAX with the surrogate objective and the policy family as static switches.")
+    parser = Parser(
+        prog="ppo-jax", description="PPO in JAX with the surrogate objective and the policy family as static switches."
+    )
     sub = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
     envs_cmd = sub.add_parser("envs", help="list environments with their action spaces")
     envs_cmd.set_defaults(func=cmd_envs)

@@ -32,15 +32,17 @@ from ppo_jax.cli.common import EXIT_DIVERGED, print_table, split_sets, stop_on_s
 from ppo_jax.core.config import OBJECTIVES, POLICIES, ConfigError, PPOConfig, apply_overrides, describe_fields
 from ppo_jax.io import run_folder
 
-MAX_ITERATIONS = 2**31 - 1   # the iteration counter in TrainState is int32
+MAX_ITERATIONS = 2**31 - 1  # the iteration counter in TrainState is int32
 MAX_SEEDS = 2**20
 ALL_OBJECTIVES = ("clip", "kl-forward", "kl-reverse")  # what `--objective all` means (the paper's three)
 
 
 # ---- parsing and validation (no JAX) -----------------------------------------------------------
 
-def _choices(text: str | None, default: str, allowed: tuple[str, ...], flag: str,
-             all_means: tuple[str, ...]) -> list[str]:
+
+def _choices(
+    text: str | None, default: str, allowed: tuple[str, ...], flag: str, all_means: tuple[str, ...]
+) -> list[str]:
     if text is None:
         return [default]
     names = [t.strip() for t in text.split(",") if t.strip()]
@@ -63,9 +65,9 @@ class TrainPlan:
     out: Path
     checkpoint_every: int | None = None
     keep_checkpoints: int = 3
-    resume: bool = False          # continue the run recorded in `out` from its newest checkpoint
-    devices: int | None = None    # local devices the seeds are laid over (None: all; ppo_jax.run.sharding)
-    tensorboard: bool = False     # also write RUN/tensorboard/ (ppo_jax.io.tensorboard)
+    resume: bool = False  # continue the run recorded in `out` from its newest checkpoint
+    devices: int | None = None  # local devices the seeds are laid over (None: all; ppo_jax.run.sharding)
+    tensorboard: bool = False  # also write RUN/tensorboard/ (ppo_jax.io.tensorboard)
 
     def run_dir(self, config: PPOConfig) -> Path:
         """Where `config`'s run folder goes: `out` itself, or one folder per configuration in it."""
@@ -73,8 +75,9 @@ class TrainPlan:
 
     def run_config(self, config: PPOConfig) -> dict[str, Any]:
         """`config`'s config.json (ppo_jax.io.run_folder.make_config)."""
-        return run_folder.make_config(self.env_name, self.env, config, self.seeds, self.checkpoint_every,
-                                      self.keep_checkpoints)
+        return run_folder.make_config(
+            self.env_name, self.env, config, self.seeds, self.checkpoint_every, self.keep_checkpoints
+        )
 
 
 def plan_train(args: argparse.Namespace) -> TrainPlan:
@@ -83,8 +86,10 @@ def plan_train(args: argparse.Namespace) -> TrainPlan:
     from ppo_jax.core.distributions import make_family
 
     if args.env is None:
-        raise ConfigError("the environment is missing; allowed: ppo-jax train ENV ... (see `ppo-jax envs`), "
-                          "or ppo-jax train --resume DIR")
+        raise ConfigError(
+            "the environment is missing; allowed: ppo-jax train ENV ... (see `ppo-jax envs`), "
+            "or ppo-jax train --resume DIR"
+        )
     seeds = 10 if args.seeds is None else args.seeds
     seed0 = 0 if args.seed0 is None else args.seed0
     spec = get_spec(args.env)
@@ -102,8 +107,10 @@ def plan_train(args: argparse.Namespace) -> TrainPlan:
         base = base.replace(iterations=args.iterations)
     if args.total_steps is not None:
         if args.total_steps < base.batch_size:
-            raise ConfigError(f"--total-steps {args.total_steps} is less than one iteration; "
-                              f"allowed: an integer >= batch_size ({base.batch_size})")
+            raise ConfigError(
+                f"--total-steps {args.total_steps} is less than one iteration; "
+                f"allowed: an integer >= batch_size ({base.batch_size})"
+            )
         base = base.replace(iterations=-(-args.total_steps // base.batch_size))
     if base.iterations > MAX_ITERATIONS:
         raise ConfigError(f"iterations={base.iterations} is invalid; allowed: an integer in [1, 2^31 - 1]")
@@ -114,8 +121,9 @@ def plan_train(args: argparse.Namespace) -> TrainPlan:
     every = getattr(args, "checkpoint_every", None)
     keep = getattr(args, "keep_checkpoints", None)
     if every is not None and not 1 <= every <= base.iterations:
-        raise ConfigError(f"--checkpoint-every {every} is invalid; "
-                          f"allowed: an integer in [1, iterations={base.iterations}]")
+        raise ConfigError(
+            f"--checkpoint-every {every} is invalid; allowed: an integer in [1, iterations={base.iterations}]"
+        )
     if keep is not None and keep < 1:
         raise ConfigError(f"--keep-checkpoints {keep} is invalid; allowed: an integer >= 1")
     devices = getattr(args, "devices", None)
@@ -131,20 +139,31 @@ def plan_train(args: argparse.Namespace) -> TrainPlan:
             make_family(config, env.action_space)
             configs.append(config)
     out = Path(args.out) if args.out else Path("runs") / f"{args.env}-{datetime.datetime.now():%Y%m%d-%H%M%S}"
-    plan = TrainPlan(args.env, env, tuple(configs), tuple(range(seed0, seed0 + seeds)), out,
-                     checkpoint_every=every, keep_checkpoints=3 if keep is None else keep, devices=devices)
+    plan = TrainPlan(
+        args.env,
+        env,
+        tuple(configs),
+        tuple(range(seed0, seed0 + seeds)),
+        out,
+        checkpoint_every=every,
+        keep_checkpoints=3 if keep is None else keep,
+        devices=devices,
+    )
     try:
         not_a_folder = out.exists() and not out.is_dir()
-        holds_checkpoints = any((d / run_folder.CHECKPOINTS).exists()
-                                for d in {out, *(plan.run_dir(c) for c in configs)})
+        holds_checkpoints = any(
+            (d / run_folder.CHECKPOINTS).exists() for d in {out, *(plan.run_dir(c) for c in configs)}
+        )
     except (OSError, ValueError) as err:  # e.g. a NUL byte or an unreadable parent
         raise ConfigError(f"--out {str(out)!r} is not a usable path ({err}); allowed: a folder path") from None
     if not_a_folder:
         raise ConfigError(f"--out {str(out)!r} exists and is not a folder; allowed: a folder path")
     if holds_checkpoints:
         # A new run's checkpoints mixed with an old run's would make a later --resume ambiguous.
-        raise ConfigError(f"--out {str(out)!r} already holds a run's checkpoints; allowed: a new folder, "
-                          f"or ppo-jax train --resume {out} to continue that run")
+        raise ConfigError(
+            f"--out {str(out)!r} already holds a run's checkpoints; allowed: a new folder, "
+            f"or ppo-jax train --resume {out} to continue that run"
+        )
     return plan
 
 
@@ -153,33 +172,58 @@ def plan_resume(args: argparse.Namespace) -> TrainPlan:
     and its newest complete checkpoint (manifest and file checksums)."""
     from ppo_jax.run import checkpoint as ckpt
 
-    for flag, name in (("ENV", "env"), ("--objective", "objective"), ("--policy", "policy"),
-                       ("--preset", "preset"), ("--seeds", "seeds"), ("--seed0", "seed0"),
-                       ("--iterations", "iterations"), ("--total-steps", "total_steps"), ("--set", "set"),
-                       ("--out", "out"), ("--checkpoint-every", "checkpoint_every"),
-                       ("--keep-checkpoints", "keep_checkpoints")):
+    for flag, name in (
+        ("ENV", "env"),
+        ("--objective", "objective"),
+        ("--policy", "policy"),
+        ("--preset", "preset"),
+        ("--seeds", "seeds"),
+        ("--seed0", "seed0"),
+        ("--iterations", "iterations"),
+        ("--total-steps", "total_steps"),
+        ("--set", "set"),
+        ("--out", "out"),
+        ("--checkpoint-every", "checkpoint_every"),
+        ("--keep-checkpoints", "keep_checkpoints"),
+    ):
         if getattr(args, name, None) is not None:
-            raise ConfigError(f"{flag} was given with --resume, which takes every setting from DIR/config.json; "
-                              "allowed: ppo-jax train --resume DIR [--no-progress]")
+            raise ConfigError(
+                f"{flag} was given with --resume, which takes every setting from DIR/config.json; "
+                "allowed: ppo-jax train --resume DIR [--no-progress]"
+            )
     run_dir = Path(args.resume)
     where = f"--resume {str(run_dir)!r}"
     recorded = run_folder.read_config(run_dir, where)
     run = run_folder.parse_config(recorded, where)
     if run_folder.is_completed(run_dir):
-        raise ckpt.CheckpointError(f"{where}: the run is already complete ({run_folder.SUMMARY}); "
-                                   "allowed: a run that stopped early")
+        raise ckpt.CheckpointError(
+            f"{where}: the run is already complete ({run_folder.SUMMARY}); allowed: a run that stopped early"
+        )
     found = ckpt.latest(run_dir / run_folder.CHECKPOINTS)
     if found is None:
-        raise ckpt.CheckpointError(f"{where} has no complete checkpoint in {run_folder.CHECKPOINTS}/; allowed: "
-                                   "a run started with --checkpoint-every K, or stopped by SIGINT/SIGTERM after "
-                                   "its first chunk")
+        raise ckpt.CheckpointError(
+            f"{where} has no complete checkpoint in {run_folder.CHECKPOINTS}/; allowed: "
+            "a run started with --checkpoint-every K, or stopped by SIGINT/SIGTERM after "
+            "its first chunk"
+        )
     folder, manifest = found
     if manifest.get("run_config") != recorded:
-        raise ckpt.CheckpointError(f"{where}: checkpoint {folder.name} was written by another run (its config "
-                                   f"differs from {run_folder.CONFIG}); allowed: the run folder the checkpoint "
-                                   "belongs to")
-    return TrainPlan(run.env_name, run.env, (run.config,), run.seeds, run_dir, checkpoint_every=run.checkpoint_every,
-                     keep_checkpoints=run.keep_checkpoints, resume=True, devices=getattr(args, "devices", None))
+        raise ckpt.CheckpointError(
+            f"{where}: checkpoint {folder.name} was written by another run (its config "
+            f"differs from {run_folder.CONFIG}); allowed: the run folder the checkpoint "
+            "belongs to"
+        )
+    return TrainPlan(
+        run.env_name,
+        run.env,
+        (run.config,),
+        run.seeds,
+        run_dir,
+        checkpoint_every=run.checkpoint_every,
+        keep_checkpoints=run.keep_checkpoints,
+        resume=True,
+        devices=getattr(args, "devices", None),
+    )
 
 
 def _policies_for(env: Any) -> tuple[str, ...]:
@@ -190,6 +234,7 @@ def _policies_for(env: Any) -> tuple[str, ...]:
 
 # ---- the command ---------------------------------------------------------------------------------
 
+
 def cmd_train(args: argparse.Namespace) -> int:
     plan = plan_resume(args) if getattr(args, "resume", None) is not None else plan_train(args)
     plan = dataclasses.replace(plan, tensorboard=bool(getattr(args, "tensorboard", False)))
@@ -199,17 +244,20 @@ def cmd_train(args: argparse.Namespace) -> int:
     from ppo_jax.run import runner, runtime, sharding
 
     runtime.configure_runtime()
-    distributed = sharding.initialize_distributed()   # JAX_COORDINATOR_ADDRESS etc.; before any computation
+    distributed = sharding.initialize_distributed()  # JAX_COORDINATOR_ADDRESS etc.; before any computation
     sharding.check_devices(plan.devices)
-    lead = sharding.process_index() == 0              # the process that writes the run's files
+    lead = sharding.process_index() == 0  # the process that writes the run's files
     if distributed and (plan.resume or plan.checkpoint_every is not None):
-        raise ConfigError("--checkpoint-every and --resume are not supported in a multi-process run yet; "
-                          "allowed: them in a single-process run (any number of local devices)")
+        raise ConfigError(
+            "--checkpoint-every and --resume are not supported in a multi-process run yet; "
+            "allowed: them in a single-process run (any number of local devices)"
+        )
     try:
         plan.out.mkdir(parents=True, exist_ok=True)
     except OSError as err:
-        raise ConfigError(f"--out {str(plan.out)!r} cannot be created ({err.strerror or err}); "
-                          "allowed: a writable folder path") from None
+        raise ConfigError(
+            f"--out {str(plan.out)!r} cannot be created ({err.strerror or err}); allowed: a writable folder path"
+        ) from None
     multi = len(plan.configs) > 1
     rows, curves, summaries = [], [], []
     with stop_on_signals() as received:
@@ -219,14 +267,21 @@ def cmd_train(args: argparse.Namespace) -> int:
             recorded = plan.run_config(config)
             if not plan.resume and lead:  # first of all, so that a run killed at any moment can be resumed
                 run_folder.write_config(run_dir, recorded)
-            checkpoints = runner.CheckpointPlan(run_dir / run_folder.CHECKPOINTS, recorded, plan.checkpoint_every,
-                                                plan.keep_checkpoints, plan.resume)
+            checkpoints = runner.CheckpointPlan(
+                run_dir / run_folder.CHECKPOINTS, recorded, plan.checkpoint_every, plan.keep_checkpoints, plan.resume
+            )
             if plan.resume:
                 print(f"resuming {run_dir} from its newest checkpoint")
             progress = progress_bar(label, config, len(plan.seeds), args.no_progress or not lead)
-            result = runner.run_seeds(config, plan.env, plan.seeds, progress=progress,
-                                      checkpoints=None if distributed else checkpoints,
-                                      should_stop=lambda: bool(received), devices=plan.devices)
+            result = runner.run_seeds(
+                config,
+                plan.env,
+                plan.seeds,
+                progress=progress,
+                checkpoints=None if distributed else checkpoints,
+                should_stop=lambda: bool(received),
+                devices=plan.devices,
+            )
             if distributed:  # each process writes its own seeds; process 0 gathers every seed's
                 result = parts.gather_result(run_dir, result)
                 if not lead:
@@ -245,23 +300,31 @@ def cmd_train(args: argparse.Namespace) -> int:
             curves.append((label, result.metrics, config.batch_size))
             rows.append(_summary_row(summary))
             if received and config is not plan.configs[-1]:
-                later = ", ".join(f"{c.objective}/{c.policy}" for c in plan.configs[plan.configs.index(config) + 1:])
+                later = ", ".join(f"{c.objective}/{c.policy}" for c in plan.configs[plan.configs.index(config) + 1 :])
                 print(f"ppo-jax: interrupted after {run_dir} completed; not started: {later}", file=sys.stderr)
                 return 128 + received[0]
 
     if not lead:
         return 0
     metrics = ["episode_return"] + (["p_optimal"] if "p_optimal" in curves[0][1] else [])
-    figure = plot_curves(curves, plan.out / "curves.png", metrics,
-                         title=f"{plan.env_name}: mean and 95% CI over {len(plan.seeds)} seeds")
+    figure = plot_curves(
+        curves, plan.out / "curves.png", metrics, title=f"{plan.env_name}: mean and 95% CI over {len(plan.seeds)} seeds"
+    )
     if multi:
         atomic.write_json(plan.out / "comparison.json", summaries)
-        atomic.atomic_write(plan.out / "comparison.csv", lambda f: f.write(results.csv_text(
-            [dict(zip(SUMMARY_HEADER, r, strict=True)) for r in rows])))
+        atomic.atomic_write(
+            plan.out / "comparison.csv",
+            lambda f: f.write(results.csv_text([dict(zip(SUMMARY_HEADER, r, strict=True)) for r in rows])),
+        )
     print()
     print_table(SUMMARY_HEADER, rows)
-    written = [run_folder.CONFIG, run_folder.METRICS_NPZ, run_folder.METRICS_CSV, run_folder.SUMMARY,
-               f"{run_folder.POLICIES}/"] + ([f"{run_folder.TENSORBOARD}/"] if plan.tensorboard else [])
+    written = [
+        run_folder.CONFIG,
+        run_folder.METRICS_NPZ,
+        run_folder.METRICS_CSV,
+        run_folder.SUMMARY,
+        f"{run_folder.POLICIES}/",
+    ] + ([f"{run_folder.TENSORBOARD}/"] if plan.tensorboard else [])
     print(f"\nwrote {plan.out}/ ({', '.join(written)}); figure: {figure}")
     return 0
 
@@ -288,29 +351,50 @@ def _stopped(run_dir: Path, plan: TrainPlan, config: PPOConfig, result: Any, rec
     done = result.iterations_done
     where = f"stopped at iteration {done} of {config.iterations}"
     if done > 0:
-        summary = results.summarize(plan.env_name, config, result.metrics, list(plan.seeds), result.timing(),
-                                    diverged=result.diverged)
-        summary.update(completed=False, stopped=result.stop_reason, resumed_from_iteration=result.resumed_from,
-                       checkpoint=str(result.checkpoint) if result.checkpoint else None)
+        summary = results.summarize(
+            plan.env_name, config, result.metrics, list(plan.seeds), result.timing(), diverged=result.diverged
+        )
+        summary.update(
+            completed=False,
+            stopped=result.stop_reason,
+            resumed_from_iteration=result.resumed_from,
+            checkpoint=str(result.checkpoint) if result.checkpoint else None,
+        )
         write_run_files(run_dir, plan, config, result, summary)
     if result.stop_reason == "diverged":
         sick = ", ".join(f"{seed} (iteration {it})" for seed, it in sorted(result.diverged.items()))
         good = f"last good checkpoint: {result.checkpoint}" if result.checkpoint else "no checkpoint was written"
-        print(f"ppo-jax: diverged: NaN/Inf in the losses, returns or parameters of seed(s) {sick}; {where}; "
-              f"results so far in {run_dir} (summary.json: diverged_seeds); {good}", file=sys.stderr)
+        print(
+            f"ppo-jax: diverged: NaN/Inf in the losses, returns or parameters of seed(s) {sick}; {where}; "
+            f"results so far in {run_dir} (summary.json: diverged_seeds); {good}",
+            file=sys.stderr,
+        )
         return EXIT_DIVERGED
     name = signal.Signals(received[0]).name if received else "a stop request"
     if done == 0 or result.checkpoint is None:
-        print(f"ppo-jax: interrupted by {name} before the first chunk ended; nothing to resume, "
-              "run it again", file=sys.stderr)
+        print(
+            f"ppo-jax: interrupted by {name} before the first chunk ended; nothing to resume, run it again",
+            file=sys.stderr,
+        )
     else:
-        print(f"ppo-jax: interrupted by {name}, {where}; checkpoint and results so far in {run_dir}; "
-              f"resume with: ppo-jax train --resume {run_dir}", file=sys.stderr)
+        print(
+            f"ppo-jax: interrupted by {name}, {where}; checkpoint and results so far in {run_dir}; "
+            f"resume with: ppo-jax train --resume {run_dir}",
+            file=sys.stderr,
+        )
     return 128 + (received[0] if received else signal.SIGINT)
 
 
-SUMMARY_HEADER = ("objective", "policy", "seeds", "final return (mean [95% CI])", "eval return (deterministic)",
-                  "converged", "steps/s", "compile s")
+SUMMARY_HEADER = (
+    "objective",
+    "policy",
+    "seeds",
+    "final return (mean [95% CI])",
+    "eval return (deterministic)",
+    "converged",
+    "steps/s",
+    "compile s",
+)
 
 
 def _summary_row(summary: dict) -> tuple[str, ...]:
@@ -321,9 +405,16 @@ def _summary_row(summary: dict) -> tuple[str, ...]:
         rate, low, high = summary["converged_fraction_ci95"]
         converged = f"{rate:.2f} [{low:.2f}, {high:.2f}]"
     evaluated = format_ci(*summary["final_eval_return_mean_ci95"]) if "final_eval_return_mean_ci95" in summary else ""
-    return (summary["objective"], summary["policy"], str(len(summary["seeds"])),
-            format_ci(*summary["final_return_mean_ci95"]), evaluated, converged,
-            f"{summary['steps_per_second']:,.0f}", f"{summary['compile_seconds']:.1f}")
+    return (
+        summary["objective"],
+        summary["policy"],
+        str(len(summary["seeds"])),
+        format_ci(*summary["final_return_mean_ci95"]),
+        evaluated,
+        converged,
+        f"{summary['steps_per_second']:,.0f}",
+        f"{summary['compile_seconds']:.1f}",
+    )
 
 
 def progress_bar(label: str, config: PPOConfig, seeds: int, disabled: bool):
@@ -336,16 +427,26 @@ def progress_bar(label: str, config: PPOConfig, seeds: int, disabled: bool):
 
     def update(done: int, metrics: dict | None) -> None:
         if metrics is None:  # the run starts at `done` (0, or a checkpoint's iteration)
-            state["bar"] = tqdm(total=config.iterations, initial=done, desc=label, unit="it", leave=True,
-                                file=sys.stderr, disable=True if disabled else None, dynamic_ncols=True)
+            state["bar"] = tqdm(
+                total=config.iterations,
+                initial=done,
+                desc=label,
+                unit="it",
+                leave=True,
+                file=sys.stderr,
+                disable=True if disabled else None,
+                dynamic_ncols=True,
+            )
             state["start"], state["done"], state["first"] = time.perf_counter(), done, done
             return
         bar = state["bar"]
         bar.update(done - state["done"])
         state["done"] = done
         steps = (done - state["first"]) * config.batch_size * seeds
-        shown = dict(steps_s=f"{steps / max(time.perf_counter() - state['start'], 1e-9):,.0f}",
-                     ret=f"{float(metrics['episode_return'][:, -1].mean()):.3f}")
+        shown = dict(
+            steps_s=f"{steps / max(time.perf_counter() - state['start'], 1e-9):,.0f}",
+            ret=f"{float(metrics['episode_return'][:, -1].mean()):.3f}",
+        )
         if "eval_return" in metrics:
             shown["eval"] = f"{float(metrics['eval_return'][:, -1].mean()):.3f}"
         bar.set_postfix(**shown)
@@ -356,6 +457,7 @@ def progress_bar(label: str, config: PPOConfig, seeds: int, disabled: bool):
 
 
 # ---- the parser ----------------------------------------------------------------------------------
+
 
 def _keys_help() -> str:
     from envs.registry import ENVS
@@ -388,37 +490,55 @@ class _KeysHelp(argparse.Action):
 
 
 def add_parser(sub: Any) -> None:
-    train = sub.add_parser("train", help="train many seeds of one or more configurations", add_help=False,
-                           formatter_class=argparse.RawDescriptionHelpFormatter,
-                           description="Train all seeds of each configuration vmapped in one compiled program.")
+    train = sub.add_parser(
+        "train",
+        help="train many seeds of one or more configurations",
+        add_help=False,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Train all seeds of each configuration vmapped in one compiled program.",
+    )
     train.add_argument("-h", "--help", action=_KeysHelp, nargs=0, help="show this help and every --set key")
     train.add_argument("env", nargs="?", help="environment name (see `ppo-jax envs`); not with --resume")
     train.add_argument("--objective", help=f"{', '.join(OBJECTIVES)}; a comma list or 'all' runs each")
     train.add_argument("--policy", help=f"{', '.join(POLICIES)}; a comma list or 'all' runs each")
-    train.add_argument("--preset", help="MJX tasks: 'paper' (the default: the paper's MuJoCo set-up) "
-                       "or 'brax' (Brax's PPO defaults)")
+    train.add_argument(
+        "--preset", help="MJX tasks: 'paper' (the default: the paper's MuJoCo set-up) or 'brax' (Brax's PPO defaults)"
+    )
     train.add_argument("--seeds", type=int, help="number of seeds, vmapped in one program (default 10)")
     train.add_argument("--seed0", type=int, help="first seed (seeds are seed0 .. seed0+N-1; default 0)")
     length = train.add_argument_group("run length (default: the environment's)")
     length.add_argument("--iterations", type=int, help="PPO iterations")
     length.add_argument("--total-steps", type=int, help="environment steps per seed (rounded up to whole iterations)")
-    train.add_argument("--set", action="append", metavar="KEY=VALUE",
-                       help="override a config or env.* key (repeatable)")
+    train.add_argument(
+        "--set", action="append", metavar="KEY=VALUE", help="override a config or env.* key (repeatable)"
+    )
     train.add_argument("--out", help="output folder (default runs/ENV-TIMESTAMP)")
     train.add_argument("--no-progress", action="store_true", help="no progress bar")
-    train.add_argument("--tensorboard", action="store_true",
-                       help="also write every metric per iteration to OUT/tensorboard/seed_K/ "
-                            "(tensorboard --logdir OUT)")
-    train.add_argument("--devices", type=int, metavar="N",
-                       help="local devices to lay the seeds over (default: all); results do not depend on it")
+    train.add_argument(
+        "--tensorboard",
+        action="store_true",
+        help="also write every metric per iteration to OUT/tensorboard/seed_K/ (tensorboard --logdir OUT)",
+    )
+    train.add_argument(
+        "--devices",
+        type=int,
+        metavar="N",
+        help="local devices to lay the seeds over (default: all); results do not depend on it",
+    )
     long_runs = train.add_argument_group("long runs")
-    long_runs.add_argument("--checkpoint-every", type=int, metavar="K",
-                           help="save every seed's state and the metrics so far to OUT/checkpoints/ every K "
-                                "iterations and at the end (the chunk length is made to divide K)")
+    long_runs.add_argument(
+        "--checkpoint-every",
+        type=int,
+        metavar="K",
+        help="save every seed's state and the metrics so far to OUT/checkpoints/ every K "
+        "iterations and at the end (the chunk length is made to divide K)",
+    )
     long_runs.add_argument("--keep-checkpoints", type=int, metavar="N", help="complete checkpoints kept (default 3)")
-    long_runs.add_argument("--resume", metavar="DIR",
-                           help="continue the run in DIR from its newest checkpoint "
-                                "(every setting from DIR/config.json)")
+    long_runs.add_argument(
+        "--resume",
+        metavar="DIR",
+        help="continue the run in DIR from its newest checkpoint (every setting from DIR/config.json)",
+    )
     train.set_defaults(func=cmd_train)
 
 

@@ -31,10 +31,10 @@ PolicyApply = Callable[[Any, jax.Array], D.Params]
 
 
 class Decision(NamedTuple):
-    obs: jax.Array          # the observation the policy saw (normalised when the config says so)
-    dist_params: D.Params   # the family's parameters at obs
-    sample: jax.Array       # what the family's log_prob takes (a sample, or the deterministic one)
-    action: jax.Array       # family.env_action(sample): what the environment steps with
+    obs: jax.Array  # the observation the policy saw (normalised when the config says so)
+    dist_params: D.Params  # the family's parameters at obs
+    sample: jax.Array  # what the family's log_prob takes (a sample, or the deterministic one)
+    action: jax.Array  # family.env_action(sample): what the environment steps with
 
 
 def normalized(config: PPOConfig, obs_stats: RunningStats, obs: jax.Array) -> jax.Array:
@@ -43,8 +43,9 @@ def normalized(config: PPOConfig, obs_stats: RunningStats, obs: jax.Array) -> ja
     return normalize_obs(obs_stats, obs, config.obs_clip) if config.normalize_observations else obs
 
 
-def policy_distribution(config: PPOConfig, policy_apply: PolicyApply, policy_params: Any,
-                        obs_stats: RunningStats, obs: jax.Array) -> D.Params:
+def policy_distribution(
+    config: PPOConfig, policy_apply: PolicyApply, policy_params: Any, obs_stats: RunningStats, obs: jax.Array
+) -> D.Params:
     """The family's parameters (e.g. logits, or loc and log_scale) at the raw observation `obs`."""
     return policy_apply(policy_params, normalized(config, obs_stats, obs))
 
@@ -59,8 +60,16 @@ def choose(family: D.Family, dist_params: D.Params, key: jax.Array | None, deter
     return D.sample(family, dist_params, key)
 
 
-def decide(config: PPOConfig, family: D.Family, policy_apply: PolicyApply, policy_params: Any,
-           obs_stats: RunningStats, obs: jax.Array, key: jax.Array | None, deterministic: bool) -> Decision:
+def decide(
+    config: PPOConfig,
+    family: D.Family,
+    policy_apply: PolicyApply,
+    policy_params: Any,
+    obs_stats: RunningStats,
+    obs: jax.Array,
+    key: jax.Array | None,
+    deterministic: bool,
+) -> Decision:
     """The whole pipeline at the raw observation `obs`, every intermediate kept (see the module docstring)."""
     seen = normalized(config, obs_stats, obs)
     dist_params = policy_apply(policy_params, seen)
@@ -68,8 +77,15 @@ def decide(config: PPOConfig, family: D.Family, policy_apply: PolicyApply, polic
     return Decision(seen, dist_params, sample, family.env_action(sample))
 
 
-def act(config: PPOConfig, family: D.Family, policy_apply: PolicyApply, policy_params: Any,
-        obs_stats: RunningStats, obs: jax.Array, key: jax.Array | None = None,
-        deterministic: bool = True) -> jax.Array:
+def act(
+    config: PPOConfig,
+    family: D.Family,
+    policy_apply: PolicyApply,
+    policy_params: Any,
+    obs_stats: RunningStats,
+    obs: jax.Array,
+    key: jax.Array | None = None,
+    deterministic: bool = True,
+) -> jax.Array:
     """The env action at the raw observation `obs`: deterministic by default; `key` is needed only to sample."""
     return decide(config, family, policy_apply, policy_params, obs_stats, obs, key, deterministic).action

@@ -61,15 +61,23 @@ def _acted(tr: Transition) -> Batch:
 @dataclasses.dataclass(frozen=True)
 class RolloutAdvantages:
     config: PPOConfig
-    value: nn.Module | None   # None: the batch-mean baseline
+    value: nn.Module | None  # None: the batch-mean baseline
 
     def batch(self, value_params: Any, tr: Transition) -> tuple[Batch, Metrics]:
         config = self.config
         if self.value is not None:
             values = self.value.apply(value_params, tr.obs)
             next_values = self.value.apply(value_params, tr.next_obs)
-            advantages, returns = gae(tr.reward, values, next_values, tr.terminated, tr.truncated,
-                                      config.gamma, config.gae_lambda, config.unroll_length)
+            advantages, returns = gae(
+                tr.reward,
+                values,
+                next_values,
+                tr.terminated,
+                tr.truncated,
+                config.gamma,
+                config.gae_lambda,
+                config.unroll_length,
+            )
         else:
             values = returns = jnp.zeros_like(tr.reward)
             advantages = batch_mean_advantages(tr.reward, tr.terminated, tr.truncated, config.gamma)
@@ -103,8 +111,11 @@ class MinibatchAdvantages:
         config = self.config
         next_values = self.value.apply(value_params, mb["next_obs"])
         time_major = lambda x: jnp.swapaxes(x, 0, 1)  # noqa: E731
-        advantages, returns = gae(*(time_major(x) for x in (mb["reward"], values, next_values, mb["terminated"],
-                                                             mb["truncated"])), config.gamma, config.gae_lambda)
+        advantages, returns = gae(
+            *(time_major(x) for x in (mb["reward"], values, next_values, mb["terminated"], mb["truncated"])),
+            config.gamma,
+            config.gae_lambda,
+        )
         advantages, returns = jax.lax.stop_gradient((time_major(advantages), time_major(returns)))
         return advantages, returns, advantage_metrics(advantages)
 

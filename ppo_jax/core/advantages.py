@@ -14,12 +14,19 @@ import jax.numpy as jnp
 
 from ppo_jax.core.scan import scan
 
-SHORT_RECURSION = 16   # steps up to which `gae` unrolls its recursion
+SHORT_RECURSION = 16  # steps up to which `gae` unrolls its recursion
 
 
-def gae(rewards: jax.Array, values: jax.Array, next_values: jax.Array, terminated: jax.Array,
-        truncated: jax.Array, gamma: float, gae_lambda: float,
-        segment: int | None = None) -> tuple[jax.Array, jax.Array]:
+def gae(
+    rewards: jax.Array,
+    values: jax.Array,
+    next_values: jax.Array,
+    terminated: jax.Array,
+    truncated: jax.Array,
+    gamma: float,
+    gae_lambda: float,
+    segment: int | None = None,
+) -> tuple[jax.Array, jax.Array]:
     """Returns (advantages, value targets), each [T, N]."""
     not_terminal = 1.0 - terminated.astype(rewards.dtype)
     stops = jnp.logical_or(terminated, truncated)
@@ -36,13 +43,17 @@ def gae(rewards: jax.Array, values: jax.Array, next_values: jax.Array, terminate
 
     # A short recursion (the per-minibatch GAE over unrolls of 5) runs unrolled: as a loop, each of
     # its few steps would be separate small kernels, 128 minibatches x L times per iteration.
-    _, advantages = scan(backward, jnp.zeros_like(deltas[0]), (deltas, continues), reverse=True,
-                         unroll=rewards.shape[0] <= SHORT_RECURSION)
+    _, advantages = scan(
+        backward,
+        jnp.zeros_like(deltas[0]),
+        (deltas, continues),
+        reverse=True,
+        unroll=rewards.shape[0] <= SHORT_RECURSION,
+    )
     return advantages, advantages + values
 
 
-def batch_mean_advantages(rewards: jax.Array, terminated: jax.Array, truncated: jax.Array,
-                          gamma: float) -> jax.Array:
+def batch_mean_advantages(rewards: jax.Array, terminated: jax.Array, truncated: jax.Array, gamma: float) -> jax.Array:
     """Discounted reward-to-go within the rollout minus its batch mean: the paper's bandit baseline
     (for one-step episodes this is reward minus the batch's mean reward)."""
     zeros = jnp.zeros_like(rewards)

@@ -29,8 +29,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-ROUNDS = 3         # proposals for every element; P(an element rejects all 3) <= 0.05^3 ~ 1.2e-4
-EXTRA_ROUNDS = 9   # more proposals for each element that rejected all of its first ROUNDS
+ROUNDS = 3  # proposals for every element; P(an element rejects all 3) <= 0.05^3 ~ 1.2e-4
+EXTRA_ROUNDS = 9  # more proposals for each element that rejected all of its first ROUNDS
 
 
 def _proposals(key: jax.Array, d: jax.Array, c: jax.Array, rounds: int) -> tuple[jax.Array, jax.Array]:
@@ -50,8 +50,9 @@ def _first_accepted(values: jax.Array, accept: jax.Array, fallback: jax.Array) -
     return jnp.where(found, first, fallback), found
 
 
-def gamma_at_least_one(key: jax.Array, a: jax.Array, rounds: int = ROUNDS, extra_rounds: int = EXTRA_ROUNDS,
-                       slots: int | None = None) -> jax.Array:
+def gamma_at_least_one(
+    key: jax.Array, a: jax.Array, rounds: int = ROUNDS, extra_rounds: int = EXTRA_ROUNDS, slots: int | None = None
+) -> jax.Array:
     """Gamma(a, 1) samples of a's shape, for every a >= 1 (see the module docstring): `rounds`
     proposals for every element, `extra_rounds` more for up to `slots` elements that had none
     accepted (default: at least 32, and 1 in 512 of the batch), else d = a - 1/3."""
@@ -62,7 +63,7 @@ def gamma_at_least_one(key: jax.Array, a: jax.Array, rounds: int = ROUNDS, extra
     first_key, extra_key = jax.random.split(key)
     value, found = _first_accepted(*_proposals(first_key, d, c, rounds), d)
     if slots and extra_rounds:
-        rows = jnp.nonzero(~found, size=slots, fill_value=n)[0]   # n: an unused slot, dropped below
+        rows = jnp.nonzero(~found, size=slots, fill_value=n)[0]  # n: an unused slot, dropped below
         safe = jnp.minimum(rows, n - 1)
         extra, _ = _first_accepted(*_proposals(extra_key, d[safe], c[safe], extra_rounds), d[safe])
         value = value.at[rows].set(extra, mode="drop")

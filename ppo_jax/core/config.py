@@ -25,7 +25,7 @@ NETWORKS = ("tabular", "mlp")
 REWARD_SCALINGS = ("none", "constant", "return-std")
 BASELINES = ("value", "batch-mean")
 ACTIVATIONS = ("tanh", "relu", "swish")
-GAUSSIAN_SCALES = ("exp", "softplus")   # std = exp(log_scale), or softplus(scale_raw) + 1e-3 (Brax's)
+GAUSSIAN_SCALES = ("exp", "softplus")  # std = exp(log_scale), or softplus(scale_raw) + 1e-3 (Brax's)
 
 # Names of the fields that a `Hyperparams` pytree carries and that `jax.vmap` may map over.
 SWEEPABLE = ("lr", "clip_eps", "kl_beta", "entropy_coef")
@@ -42,19 +42,61 @@ SWEEPABLE = ("lr", "clip_eps", "kl_beta", "entropy_coef")
 # former, ending episodes early pays.
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": dict(
-        network="mlp", baseline="value", iterations=489, batch_size=2048, num_envs=32, minibatches=32,
-        epochs=10, gamma=0.99, gae_lambda=0.95, lr=3e-4, value_lr=2e-5, adam_eps=1e-5, anneal_lr=True,
-        clip_eps=0.2, kl_beta=3.0, hidden_sizes=(64, 64), activation="tanh", normalize_observations=True,
-        obs_clip=10.0, reward_scaling="return-std", reward_clip=10.0, normalize_advantages=True,
-        beta_bias_init=0.0, eval_envs=128),
+        network="mlp",
+        baseline="value",
+        iterations=489,
+        batch_size=2048,
+        num_envs=32,
+        minibatches=32,
+        epochs=10,
+        gamma=0.99,
+        gae_lambda=0.95,
+        lr=3e-4,
+        value_lr=2e-5,
+        adam_eps=1e-5,
+        anneal_lr=True,
+        clip_eps=0.2,
+        kl_beta=3.0,
+        hidden_sizes=(64, 64),
+        activation="tanh",
+        normalize_observations=True,
+        obs_clip=10.0,
+        reward_scaling="return-std",
+        reward_clip=10.0,
+        normalize_advantages=True,
+        beta_bias_init=0.0,
+        eval_envs=128,
+    ),
     "brax": dict(
-        network="mlp", baseline="value", iterations=31, batch_size=4096 * 80, num_envs=4096, minibatches=32,
-        epochs=4, gamma=0.97, gae_lambda=0.95, unroll_length=5, recompute_advantages=True, lr=3e-4,
-        adam_eps=1e-8, anneal_lr=False, clip_eps=0.3,
-        entropy_coef=1e-2, hidden_sizes=(32, 32, 32, 32), value_hidden_sizes=(256, 256, 256, 256, 256),
-        activation="swish", normalize_observations=True, reward_scaling="constant", reward_scale=10.0,
-        normalize_advantages=True, beta_bias_init=0.0, eval_envs=128,
-        tanh_squash=True, gaussian_scale="softplus", state_dependent_std=True),
+        network="mlp",
+        baseline="value",
+        iterations=31,
+        batch_size=4096 * 80,
+        num_envs=4096,
+        minibatches=32,
+        epochs=4,
+        gamma=0.97,
+        gae_lambda=0.95,
+        unroll_length=5,
+        recompute_advantages=True,
+        lr=3e-4,
+        adam_eps=1e-8,
+        anneal_lr=False,
+        clip_eps=0.3,
+        entropy_coef=1e-2,
+        hidden_sizes=(32, 32, 32, 32),
+        value_hidden_sizes=(256, 256, 256, 256, 256),
+        activation="swish",
+        normalize_observations=True,
+        reward_scaling="constant",
+        reward_scale=10.0,
+        normalize_advantages=True,
+        beta_bias_init=0.0,
+        eval_envs=128,
+        tanh_squash=True,
+        gaussian_scale="softplus",
+        state_dependent_std=True,
+    ),
 }
 
 
@@ -193,25 +235,31 @@ class PPOConfig:
             if self.batch_size % self.num_envs:
                 raise ConfigError(
                     f"batch_size={self.batch_size} is not divisible by num_envs={self.num_envs}; "
-                    "allowed: batch_size a multiple of num_envs")
+                    "allowed: batch_size a multiple of num_envs"
+                )
         if self.unroll_length is not None:
             _at_least("unroll_length", self.unroll_length, 1)
         if self.recompute_advantages:
             if self.baseline != "value":
-                raise ConfigError(f"recompute_advantages=true needs baseline='value' (got {self.baseline!r}); "
-                                  "allowed: recompute_advantages=false")
+                raise ConfigError(
+                    f"recompute_advantages=true needs baseline='value' (got {self.baseline!r}); "
+                    "allowed: recompute_advantages=false"
+                )
             if self.unroll_length is None or self.steps_per_env % self.unroll_length:
                 raise ConfigError(
                     f"recompute_advantages=true needs unroll_length dividing the {self.steps_per_env} steps each "
-                    f"env runs per iteration (got unroll_length={self.unroll_length}); allowed: a divisor of it")
+                    f"env runs per iteration (got unroll_length={self.unroll_length}); allowed: a divisor of it"
+                )
             if (self.batch_size // self.unroll_length) % self.minibatches:
                 raise ConfigError(
                     f"recompute_advantages=true splits the {self.batch_size // self.unroll_length} unrolls of a "
-                    f"batch into minibatches={self.minibatches}; allowed: a minibatches that divides them")
+                    f"batch into minibatches={self.minibatches}; allowed: a minibatches that divides them"
+                )
         if self.batch_size % self.minibatches:
             raise ConfigError(
                 f"batch_size={self.batch_size} is not divisible into minibatches={self.minibatches}; "
-                "allowed: batch_size a multiple of minibatches")
+                "allowed: batch_size a multiple of minibatches"
+            )
         if self.max_episode_steps is not None:
             _at_least("max_episode_steps", self.max_episode_steps, 1)
         _at_least("eval_envs", self.eval_envs, 0)
@@ -235,8 +283,10 @@ class PPOConfig:
             if sizes is not None and (not sizes or any(h < 1 for h in sizes)):
                 raise ConfigError(f"{name}={list(sizes)} is invalid; allowed: positive integers, e.g. 64,64")
         if self.network == "tabular" and self.baseline == "value":
-            raise ConfigError("baseline='value' needs network='mlp' (a tabular policy has no value network); "
-                              "allowed with network='tabular': baseline='batch-mean'")
+            raise ConfigError(
+                "baseline='value' needs network='mlp' (a tabular policy has no value network); "
+                "allowed with network='tabular': baseline='batch-mean'"
+            )
         return self
 
 
@@ -292,6 +342,7 @@ def _describe(hint: Any) -> str:
 
 
 # ---- `--set KEY=VALUE` parsing ---------------------------------------------------------------
+
 
 def parse_value(name: str, text: str, hint: Any) -> Any:
     """Turns the text of `--set name=text` into a value of the field's type, or raises ConfigError."""

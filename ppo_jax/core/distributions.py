@@ -78,9 +78,9 @@ class Gaussian(_OnDistrax):
 
     low: tuple[float, ...]
     high: tuple[float, ...]
-    clip_actions: bool = True     # moot when tanh_squash
+    clip_actions: bool = True  # moot when tanh_squash
     tanh_squash: bool = False
-    scale: str = "exp"            # one of config.GAUSSIAN_SCALES
+    scale: str = "exp"  # one of config.GAUSSIAN_SCALES
     name = "gaussian"
 
     @property
@@ -133,9 +133,9 @@ class Gaussian(_OnDistrax):
         if not self.tanh_squash:
             return entropy
         loc, std = params["loc"], self.stddev(params)
-        u = loc[..., None] + std[..., None] * jnp.asarray(GH_NODES)               # [..., d, nodes]
+        u = loc[..., None] + std[..., None] * jnp.asarray(GH_NODES)  # [..., d, nodes]
         # A sum, not `@`: a GPU may run a float32 matmul in TF32.
-        expected_log_sech2 = jnp.sum(_log_sech2(u) * jnp.asarray(GH_WEIGHTS), axis=-1)   # [..., d]
+        expected_log_sech2 = jnp.sum(_log_sech2(u) * jnp.asarray(GH_WEIGHTS), axis=-1)  # [..., d]
         return entropy + jnp.sum(self._log_half_width + expected_log_sech2, axis=-1)
 
 
@@ -261,15 +261,20 @@ def make_family(config: PPOConfig, action_space: Box | Discrete) -> Family:
     name = config.policy
     if isinstance(action_space, Discrete):
         if name not in DISCRETE_POLICIES:
-            raise ConfigError(f"policy={name!r} cannot serve a discrete action space ({action_space}); "
-                              f"allowed: {', '.join(DISCRETE_POLICIES)}")
+            raise ConfigError(
+                f"policy={name!r} cannot serve a discrete action space ({action_space}); "
+                f"allowed: {', '.join(DISCRETE_POLICIES)}"
+            )
         return Softmax(action_space.n)
     if name not in CONTINUOUS_POLICIES:
-        raise ConfigError(f"policy={name!r} cannot serve a continuous action space ({action_space}); "
-                          f"allowed: {', '.join(CONTINUOUS_POLICIES)}")
+        raise ConfigError(
+            f"policy={name!r} cannot serve a continuous action space ({action_space}); "
+            f"allowed: {', '.join(CONTINUOUS_POLICIES)}"
+        )
     if name == "gaussian":
-        return Gaussian(action_space.low, action_space.high, config.clip_actions, config.tanh_squash,
-                        config.gaussian_scale)
+        return Gaussian(
+            action_space.low, action_space.high, config.clip_actions, config.tanh_squash, config.gaussian_scale
+        )
     if name == "beta":
         return Beta(action_space.low, action_space.high)
     return Discretized(action_space.low, action_space.high, config.discrete_bins)
@@ -279,5 +284,6 @@ def initial_fill(family: Family, config: PPOConfig) -> dict[str, float]:
     """Initial values of a tabular policy (the paper's bandit set-up): Gaussian N(0, 1) (std 0.694
     with the softplus scale, whose raw parameter is also 0), Beta with
     pre-softplus `beta_bias_init` (-4: alpha = beta ~ 1.018, near uniform), softmax/discretized uniform."""
-    return {name: (config.beta_bias_init if name in ("alpha_raw", "beta_raw") else 0.0)
-            for name in family.param_shapes()}
+    return {
+        name: (config.beta_bias_init if name in ("alpha_raw", "beta_raw") else 0.0) for name in family.param_shapes()
+    }

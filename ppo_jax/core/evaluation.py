@@ -37,8 +37,9 @@ def episode_limit(config: PPOConfig, env: Any) -> int:
     return int(limit) if limit else 1
 
 
-def make_evaluate(config: PPOConfig, env: Any, num_envs: int, deterministic: bool = True,
-                  max_steps: int | None = None) -> Evaluate:
+def make_evaluate(
+    config: PPOConfig, env: Any, num_envs: int, deterministic: bool = True, max_steps: int | None = None
+) -> Evaluate:
     family = D.make_family(config, env.action_space)
     policy_apply = make_networks(config, family).policy.apply
     inner = env.env if isinstance(env, AutoReset) else env

@@ -47,8 +47,10 @@ class Hyperparams(NamedTuple):
         first, n = next(iter(lengths.items()))
         for name, length in lengths.items():
             if length != n:
-                raise ConfigError(f"{name} has {length} values but {first} has {n}; allowed: every swept field "
-                                  f"with {n} values (one per run), or a number")
+                raise ConfigError(
+                    f"{name} has {length} values but {first} has {n}; allowed: every swept field "
+                    f"with {n} values (one per run), or a number"
+                )
         return cls(**{name: jnp.broadcast_to(v, (n,)) for name, v in values.items()})
 
     @classmethod

@@ -24,7 +24,9 @@ from ppo_jax.core.config import PPOConfig
 from ppo_jax.core.distributions import Family, Gaussian, initial_fill
 
 _ACTIVATIONS: dict[str, Callable[[jax.Array], jax.Array]] = {
-    "tanh": nn.tanh, "relu": nn.relu, "swish": nn.swish,
+    "tanh": nn.tanh,
+    "relu": nn.relu,
+    "swish": nn.swish,
 }
 
 
@@ -50,8 +52,11 @@ class MLP(nn.Module):
     def __call__(self, x: jax.Array) -> jax.Array:
         act = _ACTIVATIONS[self.activation]
         for size in self.hidden_sizes:
-            x = act(nn.Dense(size, kernel_init=nn.initializers.orthogonal(jnp.sqrt(2.0)),
-                             bias_init=nn.initializers.zeros)(x))
+            x = act(
+                nn.Dense(size, kernel_init=nn.initializers.orthogonal(jnp.sqrt(2.0)), bias_init=nn.initializers.zeros)(
+                    x
+                )
+            )
         return x
 
 
@@ -64,7 +69,7 @@ class MLPPolicy(nn.Module):
     Beta heads start at bias `beta_bias_init` (0: alpha = beta ~ 1.69, the reference; -4: near uniform).
     """
 
-    shapes: Any                  # dict name -> shape (distributions.Family.param_shapes())
+    shapes: Any  # dict name -> shape (distributions.Family.param_shapes())
     hidden_sizes: Sequence[int]
     activation: str
     std_vector: str | None
@@ -82,8 +87,9 @@ class MLPPolicy(nn.Module):
                 continue
             bias = self.beta_bias_init if name in ("alpha_raw", "beta_raw") else 0.0
             size = math.prod(shape)
-            flat = nn.Dense(size, kernel_init=nn.initializers.orthogonal(0.01),
-                            bias_init=nn.initializers.constant(bias), name=name)(h)
+            flat = nn.Dense(
+                size, kernel_init=nn.initializers.orthogonal(0.01), bias_init=nn.initializers.constant(bias), name=name
+            )(h)
             out[name] = flat.reshape(obs.shape[:-1] + tuple(shape))
         return out
 
@@ -101,7 +107,7 @@ class ValueMLP(nn.Module):
 @dataclasses.dataclass(frozen=True)
 class Networks:
     policy: nn.Module
-    value: nn.Module | None   # None when the baseline is the batch mean (no critic)
+    value: nn.Module | None  # None when the baseline is the batch mean (no critic)
 
     def init(self, key: jax.Array, obs_size: int) -> dict[str, Any]:
         def init_one(key: jax.Array) -> dict[str, Any]:
@@ -133,7 +139,7 @@ def init_one_at_a_time(init: Callable[[jax.Array], Any]) -> Callable[[jax.Array]
     @looped.def_vmap
     def _loop_over_keys(axis_size: int, in_batched: Sequence[Any], key: jax.Array):
         del axis_size
-        if not in_batched[0]:   # the same key for every member: one init, broadcast by vmap
+        if not in_batched[0]:  # the same key for every member: one init, broadcast by vmap
             params = looped(key)
             return params, jax.tree.map(lambda _: False, params)
         params = jax.lax.map(looped, key)
@@ -145,12 +151,19 @@ def init_one_at_a_time(init: Callable[[jax.Array], Any]) -> Callable[[jax.Array]
 def make_networks(config: PPOConfig, family: Family) -> Networks:
     if config.network == "tabular":
         fill = initial_fill(family, config)
-        policy: nn.Module = TabularPolicy(tuple((name, tuple(shape), fill[name])
-                                                for name, shape in family.param_shapes().items()))
+        policy: nn.Module = TabularPolicy(
+            tuple((name, tuple(shape), fill[name]) for name, shape in family.param_shapes().items())
+        )
     else:
         std_vector = family.scale_param if isinstance(family, Gaussian) else None
-        policy = MLPPolicy(family.param_shapes(), tuple(config.hidden_sizes), config.activation,
-                           std_vector, config.state_dependent_std, config.beta_bias_init)
+        policy = MLPPolicy(
+            family.param_shapes(),
+            tuple(config.hidden_sizes),
+            config.activation,
+            std_vector,
+            config.state_dependent_std,
+            config.beta_bias_init,
+        )
     value_sizes = config.hidden_sizes if config.value_hidden_sizes is None else config.value_hidden_sizes
     value = ValueMLP(tuple(value_sizes), config.activation) if config.baseline == "value" else None
     return Networks(policy, value)

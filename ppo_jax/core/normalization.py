@@ -14,9 +14,9 @@ import jax.numpy as jnp
 
 
 class RunningStats(NamedTuple):
-    count: jax.Array   # scalar float32 (a float, so that 1e9 samples do not overflow int32)
+    count: jax.Array  # scalar float32 (a float, so that 1e9 samples do not overflow int32)
     mean: jax.Array
-    m2: jax.Array      # sum of squared deviations from the mean
+    m2: jax.Array  # sum of squared deviations from the mean
 
     @property
     def var(self) -> jax.Array:
@@ -37,7 +37,7 @@ def update_stats(stats: RunningStats, batch: jax.Array) -> RunningStats:
     total = stats.count + n
     delta = batch_mean - stats.mean
     mean = stats.mean + delta * n / total
-    m2 = stats.m2 + batch_m2 + delta ** 2 * stats.count * n / total
+    m2 = stats.m2 + batch_m2 + delta**2 * stats.count * n / total
     return RunningStats(total, mean, m2)
 
 
@@ -50,7 +50,7 @@ def normalize_obs(stats: RunningStats, obs: jax.Array, clip: float, eps: float =
 class ReturnScaler(NamedTuple):
     """Per-env running discounted return and the running statistics of its value."""
 
-    returns: jax.Array   # [N]
+    returns: jax.Array  # [N]
     stats: RunningStats  # over scalars
 
 
@@ -58,8 +58,9 @@ def init_return_scaler(num_envs: int) -> ReturnScaler:
     return ReturnScaler(jnp.zeros((num_envs,), jnp.float32), init_stats(()))
 
 
-def scale_by_return_std(scaler: ReturnScaler, reward: jax.Array, done: jax.Array, gamma: float,
-                        clip: float, eps: float = 1e-8) -> tuple[ReturnScaler, jax.Array]:
+def scale_by_return_std(
+    scaler: ReturnScaler, reward: jax.Array, done: jax.Array, gamma: float, clip: float, eps: float = 1e-8
+) -> tuple[ReturnScaler, jax.Array]:
     """Divides rewards [N] by the running std of the discounted return (as the paper's code, and
     gym's NormalizeReward), clipped to +-clip; the return restarts after an episode end."""
     returns = scaler.returns * gamma + reward

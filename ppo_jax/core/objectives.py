@@ -19,10 +19,10 @@ import jax.numpy as jnp
 
 
 class SurrogateInputs(NamedTuple):
-    log_ratio: jax.Array       # [B] log pi_theta(a|s) - log pi_old(a|s)
-    advantages: jax.Array      # [B]
-    kl_old_new: jax.Array      # [B] KL(pi_old(.|s) || pi_theta(.|s))  (forward)
-    kl_new_old: jax.Array      # [B] KL(pi_theta(.|s) || pi_old(.|s))  (reverse)
+    log_ratio: jax.Array  # [B] log pi_theta(a|s) - log pi_old(a|s)
+    advantages: jax.Array  # [B]
+    kl_old_new: jax.Array  # [B] KL(pi_old(.|s) || pi_theta(.|s))  (forward)
+    kl_new_old: jax.Array  # [B] KL(pi_theta(.|s) || pi_old(.|s))  (reverse)
 
 
 def _clip(x: SurrogateInputs, clip_eps: jax.Array, kl_beta: jax.Array) -> jax.Array:
@@ -65,8 +65,9 @@ def clip_fraction(log_ratio: jax.Array, clip_eps: jax.Array) -> jax.Array:
     return jnp.mean((jnp.abs(jnp.exp(log_ratio) - 1.0) > clip_eps).astype(jnp.float32))
 
 
-def value_loss(values: jax.Array, old_values: jax.Array, returns: jax.Array,
-               clip_value: bool, value_clip_eps: float) -> jax.Array:
+def value_loss(
+    values: jax.Array, old_values: jax.Array, returns: jax.Array, clip_value: bool, value_clip_eps: float
+) -> jax.Array:
     """0.5 E[(V - R)^2]; with `clip_value`, the PPO2 pessimistic max over the clipped prediction."""
     unclipped = (values - returns) ** 2
     if not clip_value:

@@ -13,8 +13,14 @@ from typing import Any
 import jax
 
 
-def scan(f: Callable[[Any, Any], tuple[Any, Any]], init: Any, xs: Any = None, length: int | None = None,
-         reverse: bool = False, unroll: int | bool = 1) -> tuple[Any, Any]:
+def scan(
+    f: Callable[[Any, Any], tuple[Any, Any]],
+    init: Any,
+    xs: Any = None,
+    length: int | None = None,
+    reverse: bool = False,
+    unroll: int | bool = 1,
+) -> tuple[Any, Any]:
     steps = length if length is not None else jax.tree_util.tree_leaves(xs)[0].shape[0]
     if steps != 1:
         return jax.lax.scan(f, init, xs, length=length, reverse=reverse, unroll=unroll)

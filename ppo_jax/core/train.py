@@ -68,13 +68,13 @@ def learning_rate(config: PPOConfig, base: Any) -> optax.Schedule:
 class TrainState:
     params: Any
     opt_state: Any
-    env_state: State          # batched over the seed's envs: [N, ...]
+    env_state: State  # batched over the seed's envs: [N, ...]
     obs_stats: RunningStats
     return_scaler: ReturnScaler
     hparams: Hyperparams
     key: jax.Array
-    iteration: jax.Array      # iterations done so far (int32)
-    last_return: jax.Array    # latest mean episode return (carried while no episode ends)
+    iteration: jax.Array  # iterations done so far (int32)
+    last_return: jax.Array  # latest mean episode return (carried while no episode ends)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -96,7 +96,8 @@ class Trainer:
             value_lr = hp.lr if config.value_lr is None else config.value_lr
             tx = optax.multi_transform(
                 {"policy": policy_tx, "value": optax.adam(learning_rate(config, value_lr), eps=config.adam_eps)},
-                {"policy": "policy", "value": "value"})
+                {"policy": "policy", "value": "value"},
+            )
         if config.max_grad_norm is not None:
             tx = optax.chain(optax.clip_by_global_norm(config.max_grad_norm), tx)
         return tx
@@ -148,14 +149,19 @@ class Trainer:
         if values is not None:
             v_loss = value_loss(values, mb.get("values", values), returns, config.clip_value, config.value_clip_eps)
             loss = loss + config.value_coef * v_loss
-        aux = {"policy_loss": policy_loss, "value_loss": v_loss, "entropy": entropy,
-               "clip_fraction": clip_fraction(log_ratio, hp.clip_eps), **advantage_metrics}
+        aux = {
+            "policy_loss": policy_loss,
+            "value_loss": v_loss,
+            "entropy": entropy,
+            "clip_fraction": clip_fraction(log_ratio, hp.clip_eps),
+            **advantage_metrics,
+        }
         return loss, aux
 
     def _update(self, params, opt_state, batch: dict[str, Any], hp: Hyperparams, key: jax.Array):
         config = self.config
         tx = self.optimizer(hp)
-        size = jax.tree_util.tree_leaves(batch)[0].shape[0]   # samples, or unrolls
+        size = jax.tree_util.tree_leaves(batch)[0].shape[0]  # samples, or unrolls
 
         def minibatch_step(carry, mb):
             params, opt_state = carry
@@ -167,7 +173,8 @@ class Trainer:
         def epoch(carry, epoch_key):
             order = jax.random.permutation(epoch_key, size)
             shuffled = jax.tree_util.tree_map(
-                lambda x: x[order].reshape((config.minibatches, size // config.minibatches) + x.shape[1:]), batch)
+                lambda x: x[order].reshape((config.minibatches, size // config.minibatches) + x.shape[1:]), batch
+            )
             return scan(minibatch_step, carry, shuffled)
 
         (params, opt_state), aux = scan(epoch, (params, opt_state), jax.random.split(key, config.epochs))
@@ -178,18 +185,28 @@ class Trainer:
         key, unroll_key, update_key = jax.random.split(state.key, 3)
         params, hp = state.params, state.hparams
 
-        env_state, scaler, tr = unroll(config, env, family, nets.policy.apply, params["policy"],
-                                       state.env_state, state.obs_stats, state.return_scaler, unroll_key)
+        env_state, scaler, tr = unroll(
+            config,
+            env,
+            family,
+            nets.policy.apply,
+            params["policy"],
+            state.env_state,
+            state.obs_stats,
+            state.return_scaler,
+            unroll_key,
+        )
         tr: Transition
 
         batch, advantage_metrics = self.advantages.batch(params.get("value"), tr)
         new_params, opt_state, losses = self._update(params, state.opt_state, batch, hp, update_key)
-        losses.update(advantage_metrics)   # the mode's metrics come from the batch or from the losses
+        losses.update(advantage_metrics)  # the mode's metrics come from the batch or from the losses
 
         new_dist = nets.policy.apply(new_params["policy"], batch["obs"])
         episodes = jnp.sum(tr.done)
-        mean_return = jnp.where(episodes > 0, jnp.sum(tr.completed_return) / jnp.maximum(episodes, 1),
-                                state.last_return)
+        mean_return = jnp.where(
+            episodes > 0, jnp.sum(tr.completed_return) / jnp.maximum(episodes, 1), state.last_return
+        )
         metrics = {
             "episode_return": mean_return,
             "episodes": episodes.astype(jnp.int32),
@@ -205,8 +222,16 @@ class Trainer:
 
         obs_stats = update_stats(state.obs_stats, tr.raw_obs) if config.normalize_observations else state.obs_stats
         new_state = TrainState(
-            params=new_params, opt_state=opt_state, env_state=env_state, obs_stats=obs_stats,
-            return_scaler=scaler, hparams=hp, key=key, iteration=state.iteration + 1, last_return=mean_return)
+            params=new_params,
+            opt_state=opt_state,
+            env_state=env_state,
+            obs_stats=obs_stats,
+            return_scaler=scaler,
+            hparams=hp,
+            key=key,
+            iteration=state.iteration + 1,
+            last_return=mean_return,
+        )
         return new_state, metrics
 
     def policy_diagnostics(self, policy_params: Any, env_state: State) -> dict[str, jax.Array]:

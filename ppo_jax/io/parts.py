@@ -30,8 +30,10 @@ def write_part(folder: Path, result: Any) -> None:
     """A `RunResult`'s seeds, metrics and times as one part (metrics.npz, timing.json in `folder`)."""
     arrays = dict(result.metrics, seed=np.asarray(result.seeds, np.int64))
     atomic_write(folder / "metrics.npz", lambda f: np.savez(f, **arrays), binary=True)
-    atomic_write(folder / "timing.json", lambda f: json.dump(
-        {"compile_seconds": result.compile_seconds, "run_seconds": result.run_seconds}, f))
+    atomic_write(
+        folder / "timing.json",
+        lambda f: json.dump({"compile_seconds": result.compile_seconds, "run_seconds": result.run_seconds}, f),
+    )
 
 
 def merge_parts(run_dir: str | Path, processes: int) -> tuple[dict[str, np.ndarray], list[int], list[dict[str, Any]]]:
@@ -66,6 +68,10 @@ def gather_result(run_dir: str | Path, result: Any) -> Any:
         return result
     metrics, seeds, timings = merge_parts(run_dir, jax.process_count())
     shutil.rmtree(folder.parent, ignore_errors=True)
-    return dataclasses.replace(result, seeds=seeds, metrics=metrics,
-                               compile_seconds=max(t["compile_seconds"] for t in timings),
-                               run_seconds=max(t["run_seconds"] for t in timings))
+    return dataclasses.replace(
+        result,
+        seeds=seeds,
+        metrics=metrics,
+        compile_seconds=max(t["compile_seconds"] for t in timings),
+        run_seconds=max(t["run_seconds"] for t in timings),
+    )

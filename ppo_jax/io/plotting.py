@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Mapping, Sequence
 
 import numpy as np
 
@@ -23,13 +23,25 @@ def _pyplot():
     matplotlib.use("Agg")  # files only: no display needed
     import matplotlib.pyplot as plt
 
-    plt.rcParams.update({"font.size": 10, "axes.spines.top": False, "axes.spines.right": False,
-                         "axes.grid": True, "grid.alpha": 0.3, "figure.dpi": 120})
+    plt.rcParams.update(
+        {
+            "font.size": 10,
+            "axes.spines.top": False,
+            "axes.spines.right": False,
+            "axes.grid": True,
+            "grid.alpha": 0.3,
+            "figure.dpi": 120,
+        }
+    )
     return plt
 
 
-def plot_curves(runs: Sequence[tuple[str, Mapping[str, np.ndarray], int]], path: Path,
-                metrics: Sequence[str] = ("episode_return",), title: str | None = None) -> Path:
+def plot_curves(
+    runs: Sequence[tuple[str, Mapping[str, np.ndarray], int]],
+    path: Path,
+    metrics: Sequence[str] = ("episode_return",),
+    title: str | None = None,
+) -> Path:
     """One panel per metric; `runs` are (label, metrics [S, I], samples per iteration).
 
     Writes PNG and SVG beside each other; returns the PNG's path."""

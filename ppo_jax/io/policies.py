@@ -26,8 +26,9 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -61,21 +62,22 @@ class Policy:
     network, then the family's deterministic action (Gaussian/Beta mean, most probable bin or
     arm) or a sample, mapped to the environment's action space exactly as in training."""
 
-    params: Any                    # the network parameters: {"policy": ..., "value": ...}
+    params: Any  # the network parameters: {"policy": ..., "value": ...}
     obs_stats: RunningStats
-    task: Any                      # the run's task (a bandit's arm means; () for MJX tasks)
+    task: Any  # the run's task (a bandit's arm means; () for MJX tasks)
     config: PPOConfig = struct.field(pytree_node=False)
     family: Any = struct.field(pytree_node=False)
     env_name: str = struct.field(pytree_node=False)
-    env_params: tuple = struct.field(pytree_node=False)     # ((key, value), ...)
-    seeds: tuple = struct.field(pytree_node=False)          # the seeds held, in order
+    env_params: tuple = struct.field(pytree_node=False)  # ((key, value), ...)
+    seeds: tuple = struct.field(pytree_node=False)  # the seeds held, in order
 
     def act(self, obs: jax.Array, key: jax.Array | None = None, deterministic: bool = True) -> jax.Array:
         """The action for `obs` ([obs_size] or [..., obs_size]); `key` is needed only to sample
         (ValueError without one). Training's own pipeline: `ppo_jax.core.acting.act`."""
         policy_apply = make_networks(self.config, self.family).policy.apply
-        return acting.act(self.config, self.family, policy_apply, self.params["policy"], self.obs_stats, obs,
-                          key, deterministic)
+        return acting.act(
+            self.config, self.family, policy_apply, self.params["policy"], self.obs_stats, obs, key, deterministic
+        )
 
     __call__ = act
 
@@ -90,7 +92,7 @@ class Policy:
 
         return make(self.env_name, **dict(self.env_params))
 
-    def seed(self, seed: int) -> "Policy":
+    def seed(self, seed: int) -> Policy:
         """One seed of a batch."""
         if seed not in self.seeds:
             raise PolicyError(f"seed {seed} is not in this run; allowed: {_seed_list(self.seeds)}")
@@ -100,13 +102,22 @@ class Policy:
 
 # ---- saving -------------------------------------------------------------------------------------
 
+
 def task_of(state: Any) -> Any:
     """The task of every seed of a vmapped TrainState: that of its first env (all envs share it)."""
     return jax.tree_util.tree_map(lambda x: x[:, 0], state.env_state.task)
 
 
-def save_policies(run_dir: Path, env_name: str, env: Any, config: PPOConfig, state: Any, seeds: Sequence[int],
-                  iterations_done: int, completed: bool) -> Path:
+def save_policies(
+    run_dir: Path,
+    env_name: str,
+    env: Any,
+    config: PPOConfig,
+    state: Any,
+    seeds: Sequence[int],
+    iterations_done: int,
+    completed: bool,
+) -> Path:
     """Writes RUN/policies/ from a vmapped TrainState (leading axis: seeds), replacing any older
     one whole; returns the folder."""
     run_dir = Path(run_dir)
@@ -151,6 +162,7 @@ def save_run_policies(run_dir: Path, env_name: str, env: Any, config: PPOConfig,
 
 # ---- loading ------------------------------------------------------------------------------------
 
+
 def read_manifest(run_dir: Path) -> dict[str, Any]:
     """RUN/policies/policy.json, checked (format, version, fields); raises run_folder.RunFolderError
     where `run_dir` is not a folder, PolicyError (a RunFolderError) where its policies are missing or bad."""
@@ -160,24 +172,35 @@ def read_manifest(run_dir: Path) -> dict[str, Any]:
     try:
         has_manifest = manifest_path.is_file()
     except OSError as err:
-        raise PolicyError(f"{str(manifest_path)!r} is unreadable ({err.strerror or err}); "
-                          f"{run_folder.ALLOWED}") from None
+        raise PolicyError(
+            f"{str(manifest_path)!r} is unreadable ({err.strerror or err}); {run_folder.ALLOWED}"
+        ) from None
     if not has_manifest:
         runs = run_folder.sub_runs(run_dir, f"{FOLDER}/{MANIFEST_FILE}")
-        hint = (f" (it holds several runs: {', '.join(str(r) for r in runs)})" if runs else
-                " (a run that diverged, or one stopped before its first chunk ended, has none)")
-        raise PolicyError(f"{str(run_dir)!r} has no saved policies ({FOLDER}/{MANIFEST_FILE}){hint}; "
-                          f"{run_folder.ALLOWED}")
+        hint = (
+            f" (it holds several runs: {', '.join(str(r) for r in runs)})"
+            if runs
+            else " (a run that diverged, or one stopped before its first chunk ended, has none)"
+        )
+        raise PolicyError(
+            f"{str(run_dir)!r} has no saved policies ({FOLDER}/{MANIFEST_FILE}){hint}; {run_folder.ALLOWED}"
+        )
     try:
         manifest = json.loads(manifest_path.read_text())
     except (OSError, UnicodeDecodeError, ValueError) as err:
-        raise PolicyError(f"{str(manifest_path)!r} is unreadable ({type(err).__name__}); allowed: a policies "
-                          "folder written by ppo-jax train") from None
+        raise PolicyError(
+            f"{str(manifest_path)!r} is unreadable ({type(err).__name__}); allowed: a policies "
+            "folder written by ppo-jax train"
+        ) from None
     if not isinstance(manifest, dict) or manifest.get("format") != FORMAT_NAME:
-        raise PolicyError(f"{str(manifest_path)!r} is not a ppo-jax policies manifest; allowed: one written by ppo-jax train")
+        raise PolicyError(
+            f"{str(manifest_path)!r} is not a ppo-jax policies manifest; allowed: one written by ppo-jax train"
+        )
     if manifest.get("format_version") != FORMAT_VERSION:
-        raise PolicyError(f"{str(manifest_path)!r} has format version {manifest.get('format_version')!r}; "
-                          f"allowed: version {FORMAT_VERSION}")
+        raise PolicyError(
+            f"{str(manifest_path)!r} has format version {manifest.get('format_version')!r}; "
+            f"allowed: version {FORMAT_VERSION}"
+        )
     seeds = manifest.get("seeds")
     if not (isinstance(seeds, list) and seeds and all(type(s) is int for s in seeds)):
         raise PolicyError(f"{str(manifest_path)!r}: seeds={seeds!r} is invalid; allowed: a list of integers")
@@ -211,8 +234,10 @@ def rebuild(manifest: dict[str, Any]) -> tuple[Any, PPOConfig, Any]:
     except ConfigError as err:
         raise PolicyError(f"policies of {manifest['env']!r}: {err}") from None
     except (KeyError, TypeError, AttributeError, ValueError) as err:
-        raise PolicyError(f"the policies manifest is not a ppo-jax one ({type(err).__name__}: {err}); "
-                          "allowed: one written by ppo-jax train") from None
+        raise PolicyError(
+            f"the policies manifest is not a ppo-jax one ({type(err).__name__}: {err}); "
+            "allowed: one written by ppo-jax train"
+        ) from None
     return env, config, family
 
 
@@ -225,26 +250,40 @@ def load_policies(run_dir: Path) -> Policy:
     try:
         payload = path.read_bytes()
     except OSError as err:
-        raise PolicyError(f"{str(path)!r} is unreadable ({err.strerror or err}); allowed: an intact policies folder") from None
+        raise PolicyError(
+            f"{str(path)!r} is unreadable ({err.strerror or err}); allowed: an intact policies folder"
+        ) from None
     if hashlib.sha256(payload).hexdigest() != manifest["files"].get(PARAMS_FILE):
-        raise PolicyError(f"{str(path)!r} does not match its checksum in {MANIFEST_FILE}; allowed: an intact "
-                          "policies folder (train again, or restore it)")
+        raise PolicyError(
+            f"{str(path)!r} does not match its checksum in {MANIFEST_FILE}; allowed: an intact "
+            "policies folder (train again, or restore it)"
+        )
     seeds = tuple(manifest["seeds"])
     template = _template(config, env, family, len(seeds))
     try:
         restored = serialization.from_state_dict(template, serialization.msgpack_restore(payload))
     except (ValueError, KeyError, TypeError) as err:
-        raise PolicyError(f"{str(path)!r} does not hold the parameters its config builds ({err}); "
-                          "allowed: a policies folder written by ppo-jax train") from None
-    for (where, want), got in zip(jax.tree_util.tree_leaves_with_path(template),
-                                  jax.tree_util.tree_leaves(restored)):
+        raise PolicyError(
+            f"{str(path)!r} does not hold the parameters its config builds ({err}); "
+            "allowed: a policies folder written by ppo-jax train"
+        ) from None
+    for (where, want), got in zip(jax.tree_util.tree_leaves_with_path(template), jax.tree_util.tree_leaves(restored)):
         if np.shape(got) != want.shape or np.asarray(got).dtype != want.dtype:
-            raise PolicyError(f"{str(path)!r}: {jax.tree_util.keystr(where)} has shape {np.shape(got)} "
-                              f"{np.asarray(got).dtype}; allowed: {want.shape} {want.dtype} (what its config builds)")
+            raise PolicyError(
+                f"{str(path)!r}: {jax.tree_util.keystr(where)} has shape {np.shape(got)} "
+                f"{np.asarray(got).dtype}; allowed: {want.shape} {want.dtype} (what its config builds)"
+            )
     restored = jax.tree_util.tree_map(jnp.asarray, restored)
-    return Policy(params=restored["params"], obs_stats=RunningStats(**restored["obs_stats"]), task=restored["task"],
-                  config=config, family=family, env_name=manifest["env"],
-                  env_params=tuple(sorted(manifest["env_params"].items())), seeds=seeds)
+    return Policy(
+        params=restored["params"],
+        obs_stats=RunningStats(**restored["obs_stats"]),
+        task=restored["task"],
+        config=config,
+        family=family,
+        env_name=manifest["env"],
+        env_params=tuple(sorted(manifest["env_params"].items())),
+        seeds=seeds,
+    )
 
 
 def load_policy(run_dir: Path, seed: int | None = None) -> Policy:

@@ -1,4 +1,4 @@
-"""Pictures of a trained policy: an MJX task's rollout as a video (MuJoCo's own renderer), a bandit policy's density over iterations.
+"""Pictures of a trained policy: an MJX rollout as a video (MuJoCo's renderer), a bandit policy's density over time.
 
 MJX (brax and Playground) tasks: the saved policy of one seed runs one episode with MJX under
 `jax.jit` (one compiled program); the joint positions of every step come back to the host, are
@@ -31,19 +31,21 @@ from ppo_jax.core.config import ConfigError
 
 VIDEO_SUFFIXES = (".mp4", ".gif")
 IMAGE_SUFFIXES = (".png", ".svg", ".pdf")
-GIF_MAX_FPS = 50   # GIF counts in centiseconds and most viewers slow frames under 20 ms to 100 ms
+GIF_MAX_FPS = 50  # GIF counts in centiseconds and most viewers slow frames under 20 ms to 100 ms
 
 
 # ---- offscreen OpenGL --------------------------------------------------------------------------
 
-GL_CANDIDATES = {"cpu": ("osmesa", "egl"), "gpu": ("egl", "osmesa")}   # MUJOCO_GL values, tried in order
-GL_FIXES = ("Debian/Ubuntu `apt-get install libosmesa6` (OSMesa) or `apt-get install libegl1 libegl-mesa0` "
-            "(Mesa's EGL, on a CPU), or MUJOCO_GL=egl beside a GPU with its driver")
+GL_CANDIDATES = {"cpu": ("osmesa", "egl"), "gpu": ("egl", "osmesa")}  # MUJOCO_GL values, tried in order
+GL_FIXES = (
+    "Debian/Ubuntu `apt-get install libosmesa6` (OSMesa) or `apt-get install libegl1 libegl-mesa0` "
+    "(Mesa's EGL, on a CPU), or MUJOCO_GL=egl beside a GPU with its driver"
+)
 GL_PROBE_TIMEOUT_S = 120
-PYOPENGL_PLATFORMS = ("osmesa", "egl")   # the MUJOCO_GL values whose PyOpenGL platform has the same name
+PYOPENGL_PLATFORMS = ("osmesa", "egl")  # the MUJOCO_GL values whose PyOpenGL platform has the same name
 # What a missing library looks like in MuJoCo's and PyOpenGL's messages, and the few words that say so.
 _GL_REASONS = (("OSMesaCreateContextExt", "libOSMesa not found"), ("no EGL library", "libEGL not found"))
-_gl_verified: str | None = None   # the MUJOCO_GL that drew a frame in this process
+_gl_verified: str | None = None  # the MUJOCO_GL that drew a frame in this process
 
 
 class NoOffscreenGL(ConfigError):
@@ -69,9 +71,13 @@ def _short_reason(message: str) -> str:
     for needle, reason in _GL_REASONS:
         if needle in message:
             return reason
-    text = " ".join(message.split())   # less MuJoCo's wrapping of an import error, which names no library
-    text = re.sub(r"^Failed to import OpenGL backend \(MUJOCO_GL='\w*'\): |\.? Ensure that 'glfw' and 'pyopengl' are "
-                  r"installed\.$", "", text)
+    text = " ".join(message.split())  # less MuJoCo's wrapping of an import error, which names no library
+    text = re.sub(
+        r"^Failed to import OpenGL backend \(MUJOCO_GL='\w*'\): |\.? Ensure that 'glfw' and 'pyopengl' are "
+        r"installed\.$",
+        "",
+        text,
+    )
     return text if len(text) <= 200 else text[:197] + "..."
 
 
@@ -86,8 +92,14 @@ def _gl_failure_in_child(name: str) -> str | None:
         env.setdefault("PYOPENGL_PLATFORM", name)
     code = "from ppo_jax.io.render import gl_failure; print('\\n' + (gl_failure() or 'ok'))"
     try:
-        done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
-                              timeout=GL_PROBE_TIMEOUT_S, stdin=subprocess.DEVNULL)
+        done = subprocess.run(
+            [sys.executable, "-c", code],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=GL_PROBE_TIMEOUT_S,
+            stdin=subprocess.DEVNULL,
+        )
     except subprocess.TimeoutExpired:
         return f"no frame within {GL_PROBE_TIMEOUT_S} s"
     lines = done.stdout.strip().splitlines()
@@ -124,8 +136,9 @@ def choose_gl(backend: str | None = None) -> str:
             break
         failures.append(f"MUJOCO_GL={name}: {reason}")
     else:
-        raise NoOffscreenGL(f"rendering needs an offscreen OpenGL, and none loaded ({'; '.join(failures)}); "
-                            f"allowed: {GL_FIXES}")
+        raise NoOffscreenGL(
+            f"rendering needs an offscreen OpenGL, and none loaded ({'; '.join(failures)}); allowed: {GL_FIXES}"
+        )
     os.environ["MUJOCO_GL"] = name
     if name in PYOPENGL_PLATFORMS:
         os.environ.setdefault("PYOPENGL_PLATFORM", name)
@@ -136,14 +149,17 @@ def choose_gl(backend: str | None = None) -> str:
         importlib.reload(module)
     reason = gl_failure()
     if reason is not None:
-        raise NoOffscreenGL(f"rendering needs an offscreen OpenGL: MUJOCO_GL={name} draws in a fresh process but "
-                            f"not in this one, which loaded another OpenGL first ({reason}); allowed: "
-                            f"MUJOCO_GL={name} set before the process starts")
+        raise NoOffscreenGL(
+            f"rendering needs an offscreen OpenGL: MUJOCO_GL={name} draws in a fresh process but "
+            f"not in this one, which loaded another OpenGL first ({reason}); allowed: "
+            f"MUJOCO_GL={name} set before the process starts"
+        )
     _gl_verified = name
     return name
 
 
 # ---- MJX rollouts --------------------------------------------------------------------------------
+
 
 def mj_model_of(env: Any) -> Any:
     """The MuJoCo model an MJX task simulates: Playground's own, or that of brax's System."""
@@ -198,8 +214,15 @@ def episode_steps(done: np.ndarray) -> int:
     return int(ended[0]) + 1 if ended.size else int(np.shape(done)[0])
 
 
-def draw_frames(mj_model: Any, trace: dict[str, np.ndarray], count: int, width: int, height: int,
-                camera: str | int | None, captions: list[str]) -> list[np.ndarray]:
+def draw_frames(
+    mj_model: Any,
+    trace: dict[str, np.ndarray],
+    count: int,
+    width: int,
+    height: int,
+    camera: str | int | None,
+    captions: list[str],
+) -> list[np.ndarray]:
     """`count` RGB frames [height, width, 3] of the trace, each with its caption."""
     import mujoco
 
@@ -261,20 +284,30 @@ def write_video(path: Path, frames: list[np.ndarray], fps: float) -> None:
             from PIL import Image
 
             images = [Image.fromarray(f) for f in frames]
-            images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:], loop=0,
-                           duration=max(20, round(1000 / fps)), optimize=False, disposal=1)
+            images[0].save(
+                tmp,
+                format="GIF",
+                save_all=True,
+                append_images=images[1:],
+                loop=0,
+                duration=max(20, round(1000 / fps)),
+                optimize=False,
+                disposal=1,
+            )
         else:
             try:
                 import imageio_ffmpeg
             except ImportError:
-                raise ConfigError("writing mp4 needs imageio-ffmpeg; allowed: pip install 'ppo-jax[render]', "
-                                  "or --out FILE.gif") from None
+                raise ConfigError(
+                    "writing mp4 needs imageio-ffmpeg; allowed: pip install 'ppo-jax[render]', or --out FILE.gif"
+                ) from None
             height, width = frames[0].shape[:2]
             with warnings.catch_warnings():
                 # ffmpeg is started with fork+exec: the child runs no JAX, so JAX's fork warning does not apply.
                 warnings.filterwarnings("ignore", message="os.fork", category=RuntimeWarning)
-                writer = imageio_ffmpeg.write_frames(str(tmp), (width, height), fps=fps, codec="libx264",
-                                                     macro_block_size=1, output_params=["-y"])
+                writer = imageio_ffmpeg.write_frames(
+                    str(tmp), (width, height), fps=fps, codec="libx264", macro_block_size=1, output_params=["-y"]
+                )
                 writer.send(None)
             for frame in frames:
                 writer.send(np.ascontiguousarray(frame))
@@ -294,10 +327,19 @@ def count_frames(path: Path) -> int:
     return int(imageio_ffmpeg.count_frames_and_secs(str(path))[0])
 
 
-def render_rollout(run_dir: Path, seed: int, out: Path, steps: int | None = None, width: int = 320,
-                   height: int = 240, camera: str | int | None = None, deterministic: bool = True,
-                   fps: float | None = None, key_seed: int = 0, draw: Callable[..., list[np.ndarray]] | None = None
-                   ) -> dict[str, Any]:
+def render_rollout(
+    run_dir: Path,
+    seed: int,
+    out: Path,
+    steps: int | None = None,
+    width: int = 320,
+    height: int = 240,
+    camera: str | int | None = None,
+    deterministic: bool = True,
+    fps: float | None = None,
+    key_seed: int = 0,
+    draw: Callable[..., list[np.ndarray]] | None = None,
+) -> dict[str, Any]:
     """Renders one episode of seed `seed`'s saved policy to `out` (.mp4 or .gif); returns what
     FILE.json beside it holds (return, steps, frames, fps, ...).
 
@@ -309,8 +351,8 @@ def render_rollout(run_dir: Path, seed: int, out: Path, steps: int | None = None
         draw = draw_frames
     import jax
 
-    from ppo_jax.io import policies
     from ppo_jax.core.evaluation import episode_limit
+    from ppo_jax.io import policies
     from ppo_jax.run.runtime import compiler_options
 
     policy = policies.load_policy(run_dir, seed=seed)
@@ -330,10 +372,21 @@ def render_rollout(run_dir: Path, seed: int, out: Path, steps: int | None = None
     captions = [f"seed {seed}  step {t}/{taken}  return {so_far[t]:.2f}" for t in range(taken + 1)]
     frames = draw(mj_model_of(env), trace, taken + 1, width, height, camera, captions)
     write_video(out, frames, fps)
-    info = {"env": policy.env_name, "seed": seed, "return": total, "steps": taken, "frames": len(frames),
-            "terminated": bool(np.asarray(trace["done"][:taken]).any()), "episode_limit": limit,
-            "deterministic": deterministic, "fps": fps, "seconds_per_step": dt, "width": width,
-            "height": height, "video": str(out)}
+    info = {
+        "env": policy.env_name,
+        "seed": seed,
+        "return": total,
+        "steps": taken,
+        "frames": len(frames),
+        "terminated": bool(np.asarray(trace["done"][:taken]).any()),
+        "episode_limit": limit,
+        "deterministic": deterministic,
+        "fps": fps,
+        "seconds_per_step": dt,
+        "width": width,
+        "height": height,
+        "video": str(out),
+    }
     from ppo_jax.io.atomic import write_json
 
     write_json(Path(f"{out}.json"), info)
@@ -342,8 +395,10 @@ def render_rollout(run_dir: Path, seed: int, out: Path, steps: int | None = None
 
 # ---- bandit heat maps ----------------------------------------------------------------------------
 
-def density_over_iterations(family: Any, tables: dict[str, np.ndarray], grid: np.ndarray | None = None
-                            ) -> tuple[np.ndarray, np.ndarray, str]:
+
+def density_over_iterations(
+    family: Any, tables: dict[str, np.ndarray], grid: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, str]:
     """(values [points], density [points, iterations], what) of a tabular policy's parameters per
     iteration (`tables[name]`: [iterations, ...], as in metrics.npz under policy/NAME)."""
     from scipy import stats as st
@@ -351,10 +406,10 @@ def density_over_iterations(family: Any, tables: dict[str, np.ndarray], grid: np
     from ppo_jax.core import distributions as D
 
     if isinstance(family, D.Softmax):
-        probs = _softmax(tables["logits"])                       # [I, n]
+        probs = _softmax(tables["logits"])  # [I, n]
         return np.arange(probs.shape[1]), probs.T, "probability"
     if isinstance(family, D.Discretized):
-        probs = _softmax(tables["logits"][:, 0, :])              # first action dimension: [I, bins]
+        probs = _softmax(tables["logits"][:, 0, :])  # first action dimension: [I, bins]
         low, high = family.low[0], family.high[0]
         return np.linspace(low, high, family.bins), probs.T, "probability"
     low, high = family.low[0], family.high[0]
@@ -362,9 +417,9 @@ def density_over_iterations(family: Any, tables: dict[str, np.ndarray], grid: np
     if isinstance(family, D.Gaussian):
         loc = tables["loc"][:, 0]
         scale = np.asarray(family.stddev({family.scale_param: tables[family.scale_param][:, 0]}), np.float64)
-        if family.tanh_squash:   # the density of a = f(u): that of u = f^-1(a) times |du/da|
+        if family.tanh_squash:  # the density of a = f(u): that of u = f^-1(a) times |du/da|
             x = np.clip(2.0 * (grid - low) / (high - low) - 1.0, -1.0 + 1e-12, 1.0 - 1e-12)
-            u, du_da = np.arctanh(x), 2.0 / ((high - low) * (1.0 - x ** 2))
+            u, du_da = np.arctanh(x), 2.0 / ((high - low) * (1.0 - x**2))
             density = st.norm.pdf(u[:, None], loc[None, :], scale[None, :]) * du_da[:, None]
         else:
             density = st.norm.pdf(grid[:, None], loc[None, :], scale[None, :])
@@ -392,6 +447,7 @@ def render_bandit(run_dir: Path, seed: int, out: Path) -> dict[str, Any]:
 
     plt = _pyplot()
     from matplotlib.colors import PowerNorm
+
     from ppo_jax.io.atomic import atomic_write
 
     run_dir = Path(run_dir)
@@ -404,7 +460,7 @@ def render_bandit(run_dir: Path, seed: int, out: Path) -> dict[str, Any]:
     iterations = density.shape[1]
     if isinstance(family, D.Softmax):
         means = np.asarray(policy.task["means"])
-        order = np.argsort(means)                   # the best arm on top
+        order = np.argsort(means)  # the best arm on top
         density, reward = density[order], means[order]
         values = np.arange(len(order))
         ylabel = "arm, sorted by its mean reward"
@@ -412,12 +468,18 @@ def render_bandit(run_dir: Path, seed: int, out: Path) -> dict[str, Any]:
         reward = np.asarray(env.mean_reward(jnp.asarray(values)[:, None], policy.task))
         ylabel = "action"
 
-    fig, (ax, side) = plt.subplots(1, 2, figsize=(8.0, 3.8), sharey=True,
-                                   gridspec_kw={"width_ratios": [4, 1]})
-    half = (values[-1] - values[0]) / max(len(values) - 1, 1) / 2   # cells centred on their values
+    fig, (ax, side) = plt.subplots(1, 2, figsize=(8.0, 3.8), sharey=True, gridspec_kw={"width_ratios": [4, 1]})
+    half = (values[-1] - values[0]) / max(len(values) - 1, 1) / 2  # cells centred on their values
     extent = (0.5, iterations + 0.5, values[0] - half, values[-1] + half)
-    image = ax.imshow(density, origin="lower", aspect="auto", extent=extent, cmap="magma", interpolation="nearest",
-                      norm=PowerNorm(0.5, vmin=0.0))  # a square-root scale: wide and narrow densities both show
+    image = ax.imshow(
+        density,
+        origin="lower",
+        aspect="auto",
+        extent=extent,
+        cmap="magma",
+        interpolation="nearest",
+        norm=PowerNorm(0.5, vmin=0.0),
+    )  # a square-root scale: wide and narrow densities both show
     ax.grid(False)
     ax.set_xlabel("iteration")
     ax.set_ylabel(ylabel)
@@ -431,5 +493,10 @@ def render_bandit(run_dir: Path, seed: int, out: Path) -> dict[str, Any]:
     atomic_write(Path(out), lambda f: fig.savefig(f, format=fmt), binary=True)
     plt.close(fig)
     final = density[:, -1]
-    return {"env": policy.env_name, "seed": seed, "iterations": iterations, "image": str(out),
-            "final_mode": float(values[int(np.argmax(final))])}
+    return {
+        "env": policy.env_name,
+        "seed": seed,
+        "iterations": iterations,
+        "image": str(out),
+        "final_mode": float(values[int(np.argmax(final))]),
+    }

@@ -15,8 +15,9 @@ import csv
 import io
 import json
 import zipfile
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -79,9 +80,15 @@ def final_eval_return(metrics: Mapping[str, np.ndarray]) -> tuple[np.ndarray, in
     return evals[:, evaluated[-1]], int(evaluated[-1]) + 1
 
 
-def summarize(env_name: str, config: Any, metrics: Mapping[str, np.ndarray], seeds: list[int],
-              timing: Mapping[str, Any], diverged: Mapping[int, int] | None = None,
-              window: int = 1) -> dict[str, Any]:
+def summarize(
+    env_name: str,
+    config: Any,
+    metrics: Mapping[str, np.ndarray],
+    seeds: list[int],
+    timing: Mapping[str, Any],
+    diverged: Mapping[int, int] | None = None,
+    window: int = 1,
+) -> dict[str, Any]:
     """The run's `summary.json`: per-seed final values and their mean with a 95% interval.
 
     `diverged` ({seed: first iteration with a NaN/Inf}) leaves those seeds out of the means and
@@ -139,12 +146,15 @@ def load_run(run_dir: Path) -> dict[str, Any]:
         with np.load(run_dir / run_folder.METRICS_NPZ) as data:
             metrics = {k: data[k] for k in data.files}
     except FileNotFoundError as err:
-        raise run_folder.RunFolderError(f"{where} has no results ({Path(err.filename or '?').name} is missing: the "
-                                        "run is still going, or stopped before its first chunk ended); "
-                                        f"{run_folder.ALLOWED}") from None
+        raise run_folder.RunFolderError(
+            f"{where} has no results ({Path(err.filename or '?').name} is missing: the "
+            "run is still going, or stopped before its first chunk ended); "
+            f"{run_folder.ALLOWED}"
+        ) from None
     except (OSError, UnicodeDecodeError, ValueError, zipfile.BadZipFile, EOFError) as err:
-        raise run_folder.RunFolderError(f"{where}: its results are unreadable ({type(err).__name__}: {err}); "
-                                        f"{run_folder.ALLOWED}") from None
+        raise run_folder.RunFolderError(
+            f"{where}: its results are unreadable ({type(err).__name__}: {err}); {run_folder.ALLOWED}"
+        ) from None
     return {"config": config, "summary": summary, "metrics": metrics}
 
 

@@ -33,7 +33,7 @@ METRICS_CSV = "metrics.csv"
 POLICIES = "policies"
 CHECKPOINTS = "checkpoints"
 TENSORBOARD = "tensorboard"
-CONFIG_VERSION = 1    # of config.json; a run folder of another version is refused, not guessed at
+CONFIG_VERSION = 1  # of config.json; a run folder of another version is refused, not guessed at
 ALLOWED = "allowed: a run folder written by ppo-jax train"
 
 
@@ -46,8 +46,8 @@ class RunConfig:
     """What a run's config.json records, validated and rebuilt."""
 
     env_name: str
-    env: Any                          # the env's parameters (an envs.* dataclass)
-    config: Any                       # the PPOConfig
+    env: Any  # the env's parameters (an envs.* dataclass)
+    config: Any  # the PPOConfig
     seeds: tuple[int, ...]
     checkpoint_every: int | None
     keep_checkpoints: int
@@ -64,21 +64,25 @@ def _where(run_dir: Path, where: str | None) -> str:
 
 # ---- config.json -----------------------------------------------------------------------------------
 
-def make_config(env_name: str, env: Any, config: Any, seeds: Sequence[int], checkpoint_every: int | None,
-                keep_checkpoints: int) -> dict[str, Any]:
+
+def make_config(
+    env_name: str, env: Any, config: Any, seeds: Sequence[int], checkpoint_every: int | None, keep_checkpoints: int
+) -> dict[str, Any]:
     """The content of a run's config.json."""
     from ppo_jax.io.atomic import jsonable
 
     # Through jsonable, as write_json stores it, so that the copy in each checkpoint compares equal to the file.
-    return jsonable({
-        "version": CONFIG_VERSION,
-        "env": env_name,
-        "env_params": dataclasses.asdict(env),
-        "seeds": list(seeds),
-        "ppo": config.to_dict(),
-        "checkpoint_every": checkpoint_every,
-        "keep_checkpoints": keep_checkpoints,
-    })
+    return jsonable(
+        {
+            "version": CONFIG_VERSION,
+            "env": env_name,
+            "env_params": dataclasses.asdict(env),
+            "seeds": list(seeds),
+            "ppo": config.to_dict(),
+            "checkpoint_every": checkpoint_every,
+            "keep_checkpoints": keep_checkpoints,
+        }
+    )
 
 
 def write_config(run_dir: Path, recorded: dict[str, Any]) -> None:
@@ -124,8 +128,10 @@ def check_run_folder(run_dir: Path, where: str | None = None) -> None:
     if not has_config:
         runs = sub_runs(run_dir)
         hint = f" (it holds several runs: give each one, e.g. {runs[0]})" if runs else ""
-        raise RunFolderError(f"{_where(run_dir, where)} is not a run folder (no {CONFIG}){hint}; "
-                             "allowed: a folder written by ppo-jax train")
+        raise RunFolderError(
+            f"{_where(run_dir, where)} is not a run folder (no {CONFIG}){hint}; "
+            "allowed: a folder written by ppo-jax train"
+        )
 
 
 def read_config(run_dir: Path, where: str | None = None) -> dict[str, Any]:
@@ -140,8 +146,10 @@ def read_config(run_dir: Path, where: str | None = None) -> dict[str, Any]:
         raise RunFolderError(f"{where}: {CONFIG} is unreadable ({type(err).__name__}); {ALLOWED}") from None
     version = recorded.get("version") if isinstance(recorded, dict) else None
     if version != CONFIG_VERSION:
-        raise RunFolderError(f"{where}: {CONFIG} has version {version!r}; allowed: version {CONFIG_VERSION} "
-                             "(a run written by this ppo-jax)")
+        raise RunFolderError(
+            f"{where}: {CONFIG} has version {version!r}; allowed: version {CONFIG_VERSION} "
+            "(a run written by this ppo-jax)"
+        )
     return recorded
 
 
@@ -163,17 +171,21 @@ def parse_config(recorded: dict[str, Any], where: str) -> RunConfig:
             raise ConfigError(f"seeds={seeds!r} is invalid; allowed: a list of integers in [0, 2^32)")
         every, keep = recorded.get("checkpoint_every"), recorded.get("keep_checkpoints", 3)
         if not (every is None or (type(every) is int and every >= 1)) or not (type(keep) is int and keep >= 1):
-            raise ConfigError(f"checkpoint_every={every!r}, keep_checkpoints={keep!r} are invalid; "
-                              "allowed: an integer >= 1 (or null) and an integer >= 1")
+            raise ConfigError(
+                f"checkpoint_every={every!r}, keep_checkpoints={keep!r} are invalid; "
+                "allowed: an integer >= 1 (or null) and an integer >= 1"
+            )
     except ConfigError as err:
         raise RunFolderError(f"{where}: {CONFIG}: {err}") from None
     except (KeyError, TypeError, AttributeError, ValueError) as err:
-        raise RunFolderError(f"{where}: {CONFIG} is not a ppo-jax run config ({type(err).__name__}: {err}); "
-                             f"{ALLOWED}") from None
+        raise RunFolderError(
+            f"{where}: {CONFIG} is not a ppo-jax run config ({type(err).__name__}: {err}); {ALLOWED}"
+        ) from None
     return RunConfig(env_name, env, config, tuple(seeds), every, keep)
 
 
 # ---- the run's state -------------------------------------------------------------------------------
+
 
 def is_completed(run_dir: Path) -> bool:
     """Whether RUN/summary.json says the run completed (False where it is missing or unreadable)."""

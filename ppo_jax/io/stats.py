@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 from scipy import stats as _stats
@@ -27,8 +27,9 @@ def mean_ci(values: Sequence[float], level: float = 0.95) -> tuple[float, float,
     return float(mean), float(low), float(high)
 
 
-def bootstrap_ci(values: Sequence[float], level: float = 0.95, resamples: int = 10_000,
-                 seed: int = 0) -> tuple[float, float, float]:
+def bootstrap_ci(
+    values: Sequence[float], level: float = 0.95, resamples: int = 10_000, seed: int = 0
+) -> tuple[float, float, float]:
     """(mean, low, high): the percentile bootstrap interval of the mean (fixed seed: reproducible)."""
     x = np.asarray(values, dtype=np.float64)
     mean = float(np.mean(x))

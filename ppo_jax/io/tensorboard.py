@@ -14,20 +14,19 @@ into place, so a resumed run replaces the logs whole instead of appending duplic
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Mapping, Sequence
 
 import numpy as np
 
 from ppo_jax.io import run_folder
 
 FOLDER = run_folder.TENSORBOARD
-MAX_SCALARS = 8   # a vector metric with more entries is only a histogram (100 arms: 100 tags is noise)
+MAX_SCALARS = 8  # a vector metric with more entries is only a histogram (100 arms: 100 tags is noise)
 HISTOGRAM_BINS = 30  # fixed: numpy's "auto" bins cost a percentile per call, more than the rest of the writing
 
 
-def write_tensorboard(run_dir: Path, metrics: Mapping[str, np.ndarray], seeds: Sequence[int],
-                      batch_size: int) -> Path:
+def write_tensorboard(run_dir: Path, metrics: Mapping[str, np.ndarray], seeds: Sequence[int], batch_size: int) -> Path:
     """Writes RUN/tensorboard/seed_K/ for every seed from metrics [seeds, iterations, ...]; returns the folder."""
     from tensorboardX import FileWriter
     from tensorboardX.proto.summary_pb2 import Summary
@@ -79,8 +78,8 @@ def read_scalars(logdir: Path) -> dict[str, list[tuple[int, float]]]:
         pos = 0
         while pos + 12 <= len(data):
             # TFRecord framing: u64 length, u32 crc of it, payload, u32 crc of the payload.
-            length = int.from_bytes(data[pos:pos + 8], "little")
-            event = event_pb2.Event.FromString(data[pos + 12:pos + 12 + length])
+            length = int.from_bytes(data[pos : pos + 8], "little")
+            event = event_pb2.Event.FromString(data[pos + 12 : pos + 12 + length])
             pos += 12 + length + 4
             for v in event.summary.value:
                 if v.HasField("simple_value"):

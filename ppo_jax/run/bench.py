@@ -53,8 +53,9 @@ def zero_action(env: Any) -> jax.Array:
     return jnp.zeros((), jnp.int32)
 
 
-def raw_stepping(env: Any, num_envs: int, steps: int, repeats: int = 5, auto_reset: bool = False,
-                 episode_steps: int | None = None) -> dict[str, Any]:
+def raw_stepping(
+    env: Any, num_envs: int, steps: int, repeats: int = 5, auto_reset: bool = False, episode_steps: int | None = None
+) -> dict[str, Any]:
     """Env steps/s of `num_envs` envs stepped `steps` times with zero actions, in one program."""
     limit = episode_steps or getattr(env, "max_episode_steps", None)
     step_fn = AutoReset(env, limit).step if auto_reset else env.step
@@ -63,6 +64,7 @@ def raw_stepping(env: Any, num_envs: int, steps: int, repeats: int = 5, auto_res
     def rollout(states):
         def body(states, _):
             return jax.vmap(step_fn)(states, action), None
+
         return jax.lax.scan(body, states, None, length=steps)[0]
 
     start = time.perf_counter()
@@ -71,13 +73,20 @@ def raw_stepping(env: Any, num_envs: int, steps: int, repeats: int = 5, auto_res
     program = jax.jit(rollout).lower(states).compile()
     compile_seconds = time.perf_counter() - start
     median, times = _median_seconds(lambda: program(states), repeats)
-    return {"what": "raw stepping" + (" + auto-reset" if auto_reset else ""), "envs": num_envs, "steps": steps,
-            "steps_per_second": num_envs * steps / median, "median_seconds": median, "seconds": times,
-            "compile_seconds": compile_seconds}
+    return {
+        "what": "raw stepping" + (" + auto-reset" if auto_reset else ""),
+        "envs": num_envs,
+        "steps": steps,
+        "steps_per_second": num_envs * steps / median,
+        "median_seconds": median,
+        "seconds": times,
+        "compile_seconds": compile_seconds,
+    }
 
 
-def trainer_throughput(config: PPOConfig, env: Any, seeds: int, chunks: int = 4,
-                       eval_envs: int = 128) -> dict[str, Any]:
+def trainer_throughput(
+    config: PPOConfig, env: Any, seeds: int, chunks: int = 4, eval_envs: int = 128
+) -> dict[str, Any]:
     """This trainer's env steps/s (all `seeds` vmapped): `config.iterations` split into `chunks`
     equal chunks; the first is a warm-up, the rest are timed (median per chunk)."""
     from ppo_jax.core.evaluation import evaluate_train_state, make_evaluate
@@ -119,19 +128,36 @@ def trainer_throughput(config: PPOConfig, env: Any, seeds: int, chunks: int = 4,
         eval_seconds.append(time.perf_counter() - start)
     median = statistics.median(times[1:])
     steps_per_chunk = seeds * length * config.batch_size
-    return {"what": "ppo-jax trainer", "seeds": seeds, "envs_per_seed": config.envs_per_seed,
-            "steps_per_env_per_iteration": config.steps_per_env, "batch_per_seed": config.batch_size,
-            "iterations": config.iterations, "env_steps_per_seed": config.env_steps,
-            "steps_per_second": steps_per_chunk / median, "median_chunk_seconds": median,
-            "chunk_seconds": times, "init_seconds": init_seconds, "compile_seconds": compile_seconds,
-            "episode_return_final": returns[-1].tolist(), "eval_return": eval_returns[-1],
-            "eval_steps": [(i + 1) * length * config.batch_size for i in range(chunks)],
-            "eval_returns": eval_returns, "eval_envs": eval_envs,
-            "eval_seconds_with_compile": eval_seconds[0], "eval_seconds": eval_seconds}
+    return {
+        "what": "ppo-jax trainer",
+        "seeds": seeds,
+        "envs_per_seed": config.envs_per_seed,
+        "steps_per_env_per_iteration": config.steps_per_env,
+        "batch_per_seed": config.batch_size,
+        "iterations": config.iterations,
+        "env_steps_per_seed": config.env_steps,
+        "steps_per_second": steps_per_chunk / median,
+        "median_chunk_seconds": median,
+        "chunk_seconds": times,
+        "init_seconds": init_seconds,
+        "compile_seconds": compile_seconds,
+        "episode_return_final": returns[-1].tolist(),
+        "eval_return": eval_returns[-1],
+        "eval_steps": [(i + 1) * length * config.batch_size for i in range(chunks)],
+        "eval_returns": eval_returns,
+        "eval_envs": eval_envs,
+        "eval_seconds_with_compile": eval_seconds[0],
+        "eval_seconds": eval_seconds,
+    }
 
 
-def device_scaling(config: PPOConfig, env: Any, seeds: Sequence[int], counts: Sequence[int] | None = None,
-                   env_shards: int | None = None) -> list[dict[str, Any]]:
+def device_scaling(
+    config: PPOConfig,
+    env: Any,
+    seeds: Sequence[int],
+    counts: Sequence[int] | None = None,
+    env_shards: int | None = None,
+) -> list[dict[str, Any]]:
     """Steps/s of `run_seeds` on 1, 2, 4, ... local devices (`counts`; default
     ppo_jax.run.sharding.device_counts()): one row per count with `devices`, `steps_per_second`
     (compile excluded), `compile_seconds`, `run_seconds`, `mesh`."""
@@ -139,11 +165,17 @@ def device_scaling(config: PPOConfig, env: Any, seeds: Sequence[int], counts: Se
     from ppo_jax.run.sharding import device_counts
 
     rows = []
-    for n in (device_counts() if counts is None else counts):
+    for n in device_counts() if counts is None else counts:
         result = run_seeds(config, env, seeds, devices=n, env_shards=env_shards)
-        rows.append({"devices": n, "steps_per_second": result.steps_per_second,
-                     "compile_seconds": result.compile_seconds, "run_seconds": result.run_seconds,
-                     "mesh": result.mesh})
+        rows.append(
+            {
+                "devices": n,
+                "steps_per_second": result.steps_per_second,
+                "compile_seconds": result.compile_seconds,
+                "run_seconds": result.run_seconds,
+                "mesh": result.mesh,
+            }
+        )
     return rows
 
 
@@ -158,8 +190,7 @@ def stand_in_device_put_replicated() -> None:
 
         mesh = jax.sharding.Mesh(np.asarray(devices), ("d",))
         sharding = NamedSharding(mesh, PartitionSpec("d"))
-        return jax.tree_util.tree_map(
-            lambda a: jax.device_put(np.stack([np.asarray(a)] * len(devices)), sharding), x)
+        return jax.tree_util.tree_map(lambda a: jax.device_put(np.stack([np.asarray(a)] * len(devices)), sharding), x)
 
     jax.device_put_replicated = device_put_replicated
 
@@ -177,7 +208,7 @@ class BraxSettings:
     num_envs: int
     episode_length: int
     unroll_length: int
-    batch_size: int              # Brax's: unrolls per minibatch, not samples per iteration
+    batch_size: int  # Brax's: unrolls per minibatch, not samples per iteration
     num_minibatches: int
     num_updates_per_batch: int
     discounting: float
@@ -200,12 +231,23 @@ class BraxSettings:
         unroll = config.unroll_length or config.steps_per_env
         batch, rest = divmod(config.batch_size, unroll * config.minibatches)
         if rest or config.steps_per_env % unroll:
-            raise ValueError(f"{config.envs_per_seed} envs x {config.steps_per_env} steps do not split into "
-                             f"{config.minibatches} minibatches of whole unrolls of {unroll}")
-        return cls(num_envs=config.envs_per_seed, episode_length=episode_length, unroll_length=unroll,
-                   batch_size=batch, num_minibatches=config.minibatches, num_updates_per_batch=config.epochs,
-                   discounting=config.gamma, learning_rate=config.lr, entropy_cost=config.entropy_coef,
-                   reward_scaling=config.reward_scale, normalize_observations=config.normalize_observations)
+            raise ValueError(
+                f"{config.envs_per_seed} envs x {config.steps_per_env} steps do not split into "
+                f"{config.minibatches} minibatches of whole unrolls of {unroll}"
+            )
+        return cls(
+            num_envs=config.envs_per_seed,
+            episode_length=episode_length,
+            unroll_length=unroll,
+            batch_size=batch,
+            num_minibatches=config.minibatches,
+            num_updates_per_batch=config.epochs,
+            discounting=config.gamma,
+            learning_rate=config.lr,
+            entropy_cost=config.entropy_coef,
+            reward_scaling=config.reward_scale,
+            normalize_observations=config.normalize_observations,
+        )
 
     @classmethod
     def from_preset(cls, episode_length: int = 1000) -> BraxSettings:
@@ -222,8 +264,9 @@ class BraxSettings:
         return cls.from_config(PPOConfig(**PRESETS["brax"]).replace(**shape), episode_length)
 
 
-def brax_throughput(brax_env: Any, num_timesteps: int, settings: BraxSettings | None = None,
-                    num_evals: int = 6, seed: int = 0) -> dict[str, Any]:
+def brax_throughput(
+    brax_env: Any, num_timesteps: int, settings: BraxSettings | None = None, num_evals: int = 6, seed: int = 0
+) -> dict[str, Any]:
     """Brax's own PPO trainer on `brax_env` (default settings: BraxSettings.from_preset()); its
     steps/s is the median of its own `training/sps` over the training epochs from the third on:
     the first includes XLA compilation, and the second can compile again (a state out of the
@@ -235,24 +278,37 @@ def brax_throughput(brax_env: Any, num_timesteps: int, settings: BraxSettings | 
     marks: list[tuple[int, float, dict[str, float]]] = []
 
     def progress(step: int, metrics: dict[str, Any]) -> None:
-        marks.append((int(step), time.perf_counter(), {k: float(v) for k, v in metrics.items()
-                                                      if np.ndim(v) == 0}))
+        marks.append((int(step), time.perf_counter(), {k: float(v) for k, v in metrics.items() if np.ndim(v) == 0}))
 
     start = time.perf_counter()
-    brax_ppo.train(environment=brax_env, num_timesteps=num_timesteps, num_evals=num_evals, seed=seed,
-                   deterministic_eval=True, progress_fn=progress, **dataclasses.asdict(settings))
+    brax_ppo.train(
+        environment=brax_env,
+        num_timesteps=num_timesteps,
+        num_evals=num_evals,
+        seed=seed,
+        deterministic_eval=True,
+        progress_fn=progress,
+        **dataclasses.asdict(settings),
+    )
     wall = time.perf_counter() - start
     sps = [m["training/sps"] for _, _, m in marks if "training/sps" in m]
     if len(sps) < 3:
         raise RuntimeError(f"Brax ran {len(sps)} training epochs; need 3 for a timing (raise --steps)")
     (s2, t2, _), (sn, tn, last) = marks[2], marks[-1]
-    return {"what": "brax.training.agents.ppo", "envs": settings.num_envs, "env_steps": marks[-1][0],
-            "steps_per_second": statistics.median(sps[2:]), "steps_per_second_own_metric": sps,
-            "steps_per_second_wall_between_evals": (sn - s2) / (tn - t2),
-            "seconds_to_first_eval": marks[0][1] - start, "wall_seconds": wall,
-            "eval_return": last.get("eval/episode_reward"), "eval_steps": [m[0] for m in marks],
-            "eval_returns": [m[2].get("eval/episode_reward") for m in marks],
-            "settings": dataclasses.asdict(settings)}
+    return {
+        "what": "brax.training.agents.ppo",
+        "envs": settings.num_envs,
+        "env_steps": marks[-1][0],
+        "steps_per_second": statistics.median(sps[2:]),
+        "steps_per_second_own_metric": sps,
+        "steps_per_second_wall_between_evals": (sn - s2) / (tn - t2),
+        "seconds_to_first_eval": marks[0][1] - start,
+        "wall_seconds": wall,
+        "eval_return": last.get("eval/episode_reward"),
+        "eval_steps": [m[0] for m in marks],
+        "eval_returns": [m[2].get("eval/episode_reward") for m in marks],
+        "settings": dataclasses.asdict(settings),
+    }
 
 
 def versions() -> dict[str, str]:
@@ -269,8 +325,11 @@ def versions() -> dict[str, str]:
 
 def device_info() -> dict[str, Any]:
     device = jax.devices()[0]
-    return {"platform": device.platform, "device_kind": getattr(device, "device_kind", device.platform),
-            "device_count": jax.device_count()}
+    return {
+        "platform": device.platform,
+        "device_kind": getattr(device, "device_kind", device.platform),
+        "device_count": jax.device_count(),
+    }
 
 
 def _returns_text(returns: Sequence[float]) -> str:
@@ -296,9 +355,17 @@ def format_table(rows: Sequence[dict[str, Any]]) -> list[tuple[str, ...]]:
             eval_text = _returns_text(eval_return)
         else:
             eval_text = "" if eval_return is None else f"{eval_return:.1f}"
-        out.append((r["what"], batch, f"{sps:,.0f}", f"{sps / raw:.2f}" if raw else "",
-                    f"{sps / brax:.2f}" if brax else "", eval_text,
-                    f"{r['compile_seconds']:.1f}" if "compile_seconds" in r else ""))
+        out.append(
+            (
+                r["what"],
+                batch,
+                f"{sps:,.0f}",
+                f"{sps / raw:.2f}" if raw else "",
+                f"{sps / brax:.2f}" if brax else "",
+                eval_text,
+                f"{r['compile_seconds']:.1f}" if "compile_seconds" in r else "",
+            )
+        )
     return out
 
 
@@ -314,8 +381,11 @@ def equal_step_tables(rows: Sequence[dict[str, Any]]) -> list[tuple[tuple[str, .
     for envs in dict.fromkeys(r["envs_per_seed"] for r in trainer_rows):
         ours = [r for r in trainer_rows if r["envs_per_seed"] == envs]
         brax = next((r for r in rows if r["what"].startswith("brax") and r.get("envs") == envs), None)
-        header = ("env steps per seed", *(f"ppo-jax {r['seeds']} seed{'s' if r['seeds'] > 1 else ''} x {envs} envs"
-                                          for r in ours), *(("brax",) if brax else ()))
+        header = (
+            "env steps per seed",
+            *(f"ppo-jax {r['seeds']} seed{'s' if r['seeds'] > 1 else ''} x {envs} envs" for r in ours),
+            *(("brax",) if brax else ()),
+        )
         body = []
         for i, step in enumerate(ours[0]["eval_steps"]):
             row = [f"{step:,}"] + [_returns_text(r["eval_returns"][i]) for r in ours]

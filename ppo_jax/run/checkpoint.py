@@ -25,12 +25,13 @@ import hashlib
 import json
 import os
 import shutil
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 from ppo_jax.core.config import ConfigError
 
-FORMAT_VERSION = 1    # of complete.json and the orbax tree beside it (config.json's is ppo_jax.io.run_folder's)
+FORMAT_VERSION = 1  # of complete.json and the orbax tree beside it (config.json's is ppo_jax.io.run_folder's)
 MARKER = "complete.json"
 PREFIX = "iter_"
 FORMAT_NAME = "ppo-jax-checkpoint"
@@ -45,11 +46,12 @@ def checkpoint_name(iteration: int) -> str:
 
 
 def _iteration_of(name: str) -> int | None:
-    digits = name[len(PREFIX):]
+    digits = name[len(PREFIX) :]
     return int(digits) if name.startswith(PREFIX) and digits.isdigit() else None
 
 
 # ---- finding and checking (no JAX) ---------------------------------------------------------------
+
 
 def complete_checkpoints(directory: Path) -> list[tuple[int, Path]]:
     """(iteration, folder) of every checkpoint that has its marker, oldest first (not yet verified)."""
@@ -83,24 +85,34 @@ def read_manifest(folder: Path) -> dict[str, Any]:
     try:
         manifest = json.loads((folder / MARKER).read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise CheckpointError(f"checkpoint {str(folder)!r} is corrupted ({MARKER} is unreadable: "
-                              f"{type(err).__name__}); allowed: an intact checkpoint "
-                              "(delete that folder to resume from an older one)") from None
+        raise CheckpointError(
+            f"checkpoint {str(folder)!r} is corrupted ({MARKER} is unreadable: "
+            f"{type(err).__name__}); allowed: an intact checkpoint "
+            "(delete that folder to resume from an older one)"
+        ) from None
     if not isinstance(manifest, dict) or manifest.get("format") != FORMAT_NAME:
-        raise CheckpointError(f"checkpoint {str(folder)!r} is corrupted ({MARKER} is not a ppo-jax "
-                              "checkpoint manifest); allowed: an intact checkpoint")
+        raise CheckpointError(
+            f"checkpoint {str(folder)!r} is corrupted ({MARKER} is not a ppo-jax "
+            "checkpoint manifest); allowed: an intact checkpoint"
+        )
     if manifest.get("format_version") != FORMAT_VERSION:
-        raise CheckpointError(f"checkpoint {str(folder)!r} has format version {manifest.get('format_version')!r}; "
-                              f"allowed: version {FORMAT_VERSION} (written by this ppo-jax)")
+        raise CheckpointError(
+            f"checkpoint {str(folder)!r} has format version {manifest.get('format_version')!r}; "
+            f"allowed: version {FORMAT_VERSION} (written by this ppo-jax)"
+        )
     recorded = manifest.get("files")
     actual = _file_digests(folder)
     if not isinstance(recorded, dict) or not recorded:
-        raise CheckpointError(f"checkpoint {str(folder)!r} is corrupted (no file checksums); allowed: an intact checkpoint")
+        raise CheckpointError(
+            f"checkpoint {str(folder)!r} is corrupted (no file checksums); allowed: an intact checkpoint"
+        )
     for rel, digest in recorded.items():
         if actual.get(rel) != digest:
             what = "is missing" if rel not in actual else "does not match its checksum"
-            raise CheckpointError(f"checkpoint {str(folder)!r} is corrupted ({rel} {what}); allowed: an intact "
-                                  "checkpoint (delete that folder to resume from an older one)")
+            raise CheckpointError(
+                f"checkpoint {str(folder)!r} is corrupted ({rel} {what}); allowed: an intact "
+                "checkpoint (delete that folder to resume from an older one)"
+            )
     return manifest
 
 
@@ -115,8 +127,10 @@ def latest(directory: Path) -> tuple[Path, dict[str, Any]] | None:
     iteration, folder = found[-1]
     manifest = read_manifest(folder)
     if manifest.get("iteration") != iteration:
-        raise CheckpointError(f"checkpoint {str(folder)!r} is corrupted (its manifest says iteration "
-                              f"{manifest.get('iteration')!r}); allowed: an intact checkpoint")
+        raise CheckpointError(
+            f"checkpoint {str(folder)!r} is corrupted (its manifest says iteration "
+            f"{manifest.get('iteration')!r}); allowed: an intact checkpoint"
+        )
     return folder, manifest
 
 
@@ -141,6 +155,7 @@ def prune(directory: Path, keep: int) -> None:
 
 # ---- saving and restoring (JAX, orbax) -----------------------------------------------------------
 
+
 def _is_key(x: Any) -> bool:
     import jax
 
@@ -161,8 +176,16 @@ def _orbax():
     return ocp
 
 
-def save(directory: Path, state: Any, metrics: Mapping[str, Any], *, iteration: int, chunk: int,
-         run_config: Mapping[str, Any], keep: int = 3) -> Path:
+def save(
+    directory: Path,
+    state: Any,
+    metrics: Mapping[str, Any],
+    *,
+    iteration: int,
+    chunk: int,
+    run_config: Mapping[str, Any],
+    keep: int = 3,
+) -> Path:
     """Writes `state` (any pytree of arrays, typed PRNG keys included) and `metrics` as the
     checkpoint of `iteration`, marks it complete, then prunes to the newest `keep`."""
     import jax
@@ -205,8 +228,9 @@ def save(directory: Path, state: Any, metrics: Mapping[str, Any], *, iteration: 
         "chunk": int(chunk),
         "run_config": run_config,
         "state": records,
-        "metrics": [{"name": k, "dtype": str(a.dtype), "shape": list(a.shape)}
-                    for k, a in zip(metric_names, metric_arrays)],
+        "metrics": [
+            {"name": k, "dtype": str(a.dtype), "shape": list(a.shape)} for k, a in zip(metric_names, metric_arrays)
+        ],
         "jax_version": jax.__version__,
         "files": _file_digests(folder),
     }
@@ -241,8 +265,10 @@ def _with_empty(records: list[dict[str, Any]], stored: list[Any]) -> list[Any]:
     import numpy as np
 
     values = iter(stored)
-    return [np.empty(r["shape"], np.dtype(r.get("data_dtype", r["dtype"]))) if r.get("empty") else next(values)
-            for r in records]
+    return [
+        np.empty(r["shape"], np.dtype(r.get("data_dtype", r["dtype"]))) if r.get("empty") else next(values)
+        for r in records
+    ]
 
 
 def _restore_tree(folder: Path, manifest: Mapping[str, Any]) -> dict[str, list[Any]]:
@@ -252,8 +278,9 @@ def _restore_tree(folder: Path, manifest: Mapping[str, Any]) -> dict[str, list[A
         with ocp.Checkpointer(ocp.StandardCheckpointHandler()) as checkpointer:
             return checkpointer.restore(Path(folder).absolute(), args=ocp.args.StandardRestore(target))
     except Exception as err:  # checksums passed, so this is a format orbax itself rejects
-        raise CheckpointError(f"checkpoint {str(folder)!r} cannot be read by orbax "
-                              f"({type(err).__name__}); allowed: an intact checkpoint") from None
+        raise CheckpointError(
+            f"checkpoint {str(folder)!r} cannot be read by orbax ({type(err).__name__}); allowed: an intact checkpoint"
+        ) from None
 
 
 def restore(folder: Path, manifest: Mapping[str, Any], template: Any) -> tuple[Any, dict[str, Any], int]:
@@ -267,13 +294,16 @@ def restore(folder: Path, manifest: Mapping[str, Any], template: Any) -> tuple[A
     names, leaves, treedef = _leaves(template)
     records = manifest["state"]
     if len(records) != len(leaves):
-        raise CheckpointError(f"checkpoint {str(folder)!r} has {len(records)} state arrays, this run has "
-                              f"{len(leaves)}; allowed: a checkpoint written by this run's config")
+        raise CheckpointError(
+            f"checkpoint {str(folder)!r} has {len(records)} state arrays, this run has "
+            f"{len(leaves)}; allowed: a checkpoint written by this run's config"
+        )
     for name, leaf, record in zip(names, leaves, records):
         if (record["path"], record["dtype"], record["shape"]) != (name, str(leaf.dtype), list(leaf.shape)):
             raise CheckpointError(
                 f"checkpoint {str(folder)!r} stores {record['path']} {record['dtype']}{record['shape']} where this run "
-                f"has {name} {leaf.dtype}{list(leaf.shape)}; allowed: a checkpoint written by this run's config")
+                f"has {name} {leaf.dtype}{list(leaf.shape)}; allowed: a checkpoint written by this run's config"
+            )
 
     tree = _restore_tree(folder, manifest)
     restored = []

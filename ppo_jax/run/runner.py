@@ -47,17 +47,17 @@ from ppo_jax.run.runtime import compiler_options, device_description
 class RunResult:
     config: PPOConfig
     seeds: list[int]
-    metrics: dict[str, np.ndarray]   # each [seeds, iterations, ...]
-    state: TrainState                # final state of every seed (leading axis: seeds)
+    metrics: dict[str, np.ndarray]  # each [seeds, iterations, ...]
+    state: TrainState  # final state of every seed (leading axis: seeds)
     compile_seconds: float
     run_seconds: float
     # How the run ended; the defaults describe a run that went from iteration 0 to the end.
-    iterations_done: int | None = None            # None: config.iterations
-    resumed_from: int = 0                          # iteration the run started from (a checkpoint's)
-    stop_reason: str | None = None                 # None, "interrupted" or "diverged"
+    iterations_done: int | None = None  # None: config.iterations
+    resumed_from: int = 0  # iteration the run started from (a checkpoint's)
+    stop_reason: str | None = None  # None, "interrupted" or "diverged"
     diverged: dict[int, int] = dataclasses.field(default_factory=dict)  # seed -> first bad iteration (1-based)
-    checkpoint: Path | None = None                 # newest complete checkpoint written or resumed from
-    mesh: dict[str, Any] | None = None             # how seeds and envs lay on the devices (ppo_jax.run.sharding)
+    checkpoint: Path | None = None  # newest complete checkpoint written or resumed from
+    mesh: dict[str, Any] | None = None  # how seeds and envs lay on the devices (ppo_jax.run.sharding)
 
     @property
     def done(self) -> int:
@@ -98,11 +98,11 @@ def chunk_length(iterations: int, chunks: int = 20, dividing: int | None = None)
 class CheckpointPlan:
     """Where and when `run_seeds` checkpoints (see ppo_jax.run.checkpoint for the format)."""
 
-    directory: Path                  # RUN/checkpoints
-    run_config: dict[str, Any]       # the run's config.json, recorded in every checkpoint
-    every: int | None = None         # save every `every` iterations and at the end; None: only on an early stop
-    keep: int = 3                    # complete checkpoints kept (the newest)
-    resume: bool = False             # start from the newest complete checkpoint in `directory`
+    directory: Path  # RUN/checkpoints
+    run_config: dict[str, Any]  # the run's config.json, recorded in every checkpoint
+    every: int | None = None  # save every `every` iterations and at the end; None: only on an early stop
+    keep: int = 3  # complete checkpoints kept (the newest)
+    resume: bool = False  # start from the newest complete checkpoint in `directory`
 
 
 # What the divergence guard watches besides the parameters: the losses and the returns.
@@ -110,13 +110,13 @@ GUARDED_METRICS = ("loss", "policy_loss", "value_loss", "episode_return", "rewar
 
 
 def _all_finite(tree: Any) -> jax.Array:
-    leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves(tree)
-              if jnp.issubdtype(x.dtype, jnp.inexact)]
+    leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves(tree) if jnp.issubdtype(x.dtype, jnp.inexact)]
     return jnp.all(jnp.stack(leaves)) if leaves else jnp.ones((), bool)
 
 
-def diverged_seeds(metrics: dict[str, np.ndarray], params_finite: np.ndarray, first_iteration: int,
-                   seeds: Sequence[int]) -> dict[int, int]:
+def diverged_seeds(
+    metrics: dict[str, np.ndarray], params_finite: np.ndarray, first_iteration: int, seeds: Sequence[int]
+) -> dict[int, int]:
     """{seed: first iteration (1-based) with a NaN/Inf} over one chunk's host metrics
     ([seeds, chunk, ...]) and the per-seed finiteness of the parameters at the chunk's end."""
     length = next(iter(metrics.values())).shape[1]
@@ -144,8 +144,9 @@ def _joined(pieces: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
 _EVAL_STREAM = 0x65766131
 
 
-def _compile_evaluation(config: PPOConfig, trainer: Any, template: TrainState, keys: jax.Array,
-                        options: dict[str, Any] | None) -> Callable:
+def _compile_evaluation(
+    config: PPOConfig, trainer: Any, template: TrainState, keys: jax.Array, options: dict[str, Any] | None
+) -> Callable:
     """`evaluate(states, seed_keys, iteration) -> {"eval_return": [S], "eval_length": [S]}`, compiled:
     the mean over `config.eval_envs` episodes of each seed's current policy (ppo_jax.core.evaluation)."""
     from ppo_jax.core.evaluation import evaluate_train_state, make_evaluate
@@ -155,14 +156,16 @@ def _compile_evaluation(config: PPOConfig, trainer: Any, template: TrainState, k
     def one_seed(state: TrainState, key: jax.Array, iteration: jax.Array) -> dict[str, jax.Array]:
         key = jax.random.fold_in(jax.random.fold_in(key, _EVAL_STREAM), iteration)
         out = evaluate_train_state(evaluate_policy, state, key)
-        return {"eval_return": jnp.mean(out["episode_return"]),
-                "eval_length": jnp.mean(out["episode_length"].astype(jnp.float32))}
+        return {
+            "eval_return": jnp.mean(out["episode_return"]),
+            "eval_length": jnp.mean(out["episode_length"].astype(jnp.float32)),
+        }
 
     program = jax.jit(jax.vmap(one_seed, in_axes=(0, 0, None)))
     return program.lower(template, keys, jnp.int32(0)).compile(options)
 
 
-EVALUATIONS = 20   # evaluations per run (about evenly spaced, and always one after the last chunk)
+EVALUATIONS = 20  # evaluations per run (about evenly spaced, and always one after the last chunk)
 EVALUATED = ("eval_return", "eval_length")
 
 
@@ -193,11 +196,12 @@ def seed_keys(seeds: Sequence[int]) -> jax.Array:
 
 # ---- the pieces of a run, in the order run_seeds uses them ------------------------------------------
 
-InitFn = Callable[[jax.Array, Any], TrainState]   # (keys [S], hyperparameters [S] or None) -> states [S]
+InitFn = Callable[[jax.Array, Any], TrainState]  # (keys [S], hyperparameters [S] or None) -> states [S]
 
 
-def vmapped_init(trainer: Trainer, hparams: Hyperparams | None,
-                 setup: Callable[[TrainState], TrainState] | None = None) -> InitFn:
+def vmapped_init(
+    trainer: Trainer, hparams: Hyperparams | None, setup: Callable[[TrainState], TrainState] | None = None
+) -> InitFn:
     """`trainer.init` over a batch of seeds (and of `hparams`, when given), followed by `setup`."""
     vinit = jax.vmap(trainer.init, in_axes=(0, None if hparams is None else 0))
     if setup is None:
@@ -210,16 +214,22 @@ class Placement:
     """A run's inputs laid over the devices: seeds padded to fill the mesh, every array placed on it."""
 
     layout: sharding.Layout
-    shardings: Any                 # a tree of shardings like the vmapped state
-    by_seed: Any                   # the sharding of arrays that have only the seeds axis split
-    keys: jax.Array                # one key per padded seed, placed
-    hparams: Hyperparams | None    # padded and placed (None: the config's defaults)
-    template: TrainState           # the padded state as abstract values with shardings: programs are lowered for it
-    stored: TrainState             # the unpadded state as abstract values: what a checkpoint holds
+    shardings: Any  # a tree of shardings like the vmapped state
+    by_seed: Any  # the sharding of arrays that have only the seeds axis split
+    keys: jax.Array  # one key per padded seed, placed
+    hparams: Hyperparams | None  # padded and placed (None: the config's defaults)
+    template: TrainState  # the padded state as abstract values with shardings: programs are lowered for it
+    stored: TrainState  # the unpadded state as abstract values: what a checkpoint holds
 
 
-def place_run(vinit: InitFn, keys: jax.Array, hparams: Hyperparams | None, envs_per_seed: int,
-              devices: int | None, env_shards: int | None) -> Placement:
+def place_run(
+    vinit: InitFn,
+    keys: jax.Array,
+    hparams: Hyperparams | None,
+    envs_per_seed: int,
+    devices: int | None,
+    env_shards: int | None,
+) -> Placement:
     """The layout for `keys`' seeds (ppo_jax.run.sharding.make_layout) and the run's inputs on it."""
     stored = jax.eval_shape(vinit, keys, hparams)
     layout = sharding.make_layout(int(keys.shape[0]), envs_per_seed, devices, env_shards)
@@ -233,11 +243,11 @@ def place_run(vinit: InitFn, keys: jax.Array, hparams: Hyperparams | None, envs_
 class Start:
     """The state the chunks start from: a fresh init's, or a checkpoint's."""
 
-    state: TrainState                      # padded and placed like Placement.template
-    done: int                              # iterations already done
-    pieces: list[dict[str, np.ndarray]]    # host metrics of those iterations ([seeds, iterations, ...])
-    chunk: int                             # iterations per compiled chunk
-    checkpoint: Path | None = None         # the checkpoint it was restored from
+    state: TrainState  # padded and placed like Placement.template
+    done: int  # iterations already done
+    pieces: list[dict[str, np.ndarray]]  # host metrics of those iterations ([seeds, iterations, ...])
+    chunk: int  # iterations per compiled chunk
+    checkpoint: Path | None = None  # the checkpoint it was restored from
 
 
 def fresh_start(vinit: InitFn, placement: Placement, chunk: int, options: dict[str, Any] | None) -> Start:
@@ -260,8 +270,10 @@ def restored_start(directory: Path, placement: Placement, iterations: int) -> St
     state, metrics, done = ckpt.restore(checkpoint, manifest, placement.stored)
     chunk = int(manifest["chunk"])
     if done % chunk or iterations % chunk:
-        raise ckpt.CheckpointError(f"checkpoint {str(checkpoint)!r} records chunk {chunk}, which does not "
-                                   f"divide iteration {done} of {iterations}; allowed: a checkpoint of this run")
+        raise ckpt.CheckpointError(
+            f"checkpoint {str(checkpoint)!r} records chunk {chunk}, which does not "
+            f"divide iteration {done} of {iterations}; allowed: a checkpoint of this run"
+        )
     layout = placement.layout
     return Start(layout.place(layout.pad(state), placement.shardings), done, [metrics], chunk, checkpoint)
 
@@ -272,23 +284,26 @@ class Programs:
     restored run use the same ones."""
 
     chunk: int
-    step: Callable        # states -> (states, metrics [S, chunk, ...]): `chunk` iterations of every seed
-    finite: Callable      # params -> [S] bool: whether all of a seed's parameters are finite
-    evaluate: Callable | None   # (states, keys, iteration) -> {"eval_return", "eval_length"} [S]; None: no eval
+    step: Callable  # states -> (states, metrics [S, chunk, ...]): `chunk` iterations of every seed
+    finite: Callable  # params -> [S] bool: whether all of a seed's parameters are finite
+    evaluate: Callable | None  # (states, keys, iteration) -> {"eval_return", "eval_length"} [S]; None: no eval
 
 
-def compile_programs(config: PPOConfig, trainer: Trainer, placement: Placement, chunk: int,
-                     options: dict[str, Any] | None) -> Programs:
+def compile_programs(
+    config: PPOConfig, trainer: Trainer, placement: Placement, chunk: int, options: dict[str, Any] | None
+) -> Programs:
     """A chunk of `chunk` iterations, the divergence guard and (with `config.eval_envs`) the
     evaluation, compiled for `placement.template`."""
     template = placement.template
-    step = jax.jit(jax.vmap(lambda s: trainer.run(s, chunk)),
-                   out_shardings=(placement.shardings, placement.by_seed)).lower(template).compile(options)
+    step = (
+        jax.jit(jax.vmap(lambda s: trainer.run(s, chunk)), out_shardings=(placement.shardings, placement.by_seed))
+        .lower(template)
+        .compile(options)
+    )
     # A program of its own (rather than another output of `step`), so that the guard cannot
     # change how XLA fuses the training computation.
     finite = jax.jit(jax.vmap(_all_finite)).lower(template.params).compile(options)
-    evaluate = (_compile_evaluation(config, trainer, template, placement.keys, options)
-                if config.eval_envs else None)
+    evaluate = _compile_evaluation(config, trainer, template, placement.keys, options) if config.eval_envs else None
     return Programs(chunk, step, finite, evaluate)
 
 
@@ -308,13 +323,17 @@ def dispatch_chunk(programs: Programs, state: TrainState, done: int, keys: jax.A
     when one is due (evaluates_after)."""
     state, metrics = programs.step(state)
     done += programs.chunk
-    evaluated = (programs.evaluate(state, keys, jnp.int32(done))
-                 if programs.evaluate is not None and evaluates_after(done, programs.chunk, iterations) else None)
+    evaluated = (
+        programs.evaluate(state, keys, jnp.int32(done))
+        if programs.evaluate is not None and evaluates_after(done, programs.chunk, iterations)
+        else None
+    )
     return InFlight(done, state, metrics, programs.finite(state.params), evaluated)
 
 
-def host_metrics(programs: Programs, chunk: InFlight, layout: sharding.Layout,
-                 local_seeds: int) -> dict[str, np.ndarray]:
+def host_metrics(
+    programs: Programs, chunk: InFlight, layout: sharding.Layout, local_seeds: int
+) -> dict[str, np.ndarray]:
     """A chunk's metrics of this process's `local_seeds` seeds on the host ([seeds, chunk, ...]),
     padding dropped, with the evaluation's columns when the run evaluates (_at_chunk_end)."""
     host = layout.host(chunk.metrics)
@@ -328,18 +347,25 @@ def host_metrics(programs: Programs, chunk: InFlight, layout: sharding.Layout,
 class Outcome:
     """How the chunks ended: the newest state whose metrics are all on the host, and why it stopped."""
 
-    state: TrainState                      # padded, on the devices
-    done: int                              # its iteration
-    pieces: list[dict[str, np.ndarray]]    # host metrics of iterations 1..done
-    checkpoint: Path | None                # the newest complete checkpoint, written or resumed from
-    stop_reason: str | None                # None (ran to the end), "interrupted" or "diverged"
-    diverged: dict[int, int]               # seed -> first bad iteration (1-based)
+    state: TrainState  # padded, on the devices
+    done: int  # its iteration
+    pieces: list[dict[str, np.ndarray]]  # host metrics of iterations 1..done
+    checkpoint: Path | None  # the newest complete checkpoint, written or resumed from
+    stop_reason: str | None  # None (ran to the end), "interrupted" or "diverged"
+    diverged: dict[int, int]  # seed -> first bad iteration (1-based)
 
 
-def run_chunks(programs: Programs, placement: Placement, seeds: Sequence[int], start: Start, iterations: int, *,
-               progress: Callable[[int, dict[str, np.ndarray]], None] | None = None,
-               should_stop: Callable[[], bool] | None = None,
-               checkpoints: CheckpointPlan | None = None) -> Outcome:
+def run_chunks(
+    programs: Programs,
+    placement: Placement,
+    seeds: Sequence[int],
+    start: Start,
+    iterations: int,
+    *,
+    progress: Callable[[int, dict[str, np.ndarray]], None] | None = None,
+    should_stop: Callable[[], bool] | None = None,
+    checkpoints: CheckpointPlan | None = None,
+) -> Outcome:
     """Runs the chunks from `start` to `iterations`. The next chunk is dispatched before the
     previous chunk's metrics are pulled to the host, so the device does not wait on the host; on
     the host each chunk's metrics are checked for NaN/Inf (a bad seed on any process stops every
@@ -368,8 +394,9 @@ def run_chunks(programs: Programs, placement: Placement, seeds: Sequence[int], s
             pieces.append(host)
             final, final_done = pending.state, pending.done
             first = pending.done - programs.chunk
-            bad = sharding.union_over_processes(   # every process stops at the same chunk
-                diverged_seeds(host, layout.host(pending.params_finite), first, local_seeds), seeds)
+            bad = sharding.union_over_processes(  # every process stops at the same chunk
+                diverged_seeds(host, layout.host(pending.params_finite), first, local_seeds), seeds
+            )
             if bad:
                 stop_reason, diverged = "diverged", bad
                 break
@@ -387,19 +414,35 @@ def run_chunks(programs: Programs, placement: Placement, seeds: Sequence[int], s
 
 def _saver(plan: CheckpointPlan, layout: sharding.Layout, chunk: int) -> Callable[..., Path]:
     """`save(state, done, pieces) -> checkpoint folder`: the unpadded state and the host metrics so far."""
+
     def save(state: TrainState, done: int, pieces: list[dict[str, np.ndarray]]) -> Path:
-        return ckpt.save(plan.directory, layout.unpad(state), _joined(pieces), iteration=done, chunk=chunk,
-                         run_config=plan.run_config, keep=plan.keep)
+        return ckpt.save(
+            plan.directory,
+            layout.unpad(state),
+            _joined(pieces),
+            iteration=done,
+            chunk=chunk,
+            run_config=plan.run_config,
+            keep=plan.keep,
+        )
 
     return save
 
 
-def run_seeds(config: PPOConfig, env: Any, seeds: Sequence[int], hparams: Hyperparams | None = None,
-              progress: Callable[[int, dict[str, np.ndarray]], None] | None = None,
-              chunk: int | None = None, *, checkpoints: CheckpointPlan | None = None,
-              should_stop: Callable[[], bool] | None = None, devices: int | None = None,
-              env_shards: int | None = None,
-              setup: Callable[[TrainState], TrainState] | None = None) -> RunResult:
+def run_seeds(
+    config: PPOConfig,
+    env: Any,
+    seeds: Sequence[int],
+    hparams: Hyperparams | None = None,
+    progress: Callable[[int, dict[str, np.ndarray]], None] | None = None,
+    chunk: int | None = None,
+    *,
+    checkpoints: CheckpointPlan | None = None,
+    should_stop: Callable[[], bool] | None = None,
+    devices: int | None = None,
+    env_shards: int | None = None,
+    setup: Callable[[TrainState], TrainState] | None = None,
+) -> RunResult:
     """Trains every seed in one vmapped program; `hparams` (optional) has a leading seeds axis.
 
     `progress(iterations_done, metrics_of_chunk)` is called on the host after each chunk, and
@@ -416,7 +459,7 @@ def run_seeds(config: PPOConfig, env: Any, seeds: Sequence[int], hparams: Hyperp
     keys = seed_keys(seeds)
     options = compiler_options()
 
-    begin = time.perf_counter()   # compile time: everything up to the first chunk's dispatch
+    begin = time.perf_counter()  # compile time: everything up to the first chunk's dispatch
     vinit = vmapped_init(trainer, hparams, setup)
     placement = place_run(vinit, keys, hparams, config.envs_per_seed, devices, env_shards)
     if checkpoints is not None and checkpoints.resume:
@@ -431,12 +474,31 @@ def run_seeds(config: PPOConfig, env: Any, seeds: Sequence[int], hparams: Hyperp
     if progress is not None:
         progress(start.done, None)
     begin = time.perf_counter()
-    end = run_chunks(programs, placement, seeds, start, config.iterations, progress=progress,
-                     should_stop=should_stop, checkpoints=checkpoints)
+    end = run_chunks(
+        programs,
+        placement,
+        seeds,
+        start,
+        config.iterations,
+        progress=progress,
+        should_stop=should_stop,
+        checkpoints=checkpoints,
+    )
     jax.block_until_ready(end.state)
     run_seconds = time.perf_counter() - begin
 
     layout = placement.layout
-    return RunResult(config, seeds[layout.local_block], _joined(end.pieces), layout.unpad(end.state), compile_seconds,
-                     run_seconds, iterations_done=end.done, resumed_from=start.done, stop_reason=end.stop_reason,
-                     diverged=end.diverged, checkpoint=end.checkpoint, mesh=layout.describe())
+    return RunResult(
+        config,
+        seeds[layout.local_block],
+        _joined(end.pieces),
+        layout.unpad(end.state),
+        compile_seconds,
+        run_seconds,
+        iterations_done=end.done,
+        resumed_from=start.done,
+        stop_reason=end.stop_reason,
+        diverged=end.diverged,
+        checkpoint=end.checkpoint,
+        mesh=layout.describe(),
+    )

@@ -13,7 +13,7 @@ from typing import Any
 
 import jax
 
-CACHE_MAX_BYTES = 8 << 30   # the persistent compilation cache's size limit (least recently used go first)
+CACHE_MAX_BYTES = 8 << 30  # the persistent compilation cache's size limit (least recently used go first)
 
 
 def configure_runtime() -> None:
@@ -60,7 +60,7 @@ def stamp_unstamped_cache_entries(path: Path) -> int:
             if not stamp.exists():
                 stamp.write_bytes(entry.stat().st_mtime_ns.to_bytes(8, "little"))
                 stamped += 1
-        except OSError:   # removed meanwhile by another process's eviction, or a read-only folder
+        except OSError:  # removed meanwhile by another process's eviction, or a read-only folder
             continue
     return stamped
 

@@ -51,6 +51,7 @@ COORDINATOR, NUM_PROCESSES, PROCESS_ID = "JAX_COORDINATOR_ADDRESS", "JAX_NUM_PRO
 
 # ---- the distributed runtime ------------------------------------------------------------------------
 
+
 def distributed_requested() -> bool:
     return bool(os.environ.get(COORDINATOR))
 
@@ -64,6 +65,7 @@ def initialize_distributed() -> bool:
     if not distributed_requested():
         return False
     if not jax.distributed.is_initialized():
+
         def env_int(name: str) -> int | None:
             text = os.environ.get(name)
             if text is None:
@@ -121,13 +123,14 @@ def union_over_processes(found: dict[int, int], seeds: Sequence[int]) -> dict[in
 
 # ---- the layout ---------------------------------------------------------------------------------
 
+
 @dataclasses.dataclass(frozen=True)
 class Layout:
     """How one run's seeds and envs lie on the devices; every method is pure given the mesh."""
 
-    mesh: Any                  # jax.sharding.Mesh with axes AXES
-    num_seeds: int             # the run's seeds
-    padded_seeds: int          # num_seeds rounded up to a multiple of the "seeds" axis
+    mesh: Any  # jax.sharding.Mesh with axes AXES
+    num_seeds: int  # the run's seeds
+    padded_seeds: int  # num_seeds rounded up to a multiple of the "seeds" axis
     envs_per_seed: int
 
     @property
@@ -144,8 +147,7 @@ class Layout:
         import jax
 
         me = jax.process_index()
-        rows = [r for r in range(self.seed_shards)
-                if any(d.process_index == me for d in self.mesh.devices[r])]
+        rows = [r for r in range(self.seed_shards) if any(d.process_index == me for d in self.mesh.devices[r])]
         per = self.padded_seeds // self.seed_shards
         start, stop = min(rows) * per, (max(rows) + 1) * per
         return slice(min(start, self.num_seeds), min(stop, self.num_seeds))
@@ -154,9 +156,12 @@ class Layout:
         """What summary.json records as `mesh`."""
         import jax
 
-        return {"axes": {"seeds": self.seed_shards, "envs": self.env_shards},
-                "devices": int(self.mesh.devices.size), "processes": jax.process_count(),
-                "padded_seeds": self.padded_seeds - self.num_seeds}
+        return {
+            "axes": {"seeds": self.seed_shards, "envs": self.env_shards},
+            "devices": int(self.mesh.devices.size),
+            "processes": jax.process_count(),
+            "padded_seeds": self.padded_seeds - self.num_seeds,
+        }
 
     # -- shardings
     def _sharding(self, *spec: str | None) -> Any:
@@ -177,16 +182,16 @@ class Layout:
             return envs if len(x.shape) >= 2 and x.shape[1] == self.envs_per_seed else seeds
 
         by_seed = jax.tree_util.tree_map(lambda _: seeds, state)
-        return by_seed.replace(env_state=jax.tree_util.tree_map(per_env, state.env_state),
-                               return_scaler=by_seed.return_scaler._replace(
-                                   returns=per_env(state.return_scaler.returns)))
+        return by_seed.replace(
+            env_state=jax.tree_util.tree_map(per_env, state.env_state),
+            return_scaler=by_seed.return_scaler._replace(returns=per_env(state.return_scaler.returns)),
+        )
 
     def abstract(self, tree: Any, shardings: Any) -> Any:
         """`tree`'s shapes and dtypes with `shardings`, to lower a program for sharded inputs."""
         import jax
 
-        return jax.tree_util.tree_map(lambda x, s: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=s),
-                                      tree, shardings)
+        return jax.tree_util.tree_map(lambda x, s: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=s), tree, shardings)
 
     # -- moving data
     def pad(self, tree: Any) -> Any:
@@ -204,7 +209,7 @@ class Layout:
 
         if self.padded_seeds == self.num_seeds or tree is None:
             return tree
-        return jax.tree_util.tree_map(lambda x: x[:self.num_seeds], tree)
+        return jax.tree_util.tree_map(lambda x: x[: self.num_seeds], tree)
 
     def place(self, tree: Any, shardings: Any) -> Any:
         """Host values (the same on every process) as global arrays laid out by `shardings`."""
@@ -242,7 +247,7 @@ class Layout:
                 shards.setdefault(shard.index[0].start or 0, shard.data)
             local = np.concatenate([np.asarray(shards[k]) for k in sorted(shards)])
             first = min(shards)
-            return local[block.start - first:block.stop - first]
+            return local[block.start - first : block.stop - first]
 
         return jax.tree_util.tree_map(one, tree)
 
@@ -273,13 +278,16 @@ def check_devices(devices: int | None) -> int:
     if devices is None:
         return available
     if type(devices) is not int or not 1 <= devices <= available:
-        raise ConfigError(f"--devices {devices!r} is invalid; allowed: an integer in [1, {available}] "
-                          f"(the local devices this process sees)")
+        raise ConfigError(
+            f"--devices {devices!r} is invalid; allowed: an integer in [1, {available}] "
+            f"(the local devices this process sees)"
+        )
     return devices
 
 
-def make_layout(num_seeds: int, envs_per_seed: int, devices: int | None = None,
-                env_shards: int | None = None) -> Layout:
+def make_layout(
+    num_seeds: int, envs_per_seed: int, devices: int | None = None, env_shards: int | None = None
+) -> Layout:
     """The mesh for a run: `devices` local devices of every process (default all of them), of which
     `env_shards` (a divisor of the local count; default 1) split each seed's envs; the rest split
     the seeds. The default keeps every seed on one device, so results are those of one device bit
@@ -293,12 +301,16 @@ def make_layout(num_seeds: int, envs_per_seed: int, devices: int | None = None,
     total = local * processes
     env_shards = 1 if env_shards is None else env_shards
     if type(env_shards) is not int or env_shards < 1 or local % env_shards:
-        raise ConfigError(f"env_shards={env_shards!r} is invalid; allowed: a divisor of the {local} local "
-                          "devices (a seed's envs never span processes)")
+        raise ConfigError(
+            f"env_shards={env_shards!r} is invalid; allowed: a divisor of the {local} local "
+            "devices (a seed's envs never span processes)"
+        )
     if envs_per_seed % env_shards:
         fitting = max(e for e in _divisors(local) if envs_per_seed % e == 0)
-        raise ConfigError(f"envs per seed ({envs_per_seed}) do not divide over {env_shards} devices; "
-                          f"allowed: env_shards dividing num_envs, e.g. {fitting}")
+        raise ConfigError(
+            f"envs per seed ({envs_per_seed}) do not divide over {env_shards} devices; "
+            f"allowed: env_shards dividing num_envs, e.g. {fitting}"
+        )
     # Process-major, so that each process's devices hold a contiguous block of seeds.
     by_process = [[d for d in jax.devices() if d.process_index == p][:local] for p in range(processes)]
     grid = np.array([d for devs in by_process for d in devs], dtype=object).reshape(total // env_shards, env_shards)
