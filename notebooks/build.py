@@ -187,9 +187,9 @@ def header(nb: Notebook, saved: str | None = None) -> str:
             f"**Saved outputs.** {saved}")
 
 
-def notebook(nb: Notebook, saved: str | None = None) -> nbformat.NotebookNode:
+def notebook(nb: Notebook) -> nbformat.NotebookNode:
     """The notebook without outputs; cell ids are stable, so that a rebuild changes only the cells that changed."""
-    cells = [new_markdown_cell(header(nb, saved)), new_code_cell(SETUP), *copy.deepcopy(nb.cells)]
+    cells = [new_markdown_cell(header(nb)), new_code_cell(SETUP), *copy.deepcopy(nb.cells)]
     for i, cell in enumerate(cells):
         cell.id = f"{nb.name}-{i}"
     return new_notebook(cells=cells, metadata={"kernelspec": {"name": "python3", "display_name": "Python 3",

@@ -168,3 +168,111 @@ def test_normalize_mean_zero_std_one():
     assert abs(z.mean()) < 1e-5
     assert abs(z.std() - 1.0) < 1e-5
     np.testing.assert_allclose(z, (x - x.mean()) / x.std(), rtol=1e-4, atol=1e-5)
+
+
+# ---- the estimator switch: "gae" is `gae` itself, "brax" is Brax's compute_gae ----------------------
+
+
+def _consistent_unroll(seed: int, t_len: int = 5, n: int = 16):
+    """A random unroll as a trainer records it: `next_values[t]` is V of the observation step t
+    reached, so where step t did not end an episode it is V(obs[t+1]) = values[t+1]; where it did,
+    it is V of the final observation (another number: obs[t+1] is the next episode's first). Every
+    kind of step occurs, also at the last one: terminations, truncations, both in one env."""
+    rng = np.random.default_rng(seed)
+    rewards = rng.normal(size=(t_len, n)).astype(np.float32)
+    values = rng.normal(size=(t_len, n)).astype(np.float32)
+    bootstrap = rng.normal(size=(n,)).astype(np.float32)
+    kind = rng.choice(3, size=(t_len, n), p=[0.6, 0.2, 0.2])  # 0 runs on, 1 terminated, 2 truncated
+    kind[-1, :3] = (0, 1, 2)
+    kind[:, 3] = np.resize([2, 0, 1, 0, 2], t_len)  # a truncation at the start, then both kinds
+    terminated, truncated = kind == 1, kind == 2
+    next_values = np.concatenate([values[1:], bootstrap[None]], axis=0)
+    ends = terminated | truncated
+    next_values[ends] = rng.normal(size=int(ends.sum())).astype(np.float32)
+    return rewards, values, next_values, terminated, truncated
+
+
+def _brax_compute_gae(rewards, values, next_values, terminated, truncated, gamma, lam):
+    """brax.training.agents.ppo.losses.compute_gae on our arguments: (advantages, vs). Its
+    bootstrap value is V of the last step's next observation; its own `values[t+1]` comes from
+    `values`, so the agreement also checks that our next_values may stand in for it."""
+    from brax.training.agents.ppo.losses import compute_gae
+
+    vs, advantages = compute_gae(
+        truncation=jnp.asarray(truncated, jnp.float32),
+        termination=jnp.asarray(terminated, jnp.float32),
+        rewards=jnp.asarray(rewards),
+        values=jnp.asarray(values),
+        bootstrap_value=jnp.asarray(next_values[-1]),
+        lambda_=lam,
+        discount=gamma,
+    )
+    return np.asarray(advantages), np.asarray(vs)
+
+
+def _estimate(estimator, rollout, gamma=0.97, lam=0.95, segment=None):
+    rewards, values, next_values, terminated, truncated = rollout
+    a, targets = adv.estimate(
+        estimator,
+        jnp.asarray(rewards),
+        jnp.asarray(values),
+        jnp.asarray(next_values),
+        jnp.asarray(terminated),
+        jnp.asarray(truncated),
+        gamma,
+        lam,
+        segment,
+    )
+    return np.asarray(a), np.asarray(targets)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("short_recursion", [0, adv.SHORT_RECURSION])
+def test_brax_estimator_is_braxs_compute_gae(seed, short_recursion, monkeypatch):
+    """Both the policy's advantages and the value targets, looped and unrolled."""
+    monkeypatch.setattr(adv, "SHORT_RECURSION", short_recursion)
+    rollout = _consistent_unroll(seed)
+    got_a, got_vs = _estimate("brax", rollout)
+    ref_a, ref_vs = _brax_compute_gae(*rollout, 0.97, 0.95)
+    assert got_a.shape == got_vs.shape == (5, 16)
+    np.testing.assert_allclose(got_a, ref_a, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(got_vs, ref_vs, rtol=1e-5, atol=1e-6)
+    # What sets it apart from GAE: a truncated step is dropped (advantage 0, target V itself), and
+    # the advantage is not vs - V.
+    truncated, values = rollout[4], rollout[1]
+    assert np.all(got_a[truncated] == 0.0) and np.array_equal(got_vs[truncated], values[truncated])
+    gae_a, gae_targets = _estimate("gae", rollout)
+    assert np.abs(got_a - gae_a).max() > 0.05 and np.abs(got_vs - gae_targets).max() > 0.05
+    assert np.abs(got_a - (got_vs - values)).max() > 0.05
+
+
+@pytest.mark.parametrize("segment", [1, 2, 3])
+def test_brax_estimator_in_segments_is_compute_gae_of_each_unroll(segment):
+    """`segment=L` (the rollout-wide estimate with unroll_length) is Brax's loss on each unroll of
+    L steps, bootstrapped from V of the observation its last step reached."""
+    rollout = _consistent_unroll(3, t_len=6)
+    got_a, got_vs = _estimate("brax", rollout, segment=segment)
+    pieces = [_brax_compute_gae(*(x[t : t + segment] for x in rollout), 0.97, 0.95) for t in range(0, 6, segment)]
+    np.testing.assert_allclose(got_a, np.concatenate([a for a, _ in pieces]), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(got_vs, np.concatenate([v for _, v in pieces]), rtol=1e-5, atol=1e-6)
+    whole, _ = _estimate("brax", rollout)
+    assert np.abs(got_a - whole).max() > 1e-2  # the cut changes the estimate
+
+
+@pytest.mark.parametrize("segment", [None, 2])
+def test_gae_estimator_is_gae_bit_for_bit(segment):
+    rollout = _consistent_unroll(4, t_len=6)
+    args = [jnp.asarray(x) for x in rollout]
+    for got, want in zip(
+        adv.estimate("gae", *args, 0.97, 0.95, segment), adv.gae(*args, 0.97, 0.95, segment=segment), strict=True
+    ):
+        np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+
+
+def test_estimators_are_the_configs_choices():
+    from ppo_jax.core.config import ADVANTAGE_ESTIMATORS, ConfigError, PPOConfig
+
+    assert tuple(adv.ESTIMATORS) == ADVANTAGE_ESTIMATORS
+    assert PPOConfig().advantage_estimator == "gae"
+    with pytest.raises(ConfigError, match=r"^advantage_estimator='vtrace' is not known; allowed: gae, brax$"):
+        PPOConfig(advantage_estimator="vtrace").validate()

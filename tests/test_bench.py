@@ -216,6 +216,9 @@ def test_brax_settings_take_the_batch_shape_of_the_config_and_the_rest_of_the_pr
         (["bench", "double-peak", "--steps", "-5"], "--steps -5 is invalid"),
         (["bench", "double-peak", "--vs-brax"], "--vs-brax needs an MJX task"),
         (["bench", "swimmer", "--vs-brax"], "brax has no MJX swimmer"),
+        (["bench", "double-peak", "--brax-seeds", "2"], "--brax-seeds 2 needs --vs-brax"),
+        (["bench", "ant", "--vs-brax", "--brax-seeds", "0"], "--brax-seeds 0 is invalid; allowed: an integer >= 1"),
+        (["bench", "ant", "--vs-brax", "--brax-seeds", "x"], "--brax-seeds: invalid int value: 'x'"),
         (["bench", "hopper", "--preset", "fast"], "--preset 'fast' does not apply"),
         (["bench", "double-peak", "--envs", "3", "--set", "minibatches=2"], "not divisible into minibatches"),
     ],
@@ -312,7 +315,7 @@ def test_the_baselines_are_measured_before_our_trainer_so_a_cut_short_run_keeps_
         calls.append("raw stepping" + (" + auto-reset" if auto_reset else ""))
         return {"what": calls[-1], "envs": num_envs, "steps_per_second": 2.0}
 
-    def brax(brax_env, env_steps, settings):
+    def brax(brax_env, env_steps, settings, num_evals=6, seed=0):
         # What a cut-short run's file holds when Brax's row is written: the raw rows measured so far.
         saved = json.loads(out.joinpath("bench.json").read_text()) if calls else {"results": []}
         assert [r["what"] for r in saved["results"]] == calls
@@ -390,3 +393,134 @@ def test_the_baselines_are_measured_before_our_trainer_so_a_cut_short_run_keeps_
         ("brax.training.agents.ppo", "", "1.00"),
         ("ppo-jax trainer", "", "1.50"),
     ]
+
+
+def _brax_eval_steps(num_timesteps, num_evals, steps_per_iteration):
+    """The env steps at which brax.training.agents.ppo.train calls its progress_fn with an
+    evaluation: 0, then after each of num_evals - 1 epochs (its own formula)."""
+    epochs = max(num_evals - 1, 1)
+    per_epoch = -(-num_timesteps // (epochs * steps_per_iteration))
+    return [k * per_epoch * steps_per_iteration for k in range(epochs + 1)]
+
+
+def test_brax_seeds_run_in_order_before_ours_and_the_table_and_figure_hold_them(monkeypatch, tmp_path):
+    """--brax-seeds 3: Brax's trainer runs for seeds 0, 1, 2, one after another, before our rows,
+    each row written to bench.json as it comes; Brax evaluates at our evaluation steps; the
+    equal-step table gives Brax's mean and [min, max] beside ours, and eval_curves.png/.svg draw
+    every Brax seed, their mean and our seeds' mean."""
+    out = tmp_path / "seeds"
+    calls = []
+    brax_returns = {0: [0.0, 10.0, 20.0, 30.0, 40.0], 1: [0.0, 12.0, 26.0, 30.0, 50.0], 2: [0.0, 8.0, 23.0, 33.0, 45.0]}
+
+    def brax(brax_env, env_steps, settings, num_evals=6, seed=0):
+        saved = json.loads(out.joinpath("bench.json").read_text())["results"] if calls else []
+        assert [(r["what"], r.get("seed")) for r in saved] == [("brax.training.agents.ppo", s) for s in range(seed)]
+        calls.append(f"brax seed {seed}")
+        steps = _brax_eval_steps(env_steps, num_evals, settings.steps_per_iteration)
+        return {
+            "what": "brax.training.agents.ppo",
+            "seed": seed,
+            "envs": settings.num_envs,
+            "steps_per_second": 1.0 + seed,
+            "eval_steps": steps,
+            "eval_returns": brax_returns[seed],
+            "eval_return": brax_returns[seed][-1],
+        }
+
+    def ours(config, env, seeds, chunks, eval_envs):
+        calls.append(f"ours x{seeds}")
+        length = config.iterations // chunks
+        steps = [(i + 1) * length * config.batch_size for i in range(chunks)]
+        returns = [[10.0 * (i + 1) + s for s in range(seeds)] for i in range(chunks)]
+        return {
+            "what": "ppo-jax trainer",
+            "seeds": seeds,
+            "envs_per_seed": config.envs_per_seed,
+            "steps_per_second": 4.0,
+            "eval_steps": steps,
+            "eval_returns": returns,
+            "eval_return": returns[-1],
+        }
+
+    monkeypatch.setattr(bench, "brax_throughput", brax)
+    monkeypatch.setattr(bench, "trainer_throughput", ours)
+    monkeypatch.setattr(type(envs.make("inverted-pendulum")), "brax_env", None)  # never built here
+    argv = ["bench", "inverted-pendulum", "--seeds", "4", "--envs", "64", "--steps", "64000", "--no-raw"]
+    assert main(argv + ["--vs-brax", "--brax-seeds", "3", "--out", str(out)]) == 0
+    assert calls == ["brax seed 0", "brax seed 1", "brax seed 2", "ours x4"]
+    record = json.loads((out / "bench.json").read_text())
+    assert record["complete"] is True
+    ours_row = record["results"][-1]
+    # Brax's evaluations fall on ours (plus its untrained one at step 0).
+    assert record["results"][0]["eval_steps"] == [0] + ours_row["eval_steps"]
+
+    (table,) = record["eval_at_equal_steps"]
+    column = "brax 3 seeds [min, max]"
+    first_step = ours_row["eval_steps"][0]
+    assert table[0]["env steps per seed"] == f"{first_step:,}"
+    assert table[0][column] == f"10.0 [8.0, 12.0] (at {first_step:,})"
+    assert table[-1][column] == f"45.0 [40.0, 50.0] (at {ours_row['eval_steps'][-1]:,})"
+    assert table[-1]["ppo-jax 4 seeds x 64 envs"].startswith("41.5 [")  # mean of 40..43 and its CI
+    # Speed: each Brax seed its own row; ours against the mean of Brax's rates (1, 2, 3).
+    assert [(r["batch"], r["/ brax"]) for r in record["table"]] == [
+        ("64 envs, seed 0", "0.50"),
+        ("64 envs, seed 1", "1.00"),
+        ("64 envs, seed 2", "1.50"),
+        ("4 seeds x 64 envs", "2.00"),
+    ]
+
+    (panel,) = bench.eval_curves(record["results"])
+    assert [b["seed"] for b in panel["brax"]] == [0, 1, 2]
+    np.testing.assert_allclose(panel["brax_mean"]["returns"], [0.0, 10.0, 23.0, 31.0, 45.0])
+    (curve,) = panel["ours"]
+    np.testing.assert_allclose(curve["mean"], [11.5, 21.5, 31.5, 41.5])
+    assert curve["low"][0] < 11.5 < curve["high"][0]
+    assert (out / "eval_curves.png").stat().st_size > 0
+    svg = (out / "eval_curves.svg").read_text()
+    for gid in ("brax-64-seed-0", "brax-64-seed-1", "brax-64-seed-2", "brax-64-mean", "ours-64-4"):
+        assert f'id="{gid}"' in svg, gid
+
+    # Without --brax-seeds: one Brax run, as before (and no mean line).
+    calls.clear()
+    one = tmp_path / "one"
+    out = one
+    assert main(argv + ["--vs-brax", "--out", str(one)]) == 0
+    assert calls == ["brax seed 0", "ours x4"]
+    (table,) = json.loads((one / "bench.json").read_text())["eval_at_equal_steps"]
+    assert table[0]["brax"] == f"10.0 (at {first_step:,})"
+    assert 'id="brax-64-mean"' not in (one / "eval_curves.svg").read_text()
+
+
+def test_eval_curves_interpolate_brax_seeds_onto_the_first_seeds_steps():
+    ours = {
+        "what": "ppo-jax trainer",
+        "seeds": 2,
+        "envs_per_seed": 4,
+        "eval_steps": [100, 200],
+        "eval_returns": [[1.0, 3.0], [2.0, 6.0]],
+    }
+    brax = [
+        {
+            "what": "brax.training.agents.ppo",
+            "seed": 0,
+            "envs": 4,
+            "eval_steps": [0, 100, 200],
+            "eval_returns": [0.0, 10.0, 20.0],
+        },
+        {
+            "what": "brax.training.agents.ppo",
+            "seed": 1,
+            "envs": 4,
+            "eval_steps": [0, 50, 250],
+            "eval_returns": [0.0, 5.0, None],
+        },
+        {"what": "brax.training.agents.ppo", "seed": 2, "envs": 8, "eval_steps": [0, 100], "eval_returns": [7.0, 7.0]},
+    ]
+    (panel,) = bench.eval_curves([ours, *brax])
+    assert [b["seed"] for b in panel["brax"]] == [0, 1]  # the 8-env run is another panel's
+    assert panel["brax"][1] == {"seed": 1, "steps": [0, 50], "returns": [0.0, 5.0]}  # no return: no point
+    # seed 1 at 100 and 200: held at its last value, 5 (np.interp does not extrapolate)
+    np.testing.assert_allclose(panel["brax_mean"]["returns"], [0.0, 7.5, 12.5])
+    np.testing.assert_allclose(panel["ours"][0]["mean"], [2.0, 4.0])
+    ((header, body),) = bench.equal_step_tables([ours, *brax])
+    assert header[-1] == "brax 2 seeds [min, max]" and body[0][-1] == "7.5 [5.0, 10.0] (at 100)"

@@ -58,3 +58,48 @@ def test_an_unbatched_key_is_initialised_once_and_broadcast():
     init = init_one_at_a_time(lambda k: jax.random.normal(k, (3,)))
     out = jax.vmap(lambda k, x: init(k) + x, in_axes=(None, 0))(jax.random.key(0), jnp.zeros((5, 3)))
     np.testing.assert_array_equal(np.asarray(out), np.broadcast_to(np.asarray(init(jax.random.key(0))), (5, 3)))
+
+
+def test_lecun_uniform_kernels_have_variance_one_over_fan_in_and_zero_biases():
+    """Brax's MLP initialisation (`kernel_init="lecun_uniform"`): every kernel, heads included,
+    U(-sqrt(3 / fan_in), sqrt(3 / fan_in)), every bias 0. A Gaussian policy with a state-dependent
+    std (the Brax preset's) has both heads; the value net has its own head of one output."""
+    config = CONFIG.replace(kernel_init="lecun_uniform", hidden_sizes=(512, 512), state_dependent_std=True)
+    family = make_family(config, Box(low=-np.ones(3), high=np.ones(3)))
+    params = make_networks(config, family).init(jax.random.key(0), OBS)
+    layers = {
+        f"{net}/{'/'.join(str(getattr(k, 'key', k)) for k in path[:-1])}": np.asarray(leaf)
+        for net in ("policy", "value")
+        for path, leaf in jax.tree_util.tree_flatten_with_path(params[net])[0]
+        if getattr(path[-1], "key", None) == "kernel"
+    }
+    assert len(layers) == 4 + 3  # policy: 2 hidden, loc, scale_raw; value: 2 hidden, head
+    for name, kernel in layers.items():
+        fan_in = kernel.shape[0]
+        assert np.abs(kernel).max() <= np.sqrt(3.0 / fan_in), name
+        # Over >= 512 draws a uniform's sample variance has a relative standard error of at most
+        # sqrt(0.8 / 512) = 4%, so 15% is a wide margin; the orthogonal scheme's gains (0.01 on the
+        # policy heads, sqrt 2 on hidden layers) miss 1/fan_in by far more.
+        np.testing.assert_allclose(kernel.var(), 1.0 / fan_in, rtol=0.15, err_msg=name)
+        assert abs(kernel.mean()) < 6.0 * np.sqrt(1.0 / fan_in / kernel.size), name
+    biases = [
+        np.asarray(leaf)
+        for net in ("policy", "value")
+        for path, leaf in jax.tree_util.tree_flatten_with_path(params[net])[0]
+        if getattr(path[-1], "key", None) == "bias"
+    ]
+    assert len(biases) == 7 and all(np.all(b == 0.0) for b in biases)
+    # The parameter tree is the orthogonal scheme's: a checkpoint's layout does not depend on it.
+    orthogonal = make_networks(config.replace(kernel_init="orthogonal"), family).init(jax.random.key(0), OBS)
+    assert jax.tree.structure(orthogonal) == jax.tree.structure(params)
+
+
+def test_kernel_init_is_checked_and_orthogonal_by_default():
+    import pytest
+
+    from ppo_jax.core.config import KERNEL_INITS, PRESETS, ConfigError
+
+    assert PPOConfig().kernel_init == "orthogonal" and KERNEL_INITS == ("orthogonal", "lecun_uniform")
+    assert PRESETS["brax"]["kernel_init"] == "lecun_uniform" and "kernel_init" not in PRESETS["paper"]
+    with pytest.raises(ConfigError, match=r"^kernel_init='he' is not known; allowed: orthogonal, lecun_uniform$"):
+        PPOConfig(kernel_init="he").validate()

@@ -35,7 +35,8 @@ def test_committed_notebook_is_saved_with_the_outputs_of_a_run(name):
     about, _, saved = committed.cells[0].source.partition(SAVED)
     assert about == built.cells[0].source.partition(SAVED)[0]
     # The note says which run produced the outputs, as --execute writes it (not the unexecuted placeholder).
-    assert re.search(r"on \d{4}-\d\d-\d\d, on .*jax \d+(\.\d+)+: the (full|quick) budget.*\. It took \d+ s", saved), saved
+    note = r"on \d{4}-\d\d-\d\d, on .*jax \d+(\.\d+)+: the (full|quick) budget.*\. It took \d+ s"
+    assert re.search(note, saved), saved
     code = [c for c in committed.cells if c.cell_type == "code"]
     assert [c.execution_count for c in code] == list(range(1, len(code) + 1))   # one run, top to bottom
     assert not [o for o in _outputs(committed) if o.output_type == "error"]

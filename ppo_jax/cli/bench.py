@@ -1,14 +1,18 @@
 """`ppo-jax bench`: raw env stepping, this trainer and (with --vs-brax) Brax's PPO, timed in one process.
 
     ppo-jax bench ENV [--preset brax|paper] [--seeds S [S ...]] [--envs E [E ...]] [--steps T]
-                  [--repeats R] [--no-raw] [--vs-brax] [--set KEY=VALUE ...] [--out DIR]
+                  [--repeats R] [--no-raw] [--vs-brax [--brax-seeds N]] [--set KEY=VALUE ...] [--out DIR]
 
 For every E in --envs, in this order: raw stepping of E envs (no policy, no learning; with and
 without the auto-reset; --no-raw leaves it out); with --vs-brax, Brax's own trainer on the same
-env and preset for T steps; and this trainer with each S in --seeds vmapped (E envs per seed, T
-env steps per seed, the first quarter a warm-up). The baselines come first, so that a run cut
-short keeps them. Prints a table (steps/s, ratios to raw stepping and to Brax, eval return at
-equal steps) and writes DIR/bench.json (device, versions, batch shapes, every timing).
+env and preset for T steps, once per seed 0..N-1 (--brax-seeds N, default 1), one after another;
+and this trainer with each S in --seeds vmapped (E envs per seed, T env steps per seed, the first
+quarter a warm-up). The baselines come first, so that a run cut short keeps them. Brax evaluates
+at the same env steps as ours (after each quarter of the run). Prints a table (steps/s, ratios to
+raw stepping and to Brax) and the eval return at equal steps (ours: mean and 95% CI over seeds;
+Brax: mean and [min, max] over its seeds), and writes DIR/bench.json (device, versions, batch
+shapes, every timing) and DIR/eval_curves.png and .svg (eval return against env steps), each
+rewritten as results come.
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ from ppo_jax.cli.common import print_table, split_sets
 from ppo_jax.core.config import ConfigError
 
 CHUNKS = 4  # the trainer's run is split into 4 equal chunks: 1 warm-up, 3 timed
+CURVES = "eval_curves.png"  # the figure of eval return against env steps (and .svg beside it)
 RAW_STEPS = 100  # env steps per raw-stepping program: a jitted 100-step scan of vmap(env.step), as raw MJX
 # throughput is usually quoted
 
@@ -73,6 +78,11 @@ def plan_bench(args: argparse.Namespace) -> dict[str, Any]:
         )
     if args.vs_brax and args.env == "swimmer":
         raise ConfigError("--vs-brax: brax has no MJX swimmer (ours is built here); allowed: another MJX task")
+    if args.brax_seeds is not None and not args.vs_brax:
+        raise ConfigError(f"--brax-seeds {args.brax_seeds} needs --vs-brax; allowed: add --vs-brax, or leave it out")
+    brax_seeds = 1 if args.brax_seeds is None else args.brax_seeds
+    if brax_seeds < 1:
+        raise ConfigError(f"--brax-seeds {brax_seeds} is invalid; allowed: an integer >= 1")
     configs = []
     for envs_per_seed in env_counts:
         batch = envs_per_seed * base.steps_per_env
@@ -100,6 +110,7 @@ def plan_bench(args: argparse.Namespace) -> dict[str, Any]:
         "env": env,
         "preset": preset,
         "seeds": seeds,
+        "brax_seeds": brax_seeds,
         "configs": configs,
         "out": out,
         "devices": devices,
@@ -117,6 +128,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
     configure_runtime()
     env, rows = plan["env"], []
+    title = f"{plan['env_name']}, preset {plan['preset']}" if plan["preset"] else plan["env_name"]
 
     def record() -> dict[str, Any]:
         table = bench.format_table(rows)
@@ -136,9 +148,12 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
     def report(row: dict[str, Any]) -> None:
         rows.append(row)
-        print(f"  {row['what']}: {row['steps_per_second']:,.0f} env steps/s", file=sys.stderr, flush=True)
+        seed = f" (seed {row['seed']})" if "seed" in row else ""
+        print(f"  {row['what']}{seed}: {row['steps_per_second']:,.0f} env steps/s", file=sys.stderr, flush=True)
         # Rewritten (atomically) after every measurement, so a run cut short keeps what it measured.
         atomic.write_json(plan["out"] / "bench.json", dict(record(), complete=False))
+        if row.get("eval_steps"):
+            bench.plot_eval_curves(rows, plan["out"] / CURVES, title=title)
 
     for config in plan["configs"]:
         envs_per_seed = config.envs_per_seed
@@ -154,7 +169,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
         # measured against (bench.json is rewritten after every row).
         if args.vs_brax:
             settings = bench.BraxSettings.matching(config, env.max_episode_steps)
-            report(bench.brax_throughput(env.brax_env, config.env_steps, settings))
+            for seed in range(plan["brax_seeds"]):
+                # num_evals: step 0 and after each of CHUNKS epochs of iterations / CHUNKS, the steps
+                # at which our trainer is evaluated (iterations is a multiple of CHUNKS).
+                report(bench.brax_throughput(env.brax_env, config.env_steps, settings, CHUNKS + 1, seed))
         for seeds in plan["seeds"]:
             report(bench.trainer_throughput(config, env, seeds, CHUNKS, eval_envs=args.eval_envs))
         if plan["devices"]:
@@ -183,6 +201,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
             print(f"{r['seeds']} seeds on {r['devices']} device(s): scaling efficiency {r['scaling_efficiency']:.2f}")
     atomic.write_json(plan["out"] / "bench.json", dict(record(), complete=True))
     print(f"\nwrote {plan['out'] / 'bench.json'}")
+    if (plan["out"] / CURVES).exists():
+        print(f"wrote {plan['out'] / CURVES} and .svg")
     return 0
 
 
@@ -220,6 +240,12 @@ def add_parser(sub: Any) -> None:
         "for each N, with the scaling efficiency steps/s(N) / (N x steps/s(1))",
     )
     bench.add_argument("--vs-brax", action="store_true", help="also time brax.training.agents.ppo.train")
+    bench.add_argument(
+        "--brax-seeds",
+        type=int,
+        metavar="N",
+        help="with --vs-brax: run Brax's trainer for seeds 0..N-1, one after another (default 1)",
+    )
     bench.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config or env.* key")
     bench.add_argument("--out", help="output folder (default runs/bench-ENV-TIMESTAMP)")
     bench.set_defaults(func=cmd_bench)

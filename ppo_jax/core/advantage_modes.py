@@ -3,11 +3,15 @@
 Two modes, one object each, chosen once per trainer by `advantage_mode(config, networks)`:
 
 - `RolloutAdvantages` (recompute_advantages=False): advantages and value targets are computed
-  once over the whole rollout (GAE with the rollout's value net, or the batch-mean baseline) and
-  stored in the batch, which is flat: one row per sample [T * N, ...].
+  once over the whole rollout (with the rollout's value net, restarting every unroll_length steps
+  when it is set; or the batch-mean baseline) and stored in the batch, which is flat: one row per
+  sample [T * N, ...].
 - `MinibatchAdvantages` (recompute_advantages=True, Brax's PPO): the batch is whole unrolls
-  [T / L * N, L, ...] (L = unroll_length), and each minibatch's loss runs GAE over its unrolls
-  with the value net of that moment.
+  [T / L * N, L, ...] (L = unroll_length), and each minibatch's loss estimates over each of its
+  unrolls with the value net of that moment, as Brax's loss does.
+
+Both estimate with `ppo_jax.core.advantages.estimate(config.advantage_estimator, ...)`: GAE, or
+Brax's estimator.
 
 Each mode has the same two pure functions:
 
@@ -33,7 +37,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from ppo_jax.core.advantages import batch_mean_advantages, gae
+from ppo_jax.core.advantages import batch_mean_advantages, estimate
 from ppo_jax.core.config import PPOConfig
 from ppo_jax.core.networks import Networks
 from ppo_jax.core.rollout import Transition
@@ -68,7 +72,8 @@ class RolloutAdvantages:
         if self.value is not None:
             values = self.value.apply(value_params, tr.obs)
             next_values = self.value.apply(value_params, tr.next_obs)
-            advantages, returns = gae(
+            advantages, returns = estimate(
+                config.advantage_estimator,
                 tr.reward,
                 values,
                 next_values,
@@ -106,12 +111,14 @@ class MinibatchAdvantages:
         return jax.tree_util.tree_map(lambda x: split_into_unrolls(x, length), batch), {}
 
     def targets(self, value_params: Any, values: jax.Array, mb: Batch) -> tuple[jax.Array, jax.Array, Metrics]:
-        """GAE and value targets of a minibatch of unrolls ([B, L]) under the current value net
-        (`values` its V(obs)), held constant for the gradient (as Brax's loss does)."""
+        """Advantages and value targets of a minibatch of unrolls ([B, L]) under the current value
+        net (`values` its V(obs)), each unroll on its own, held constant for the gradient (as
+        Brax's loss does)."""
         config = self.config
         next_values = self.value.apply(value_params, mb["next_obs"])
         time_major = lambda x: jnp.swapaxes(x, 0, 1)  # noqa: E731
-        advantages, returns = gae(
+        advantages, returns = estimate(
+            config.advantage_estimator,
             *(time_major(x) for x in (mb["reward"], values, next_values, mb["terminated"], mb["truncated"])),
             config.gamma,
             config.gae_lambda,

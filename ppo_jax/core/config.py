@@ -26,6 +26,13 @@ REWARD_SCALINGS = ("none", "constant", "return-std")
 BASELINES = ("value", "batch-mean")
 ACTIVATIONS = ("tanh", "relu", "swish")
 GAUSSIAN_SCALES = ("exp", "softplus")  # std = exp(log_scale), or softplus(scale_raw) + 1e-3 (Brax's)
+# How advantages and value targets are estimated (ppo_jax.core.advantages.estimate): "gae", or
+# "brax", what Brax's PPO loss computes (its compute_gae: truncated steps dropped, a one-step
+# advantage on the lambda-return of the next step).
+ADVANTAGE_ESTIMATORS = ("gae", "brax")
+# Weight initialisers of the MLPs (ppo_jax.core.networks): "orthogonal" (the paper's code: gain
+# sqrt 2, policy heads 0.01, value head 1), or "lecun_uniform" (Brax's MLP, every layer).
+KERNEL_INITS = ("orthogonal", "lecun_uniform")
 
 # Names of the fields that a `Hyperparams` pytree carries and that `jax.vmap` may map over.
 SWEEPABLE = ("lr", "clip_eps", "kl_beta", "entropy_coef")
@@ -34,12 +41,13 @@ SWEEPABLE = ("lr", "clip_eps", "kl_beta", "entropy_coef")
 # PPO settings for the MJX tasks (`--preset NAME`). `paper`: the paper's MuJoCo hyperparameter
 # table, and the tasks' defaults; its 2000 samples per iteration and minibatches of 64 become
 # 2048 = 32 envs x 64 steps in 32 minibatches (2000 does not divide into 64s), 489 iterations
-# ~ 1M steps. `brax`: Brax's PPO defaults, for side-by-side speed: 4096 envs x 80 steps (Brax's
-# 16 unrolls of 5) = 327,680 samples in 32 minibatches, 4 epochs, its network sizes and swish
-# activations, and its Gaussian: tanh-squashed into the box, std = softplus(raw) + 1e-3 from a
-# head of the policy net (about 0.69 at the start). Ant's control cost 0.5 sum a^2 is ~2.06 per
-# step under a clipped N(0, 1) and ~1.07 under this one, against a survival bonus of 1: with the
-# former, ending episodes early pays.
+# ~ 1M steps. `brax`: Brax's PPO defaults, for side-by-side runs: 4096 envs x 80 steps (Brax's
+# 16 unrolls of 5) = 327,680 samples in 32 minibatches, 4 epochs, its network sizes, swish
+# activations and lecun_uniform initialisation, its advantage estimator, and its Gaussian:
+# tanh-squashed into the box, std = softplus(raw) + 1e-3 from a head of the policy net (about 0.69
+# on average at the start). Ant's control cost 0.5 sum a^2 is ~2.06 per step under a clipped
+# N(0, 1) and ~1.07 under this one, against a survival bonus of 1: with the former, ending
+# episodes early pays. docs/benchmarks.md compares the preset with Brax's PPO line by line.
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": dict(
         network="mlp",
@@ -79,6 +87,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         gae_lambda=0.95,
         unroll_length=5,
         recompute_advantages=True,
+        advantage_estimator="brax",
         lr=3e-4,
         adam_eps=1e-8,
         anneal_lr=False,
@@ -87,6 +96,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         hidden_sizes=(32, 32, 32, 32),
         value_hidden_sizes=(256, 256, 256, 256, 256),
         activation="swish",
+        kernel_init="lecun_uniform",
         normalize_observations=True,
         reward_scaling="constant",
         reward_scale=10.0,
@@ -129,12 +139,14 @@ class PPOConfig:
     # Returns and advantages.
     gamma: float = 0.99
     gae_lambda: float = 0.95
-    # GAE restarts every this many steps of an env's rollout, as Brax's does per unroll (a last
-    # segment may be shorter; None: only at episode ends).
+    # The advantage estimate restarts every this many steps of an env's rollout, as Brax's does per
+    # unroll (a last segment may be shorter; None: only at episode ends).
     unroll_length: int | None = None
-    # Brax's PPO computes each minibatch's GAE in its loss, with the value net of that moment: a
-    # minibatch is then whole unrolls (needs unroll_length dividing batch_size // num_envs).
+    # Brax's PPO estimates each minibatch's advantages in its loss, with the value net of that
+    # moment: a minibatch is then whole unrolls (needs unroll_length dividing batch_size // num_envs).
     recompute_advantages: bool = False
+    # One of ADVANTAGE_ESTIMATORS, for the value baseline (the batch-mean baseline ignores it).
+    advantage_estimator: str = "gae"
     baseline: str = "value"
     normalize_advantages: bool = True
     # Losses and optimiser.
@@ -156,6 +168,7 @@ class PPOConfig:
     hidden_sizes: tuple[int, ...] = (64, 64)
     value_hidden_sizes: tuple[int, ...] | None = None  # None: the same as hidden_sizes
     activation: str = "tanh"
+    kernel_init: str = "orthogonal"  # one of KERNEL_INITS
     state_dependent_std: bool = False
     beta_bias_init: float = 0.0
     discrete_bins: int = 31
@@ -226,6 +239,8 @@ class PPOConfig:
         _choice("baseline", self.baseline, BASELINES)
         _choice("activation", self.activation, ACTIVATIONS)
         _choice("gaussian_scale", self.gaussian_scale, GAUSSIAN_SCALES)
+        _choice("advantage_estimator", self.advantage_estimator, ADVANTAGE_ESTIMATORS)
+        _choice("kernel_init", self.kernel_init, KERNEL_INITS)
         for name in ("iterations", "batch_size", "epochs", "minibatches", "discrete_bins"):
             _at_least(name, getattr(self, name), 1)
         if self.discrete_bins < 2:

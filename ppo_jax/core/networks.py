@@ -1,11 +1,13 @@
 """Policy and value networks (flax): a tabular policy for bandits and MLPs for observation-dependent policies.
 
 Every policy module maps observations [..., obs_size] to the family's parameter dict with batch
-shape [...]; the value module maps them to [...] scalars. Initialisation follows the paper's code:
-orthogonal hidden layers (gain sqrt 2), policy heads with gain 0.01 (so the initial policy is
-nearly state-independent), value head gain 1; the Gaussian's raw scale (log-std, or the softplus
-argument) a learned vector initialised at 0. Under `jax.vmap` the initialisation runs one seed at
-a time (`init_one_at_a_time`), so no orthogonal initialiser's QR is ever batched.
+shape [...]; the value module maps them to [...] scalars. Initialisation (`config.kernel_init`):
+"orthogonal" follows the paper's code: orthogonal hidden layers (gain sqrt 2), policy heads with
+gain 0.01 (so the initial policy is nearly state-independent), value head gain 1; "lecun_uniform"
+is Brax's MLP: every kernel, heads included, uniform with variance 1 / fan_in. Biases start at 0
+(a Beta head at `beta_bias_init`), and the Gaussian's state-independent raw scale (log-std, or the
+softplus argument), when it is a learned vector, at 0. Under `jax.vmap` the initialisation runs
+one seed at a time (`init_one_at_a_time`), so no orthogonal initialiser's QR is ever batched.
 """
 
 from __future__ import annotations
@@ -44,19 +46,38 @@ class TabularPolicy(nn.Module):
         return out
 
 
+Initializer = Callable[..., jax.Array]
+
+
+@dataclasses.dataclass(frozen=True)
+class KernelInits:
+    """The kernel initialisers of one scheme (config.KERNEL_INITS): hidden layers, policy heads, value head."""
+
+    hidden: Initializer
+    policy_head: Initializer
+    value_head: Initializer
+
+
+def kernel_inits(name: str) -> KernelInits:
+    if name == "lecun_uniform":
+        # Brax's MLP (brax.training.networks.MLP) uses one initialiser for every layer.
+        lecun = jax.nn.initializers.lecun_uniform()
+        return KernelInits(lecun, lecun, lecun)
+    orthogonal = nn.initializers.orthogonal
+    return KernelInits(orthogonal(jnp.sqrt(2.0)), orthogonal(0.01), orthogonal(1.0))
+
+
 class MLP(nn.Module):
     hidden_sizes: Sequence[int]
     activation: str = "tanh"
+    kernel_init: str = "orthogonal"
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         act = _ACTIVATIONS[self.activation]
+        init = kernel_inits(self.kernel_init).hidden
         for size in self.hidden_sizes:
-            x = act(
-                nn.Dense(size, kernel_init=nn.initializers.orthogonal(jnp.sqrt(2.0)), bias_init=nn.initializers.zeros)(
-                    x
-                )
-            )
+            x = act(nn.Dense(size, kernel_init=init, bias_init=nn.initializers.zeros)(x))
         return x
 
 
@@ -65,8 +86,10 @@ class MLPPolicy(nn.Module):
 
     The Gaussian's scale parameter (`std_vector`: its name, log_scale or scale_raw; None for other
     families) is a state-independent learned vector, initialised at 0 (std 1 or 0.694), unless
-    `state_dependent_std`, where it is a head like the others: then it starts near the same std.
-    Beta heads start at bias `beta_bias_init` (0: alpha = beta ~ 1.69, the reference; -4: near uniform).
+    `state_dependent_std`, where it is a head like the others: then it starts near the same std
+    with orthogonal heads (gain 0.01), and spread around it with lecun_uniform ones (Brax's: its
+    one head of 2d outputs, loc and scale, is these two heads of d). Beta heads start at bias
+    `beta_bias_init` (0: alpha = beta ~ 1.69, the reference; -4: near uniform).
     """
 
     shapes: Any  # dict name -> shape (distributions.Family.param_shapes())
@@ -75,10 +98,12 @@ class MLPPolicy(nn.Module):
     std_vector: str | None
     state_dependent_std: bool
     beta_bias_init: float
+    kernel_init: str = "orthogonal"
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> dict[str, jax.Array]:
-        h = MLP(self.hidden_sizes, self.activation)(obs)
+        h = MLP(self.hidden_sizes, self.activation, self.kernel_init)(obs)
+        head_init = kernel_inits(self.kernel_init).policy_head
         out = {}
         for name, shape in self.shapes.items():
             if name == self.std_vector and not self.state_dependent_std:
@@ -87,9 +112,7 @@ class MLPPolicy(nn.Module):
                 continue
             bias = self.beta_bias_init if name in ("alpha_raw", "beta_raw") else 0.0
             size = math.prod(shape)
-            flat = nn.Dense(
-                size, kernel_init=nn.initializers.orthogonal(0.01), bias_init=nn.initializers.constant(bias), name=name
-            )(h)
+            flat = nn.Dense(size, kernel_init=head_init, bias_init=nn.initializers.constant(bias), name=name)(h)
             out[name] = flat.reshape(obs.shape[:-1] + tuple(shape))
         return out
 
@@ -97,11 +120,13 @@ class MLPPolicy(nn.Module):
 class ValueMLP(nn.Module):
     hidden_sizes: Sequence[int]
     activation: str = "tanh"
+    kernel_init: str = "orthogonal"
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> jax.Array:
-        h = MLP(self.hidden_sizes, self.activation)(obs)
-        return nn.Dense(1, kernel_init=nn.initializers.orthogonal(1.0), bias_init=nn.initializers.zeros)(h)[..., 0]
+        h = MLP(self.hidden_sizes, self.activation, self.kernel_init)(obs)
+        head_init = kernel_inits(self.kernel_init).value_head
+        return nn.Dense(1, kernel_init=head_init, bias_init=nn.initializers.zeros)(h)[..., 0]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -163,7 +188,8 @@ def make_networks(config: PPOConfig, family: Family) -> Networks:
             std_vector,
             config.state_dependent_std,
             config.beta_bias_init,
+            config.kernel_init,
         )
     value_sizes = config.hidden_sizes if config.value_hidden_sizes is None else config.value_hidden_sizes
-    value = ValueMLP(tuple(value_sizes), config.activation) if config.baseline == "value" else None
+    value = ValueMLP(tuple(value_sizes), config.activation, config.kernel_init) if config.baseline == "value" else None
     return Networks(policy, value)

@@ -8,13 +8,16 @@
   chunk is a warm-up; steps/s is the median over the timed chunks. After the run every seed is
   evaluated with deterministic actions, so speed and learning are reported at equal env steps.
 - `brax_throughput`: `brax.training.agents.ppo.train` on the same brax env with the same preset,
-  Brax's steps/s (its own `training/sps`, which leaves out its evaluations, and the wall clock
-  between its evaluations), its time to the first evaluation and its eval return.
+  for one seed: Brax's steps/s (its own `training/sps`, which leaves out its evaluations, and the
+  wall clock between its evaluations), its time to the first evaluation and its eval returns.
 - `device_scaling`: this trainer's run (ppo_jax.run.runner.run_seeds, seeds laid over a mesh) on
   1, 2, 4, ... local devices, for the scaling efficiency steps/s(N) / (N x steps/s(1)).
 
 Every timing blocks on the result (`block_until_ready`); the first three are medians of repeats on
 one device. Figures are only comparable within one call (the same machine, one process).
+`format_table`, `equal_step_tables` and `eval_curves` (drawn by `plot_eval_curves`) summarise the
+rows: speed, and eval return against env steps, ours (mean, 95% CI over seeds) beside Brax's
+(every seed, their mean, and [min, max]).
 """
 
 from __future__ import annotations
@@ -267,10 +270,12 @@ class BraxSettings:
 def brax_throughput(
     brax_env: Any, num_timesteps: int, settings: BraxSettings | None = None, num_evals: int = 6, seed: int = 0
 ) -> dict[str, Any]:
-    """Brax's own PPO trainer on `brax_env` (default settings: BraxSettings.from_preset()); its
-    steps/s is the median of its own `training/sps` over the training epochs from the third on:
+    """Brax's own PPO trainer on `brax_env` with `seed` (default settings: BraxSettings.from_preset());
+    its steps/s is the median of its own `training/sps` over the training epochs from the third on:
     the first includes XLA compilation, and the second can compile again (a state out of the
-    first epoch may carry other dtypes)."""
+    first epoch may carry other dtypes). Brax evaluates at step 0 and after each of its
+    `num_evals - 1` epochs, each of ceil(num_timesteps / ((num_evals - 1) x steps per iteration))
+    iterations."""
     settings = BraxSettings.from_preset() if settings is None else settings
     stand_in_device_put_replicated()
     from brax.training.agents.ppo import train as brax_ppo
@@ -297,6 +302,7 @@ def brax_throughput(
     (s2, t2, _), (sn, tn, last) = marks[2], marks[-1]
     return {
         "what": "brax.training.agents.ppo",
+        "seed": seed,
         "envs": settings.num_envs,
         "env_steps": marks[-1][0],
         "steps_per_second": statistics.median(sps[2:]),
@@ -332,6 +338,15 @@ def device_info() -> dict[str, Any]:
     }
 
 
+BRAX = "brax.training.agents.ppo"  # the `what` of Brax's rows
+OURS = "ppo-jax trainer"  # the `what` of our trainer's rows (one device)
+
+
+def _envs(row: dict[str, Any]) -> int | None:
+    """Envs per seed of a row: ours name it envs_per_seed, raw stepping's and Brax's envs."""
+    return row.get("envs_per_seed", row.get("envs"))
+
+
 def _returns_text(returns: Sequence[float]) -> str:
     """One seed's return, or the seeds' mean with its 95% CI."""
     from ppo_jax.io.stats import format_ci, mean_ci
@@ -339,17 +354,29 @@ def _returns_text(returns: Sequence[float]) -> str:
     return format_ci(*mean_ci(np.asarray(returns)), digits=1) if len(returns) > 1 else f"{returns[0]:.1f}"
 
 
+def _range_text(returns: Sequence[float]) -> str:
+    """One run's return, or the runs' mean with their [min, max]."""
+    x = np.asarray(returns, dtype=np.float64)
+    return f"{x[0]:.1f}" if x.size == 1 else f"{x.mean():.1f} [{x.min():.1f}, {x.max():.1f}]"
+
+
 def format_table(rows: Sequence[dict[str, Any]]) -> list[tuple[str, ...]]:
-    """Table rows: what, batch, steps/s, ratio to raw stepping, ratio to Brax, eval return, compile s."""
-    raw = next((r["steps_per_second"] for r in rows if r["what"] == "raw stepping"), None)
-    brax = next((r["steps_per_second"] for r in rows if r["what"].startswith("brax")), None)
+    """Table rows: what, batch, steps/s, ratio to raw stepping and to Brax (with as many envs per
+    seed; Brax's steps/s the mean over its seeds), eval return, compile s."""
+
+    def rate(what: Callable[[dict[str, Any]], bool], envs: int | None) -> float | None:
+        rates = [r["steps_per_second"] for r in rows if what(r) and _envs(r) == envs]
+        return float(np.mean(rates)) if rates else None
+
     out = []
     for r in rows:
         sps = r["steps_per_second"]
+        raw = rate(lambda x: x["what"] == "raw stepping", _envs(r))
+        brax = rate(lambda x: x["what"] == BRAX, _envs(r))
         if "seeds" in r:
             batch = f"{r['seeds']} seeds x {r['envs_per_seed']} envs"
         else:
-            batch = f"{r['envs']} envs"
+            batch = f"{r['envs']} envs" + (f", seed {r['seed']}" if r["what"] == BRAX and "seed" in r else "")
         eval_return = r.get("eval_return")
         if isinstance(eval_return, list):
             eval_text = _returns_text(eval_return)
@@ -372,27 +399,126 @@ def format_table(rows: Sequence[dict[str, Any]]) -> list[tuple[str, ...]]:
 TABLE_HEADER = ("measured", "batch", "env steps/s", "/ raw", "/ brax", "eval return", "compile s")
 
 
+def _brax_runs(rows: Sequence[dict[str, Any]], envs: int) -> list[dict[str, Any]]:
+    """Brax's rows with `envs` envs that have evaluations, in the order they ran (seed 0 first)."""
+    return [r for r in rows if r["what"] == BRAX and r.get("envs") == envs and r.get("eval_steps")]
+
+
+def _nearest(run: dict[str, Any], step: int) -> tuple[int, float | None]:
+    """(Brax's evaluation step nearest `step`, its return there) in one Brax row."""
+    j = int(np.argmin([abs(s - step) for s in run["eval_steps"]]))
+    return run["eval_steps"][j], run["eval_returns"][j]
+
+
 def equal_step_tables(rows: Sequence[dict[str, Any]]) -> list[tuple[tuple[str, ...], list[tuple[str, ...]]]]:
     """Eval return along the run, one table per envs-per-seed: each of our evaluation points (after
-    every chunk) against Brax's evaluation, with as many envs, at the nearest env step (the same
-    step when its epochs and our chunks line up, as with the presets). [(header, rows), ...]"""
-    trainer_rows = [r for r in rows if r["what"] == "ppo-jax trainer" and r.get("eval_steps")]
+    every chunk; our seeds' mean and 95% CI) against Brax's evaluations, with as many envs, at the
+    nearest env step (the same step when its epochs and our chunks line up, as `ppo-jax bench`
+    arranges): one Brax run's return, or its seeds' mean and [min, max]. [(header, rows), ...]"""
+    trainer_rows = [r for r in rows if r["what"] == OURS and r.get("eval_steps")]
     tables = []
     for envs in dict.fromkeys(r["envs_per_seed"] for r in trainer_rows):
         ours = [r for r in trainer_rows if r["envs_per_seed"] == envs]
-        brax = next((r for r in rows if r["what"].startswith("brax") and r.get("envs") == envs), None)
+        brax = _brax_runs(rows, envs)
+        brax_header = () if not brax else ("brax",) if len(brax) == 1 else (f"brax {len(brax)} seeds [min, max]",)
         header = (
             "env steps per seed",
             *(f"ppo-jax {r['seeds']} seed{'s' if r['seeds'] > 1 else ''} x {envs} envs" for r in ours),
-            *(("brax",) if brax else ()),
+            *brax_header,
         )
         body = []
         for i, step in enumerate(ours[0]["eval_steps"]):
             row = [f"{step:,}"] + [_returns_text(r["eval_returns"][i]) for r in ours]
-            if brax is not None:
-                j = int(np.argmin([abs(s - step) for s in brax["eval_steps"]]))
-                value = brax["eval_returns"][j]
-                row.append("" if value is None else f"{value:.1f} (at {brax['eval_steps'][j]:,})")
+            if brax:
+                at = [_nearest(run, step) for run in brax]
+                values = [v for _, v in at if v is not None]
+                row.append(f"{_range_text(values)} (at {at[0][0]:,})" if values else "")
             body.append(tuple(row))
         tables.append((header, body))
     return tables
+
+
+def eval_curves(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The curves of `plot_eval_curves`, one panel per envs-per-seed that our rows evaluated:
+    {"envs", "brax": [{"seed", "steps", "returns"}] (each Brax seed as it ran),
+    "brax_mean": {"steps", "returns"} or None (the seeds' mean at the first seed's steps; the
+    others interpolated there when theirs differ), "ours": [{"label", "seeds", "steps", "mean",
+    "low", "high"}] (each of our rows: the mean and 95% CI over its seeds)}."""
+    from ppo_jax.io.stats import mean_ci_along
+
+    panels = []
+    trainer_rows = [r for r in rows if r["what"] == OURS and r.get("eval_steps")]
+    for envs in dict.fromkeys(r["envs_per_seed"] for r in trainer_rows):
+        brax = [
+            {
+                "seed": run.get("seed"),
+                "steps": [s for s, v in zip(run["eval_steps"], run["eval_returns"]) if v is not None],
+                "returns": [v for v in run["eval_returns"] if v is not None],
+            }
+            for run in _brax_runs(rows, envs)
+        ]
+        brax = [b for b in brax if b["steps"]]
+        brax_mean = None
+        if brax:
+            steps = np.asarray(brax[0]["steps"], dtype=np.float64)
+            stacked = np.stack([np.interp(steps, b["steps"], b["returns"]) for b in brax])
+            brax_mean = {"steps": brax[0]["steps"], "returns": stacked.mean(axis=0).tolist()}
+        ours = []
+        for r in (r for r in trainer_rows if r["envs_per_seed"] == envs):
+            mean, low, high = mean_ci_along(np.asarray(r["eval_returns"], dtype=np.float64).T)
+            label = f"ppo-jax, {r['seeds']} seed{'s' if r['seeds'] > 1 else ''}"
+            ours.append(
+                {
+                    "label": label,
+                    "seeds": r["seeds"],
+                    "steps": list(r["eval_steps"]),
+                    "mean": mean.tolist(),
+                    "low": low.tolist(),
+                    "high": high.tolist(),
+                }
+            )
+        panels.append({"envs": envs, "brax": brax, "brax_mean": brax_mean, "ours": ours})
+    return panels
+
+
+def plot_eval_curves(rows: Sequence[dict[str, Any]], path: Any, title: str | None = None) -> Any:
+    """Draws `eval_curves(rows)` to `path` (PNG) and the same name with .svg, one panel per
+    envs-per-seed: each Brax seed a thin line (SVG id brax-E-seed-K) and their mean a thick one
+    (brax-E-mean), each of our rows its mean with its 95% band (ours-E-S). Returns the PNG's
+    path, or None when no row of ours has evaluations."""
+    from pathlib import Path
+
+    from ppo_jax.io.plotting import _pyplot, save_figure
+
+    panels = eval_curves(rows)
+    if not panels:
+        return None
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, len(panels), figsize=(5.5 * len(panels), 3.8), squeeze=False)
+    for ax, panel in zip(axes[0], panels):
+        envs = panel["envs"]
+        for k, run in enumerate(panel["brax"]):
+            label = f"Brax, {len(panel['brax'])} seeds" if k == 0 else None
+            (line,) = ax.plot(run["steps"], run["returns"], color="0.45", lw=0.8, alpha=0.7, label=label)
+            line.set_gid(f"brax-{envs}-seed-{run['seed']}")
+        if panel["brax_mean"] is not None and len(panel["brax"]) > 1:
+            mean = panel["brax_mean"]
+            (line,) = ax.plot(mean["steps"], mean["returns"], color="0.1", lw=2.0, label="Brax, mean")
+            line.set_gid(f"brax-{envs}-mean")
+        for curve in panel["ours"]:
+            (line,) = ax.plot(
+                curve["steps"], curve["mean"], lw=1.8, marker="o", ms=3, label=f"{curve['label']} (95% CI)"
+            )
+            line.set_gid(f"ours-{envs}-{curve['seeds']}")
+            ax.fill_between(curve["steps"], curve["low"], curve["high"], color=line.get_color(), alpha=0.2, lw=0)
+        ax.set_title(f"{envs} envs per seed", fontsize=9)
+        ax.set_xlabel("environment steps per seed")
+        ax.set_ylabel("eval return (deterministic)")
+        ax.legend(frameon=False, fontsize=8)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    path = Path(path)
+    save_figure(fig, path)
+    plt.close(fig)
+    return path
