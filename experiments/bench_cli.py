@@ -62,8 +62,9 @@ def main(argv=None) -> int:
     for c, w in zip(reported_cold, reported_warm):
         print(
             f"  {c['objective']}/{c['policy']}: {c['steps_per_second']:,.0f} steps/s, "
-            f"compile {c['compile_seconds']:.1f} s (last cold run); {w['steps_per_second']:,.0f} steps/s, compile {w['compile_seconds']:.1f} s (last warm"
-            f" run); {c['device']}, jax {c['jax_version']}"
+            f"compile {c['compile_seconds']:.1f} s (last cold run); "
+            f"{w['steps_per_second']:,.0f} steps/s, compile {w['compile_seconds']:.1f} s (last warm run); "
+            f"{c['device']}, jax {c['jax_version']}"
         )
     return 0
 

@@ -45,26 +45,28 @@ DPI = 90   # figures are saved in the notebook as PNG: at this resolution each i
 class Notebook:
     name: str
     title: str
-    about: str              # markdown: what the notebook does
-    cells: tuple            # the cells after the setup cell
-    full_budget: str        # what the full budget runs, and the quick one (PPO_JAX_QUICK=1)
+    about: str  # markdown: what the notebook does
+    cells: tuple  # the cells after the setup cell
+    full_budget: str  # what the full budget runs, and the quick one (PPO_JAX_QUICK=1)
     quick_budget: str
-    gpu_job: bool = False   # the full budget is meant for a GPU
+    gpu_job: bool = False  # the full budget is meant for a GPU
 
 
 FAILURE_MODES = Notebook(
-    "failure_modes", "Failure modes, interactively",
+    "failure_modes",
+    "Failure modes, interactively",
     "Pick an objective, a policy, the reward noise and the action bounds of the single-peak bandit (reward 1 on "
     "(-1.0, -0.8)), train the seeds in one vmapped program and watch the policy move: its probability mass over "
     "iterations for one seed, and the mean reward over seeds.",
-    (new_code_cell("""# Change these and re-run the cells below.
+    (
+        new_code_cell("""# Change these and re-run the cells below.
 OBJECTIVE = "clip"        # clip, kl-forward, kl-reverse, none
 POLICY = "gaussian"       # gaussian, beta, discretized
 NOISE = 0.1               # reward noise std
 LOW, HIGH = -1.5, 1.5     # action bounds (Beta and discretized live inside them; Gaussian actions are clipped)
 SEEDS = 5 if QUICK else 20
 ITERATIONS = 30 if QUICK else 100"""),
-     new_code_cell("""import numpy as np
+        new_code_cell("""import numpy as np
 import envs, ppo_jax
 from ppo_jax.run.runtime import configure_runtime
 
@@ -77,7 +79,7 @@ reward = result.metrics["reward"]
 assert np.isfinite(reward).all()
 print(f"{OBJECTIVE} / {POLICY}: final mean reward {reward[:, -1].mean():.3f} over {SEEDS} seeds "
       f"(compile {result.compile_seconds:.1f} s, run {result.run_seconds:.1f} s)")"""),
-     new_code_cell("""from experiments.bandit_plots import band, heatmap, heatmap_label, mass_over_iterations, pyplot
+        new_code_cell("""from experiments.bandit_plots import band, heatmap, heatmap_label, mass_over_iterations, pyplot
 
 plt = pyplot()
 fig, axes = plt.subplots(1, 2, figsize=(11, 3.6), dpi=DPI)
@@ -91,24 +93,28 @@ axes[1].legend(frameon=False)
 fig.tight_layout()
 display(fig)
 plt.close(fig)   # shown above; closed so that re-running the cell does not pile up figures"""),
-     ),
-    full_budget="20 seeds x 100 iterations", quick_budget="5 seeds x 30 iterations")
+    ),
+    full_budget="20 seeds x 100 iterations",
+    quick_budget="5 seeds x 30 iterations",
+)
 
 MJX_TRAINING = Notebook(
-    "mjx_training", "Beta vs Gaussian on an MJX task",
+    "mjx_training",
+    "Beta vs Gaussian on an MJX task",
     "Trains a Beta and a Gaussian policy (clip, the paper's preset: 1M steps, 10 seeds vmapped) on one MuJoCo task "
     "through `ppo-jax experiment beta-vs-gaussian`, then plots both return curves with 95% bands.",
-    (new_code_cell("""TASK = "inverted-pendulum" if QUICK else "hopper"
+    (
+        new_code_cell("""TASK = "inverted-pendulum" if QUICK else "hopper"
 ARGS = ["beta-vs-gaussian", "--tasks", TASK, "--out", str(OUT / "mjx_training"), "--no-figures"]
 ARGS += ["--quick"] if QUICK else ["--seeds", "10"]"""),
-     new_code_cell("""import subprocess, sys
+        new_code_cell("""import subprocess, sys
 
 # The command one would type in a shell (`ppo-jax experiment ...`), in a process of its own: this
 # kernel then holds no accelerator memory while it trains.
 run = subprocess.run([sys.executable, "-m", "ppo_jax.cli.main", "experiment", *ARGS], capture_output=True, text=True)
 print(run.stdout[-3000:])
 assert run.returncode == 0, run.stderr[-3000:]"""),
-     new_code_cell("""import numpy as np
+        new_code_cell("""import numpy as np
 from experiments.sweep import load_sweep
 from experiments.bandit_plots import POLICY_COLORS, band, pyplot
 
@@ -125,22 +131,25 @@ ax.legend(frameon=False)
 fig.tight_layout()
 display(fig)
 plt.close(fig)"""),
-     ),
+    ),
     full_budget="hopper, 1M steps, 10 seeds per policy",
     quick_budget="the experiment's `--quick` plumbing check, a tiny inverted pendulum: 8-step episodes, "
-                 "3 iterations of 32 samples, 2 seeds per policy; a CPU compiles it in a minute or two per policy",
-    gpu_job=True)
+    "3 iterations of 32 samples, 2 seeds per policy; a CPU compiles it in a minute or two per policy",
+    gpu_job=True,
+)
 
 THROUGHPUT = Notebook(
-    "throughput", "Throughput: environment steps per second against seeds and environments",
+    "throughput",
+    "Throughput: environment steps per second against seeds and environments",
     "Every seed of a configuration runs in one vmapped program, and each seed steps its own batch of environments. "
     "This measures the steps per second of all seeds together (compilation excluded) as both grow, on whatever "
     "device JAX finds. On a GPU, set ENV to an MJX task and raise SEEDS and ENVS.",
-    (new_code_cell("""ENV = "discrete-bandit"
+    (
+        new_code_cell("""ENV = "discrete-bandit"
 SEEDS = [1, 8] if QUICK else [1, 4, 16, 64]
 ENVS = [32] if QUICK else [32, 256]   # environments per seed (one step each per iteration for a bandit)
 ITERATIONS = 5 if QUICK else 10"""),
-     new_code_cell("""import envs, ppo_jax
+        new_code_cell("""import envs, ppo_jax
 from ppo_jax.run.runtime import configure_runtime
 
 configure_runtime()   # what the CLI sets before computing: the compilation cache, CPU computations inline
@@ -155,7 +164,7 @@ for n_envs in ENVS:
               f"(compile {r.compile_seconds:.1f} s)")
 device = r.timing()["device"]
 assert all(sps > 0 for *_, sps, _ in rows)"""),
-     new_code_cell("""from experiments.bandit_plots import pyplot
+        new_code_cell("""from experiments.bandit_plots import pyplot
 
 plt = pyplot()
 fig, ax = plt.subplots(figsize=(6, 3.8), dpi=DPI)
@@ -170,21 +179,25 @@ ax.legend(frameon=False)
 fig.tight_layout()
 display(fig)
 plt.close(fig)"""),
-     ),
+    ),
     full_budget="1, 4, 16 and 64 seeds x 32 and 256 environments per seed, 10 iterations each",
-    quick_budget="seeds 1 and 8 x 32 environments, 5 iterations")
+    quick_budget="seeds 1 and 8 x 32 environments, 5 iterations",
+)
 
 NOTEBOOKS = {nb.name: nb for nb in (FAILURE_MODES, MJX_TRAINING, THROUGHPUT)}
 
 
 def header(nb: Notebook, saved: str | None = None) -> str:
     """The first cell: title, what the notebook does, and `saved` (which run produced the saved outputs)."""
-    saved = saved or ("None: written by `python notebooks/build.py` without `--execute`, which runs it and "
-                      "saves its outputs.")
-    return (f"# {nb.title}\n\n{nb.about}\n\n"
-            f"Budgets: full ({nb.full_budget}{', a GPU job' if nb.gpu_job else ''}); "
-            f"quick, with `PPO_JAX_QUICK=1` in the environment ({nb.quick_budget}).\n\n"
-            f"**Saved outputs.** {saved}")
+    saved = saved or (
+        "None: written by `python notebooks/build.py` without `--execute`, which runs it and saves its outputs."
+    )
+    return (
+        f"# {nb.title}\n\n{nb.about}\n\n"
+        f"Budgets: full ({nb.full_budget}{', a GPU job' if nb.gpu_job else ''}); "
+        f"quick, with `PPO_JAX_QUICK=1` in the environment ({nb.quick_budget}).\n\n"
+        f"**Saved outputs.** {saved}"
+    )
 
 
 def notebook(nb: Notebook) -> nbformat.NotebookNode:
@@ -192,12 +205,12 @@ def notebook(nb: Notebook) -> nbformat.NotebookNode:
     cells = [new_markdown_cell(header(nb)), new_code_cell(SETUP), *copy.deepcopy(nb.cells)]
     for i, cell in enumerate(cells):
         cell.id = f"{nb.name}-{i}"
-    return new_notebook(cells=cells, metadata={"kernelspec": {"name": "python3", "display_name": "Python 3",
-                                                              "language": "python"}})
+    return new_notebook(
+        cells=cells, metadata={"kernelspec": {"name": "python3", "display_name": "Python 3", "language": "python"}}
+    )
 
 
-def execute(notebook: nbformat.NotebookNode, *, quick: bool, out: Path | None = None,
-            cwd: Path | None = None) -> float:
+def execute(notebook: nbformat.NotebookNode, *, quick: bool, out: Path | None = None, cwd: Path | None = None) -> float:
     """Runs `notebook` top to bottom in a fresh kernel, in place (its outputs land in the object); a
     failing cell raises nbclient's CellExecutionError. The kernel gets PPO_JAX_QUICK=1 when `quick`,
     PPO_JAX_NOTEBOOK_OUT=`out` when given, and `cwd` as its working folder (default: this folder, as
@@ -209,38 +222,52 @@ def execute(notebook: nbformat.NotebookNode, *, quick: bool, out: Path | None = 
         env["PPO_JAX_NOTEBOOK_OUT"] = str(out)
     start = time.perf_counter()
     # record_timing=False: no per-cell timestamps in the saved file, so that a re-run changes only outputs.
-    NotebookClient(notebook, timeout=900, kernel_name="python3", record_timing=False,
-                   resources={"metadata": {"path": str(cwd or HERE)}}).execute(env=env)
+    NotebookClient(
+        notebook,
+        timeout=900,
+        kernel_name="python3",
+        record_timing=False,
+        resources={"metadata": {"path": str(cwd or HERE)}},
+    ).execute(env=env)
     return time.perf_counter() - start
 
 
 def machine() -> tuple[str, bool]:
     """(the machine in words, whether JAX finds a GPU), asked of a child process so that this one
     holds no accelerator memory while the notebooks run."""
-    probe = ("import jax, json; d = jax.devices()[0]; print(json.dumps("
-             "[jax.__version__, d.platform, getattr(d, 'device_kind', d.platform), jax.device_count()]))")
+    probe = (
+        "import jax, json; d = jax.devices()[0]; print(json.dumps("
+        "[jax.__version__, d.platform, getattr(d, 'device_kind', d.platform), jax.device_count()]))"
+    )
     env = {**os.environ, "XLA_PYTHON_CLIENT_PREALLOCATE": "false"}
-    version, platform, kind, count = json.loads(subprocess.run([sys.executable, "-c", probe], env=env, check=True,
-                                                               capture_output=True, text=True).stdout)
+    version, platform, kind, count = json.loads(
+        subprocess.run([sys.executable, "-c", probe], env=env, check=True, capture_output=True, text=True).stdout
+    )
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     where = f"a {cores}-core CPU" if platform == "cpu" else f"{count} x {kind} ({platform}) with a {cores}-core CPU"
     return f"{where}, jax {version}", platform == "gpu"
 
 
 def saved_note(nb: Notebook, *, quick: bool, forced_quick: bool, where: str, seconds: float) -> str:
-    budget = ("the quick budget, since the full one is a GPU job" if forced_quick
-              else f"the {'quick' if quick else 'full'} budget")
+    budget = (
+        "the quick budget, since the full one is a GPU job"
+        if forced_quick
+        else f"the {'quick' if quick else 'full'} budget"
+    )
     command = f"python notebooks/build.py --execute{' --quick' if quick and not forced_quick else ''}"
-    return (f"From `{command}` on {datetime.date.today():%Y-%m-%d}, on {where}: {budget}. It took {seconds:.0f} s "
-            f"(load average {os.getloadavg()[0]:.1f} at the end). To re-run it: run all cells in Jupyter (with "
-            f"`PPO_JAX_QUICK=1` in the environment for the quick budget), or `python notebooks/build.py --execute "
-            f"{nb.name}` from the repository root, which saves the new outputs here.")
+    return (
+        f"From `{command}` on {datetime.date.today():%Y-%m-%d}, on {where}: {budget}. It took {seconds:.0f} s "
+        f"(load average {os.getloadavg()[0]:.1f} at the end). To re-run it: run all cells in Jupyter (with "
+        f"`PPO_JAX_QUICK=1` in the environment for the quick budget), or `python notebooks/build.py --execute "
+        f"{nb.name}` from the repository root, which saves the new outputs here."
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("names", nargs="*", metavar="NAME",
-                        help=f"notebooks to write (default: all): {', '.join(NOTEBOOKS)}")
+    parser.add_argument(
+        "names", nargs="*", metavar="NAME", help=f"notebooks to write (default: all): {', '.join(NOTEBOOKS)}"
+    )
     parser.add_argument("--execute", action="store_true", help="run each notebook and save it with its outputs")
     parser.add_argument("--quick", action="store_true", help="with --execute: the quick budget (PPO_JAX_QUICK=1)")
     args = parser.parse_args(argv)
@@ -260,8 +287,9 @@ def main(argv: list[str] | None = None) -> int:
             # outputs name them by that relative path.
             with tempfile.TemporaryDirectory(prefix=f"ppo-jax-{name}-") as cwd:
                 seconds = execute(built, quick=quick, cwd=Path(cwd))
-            built.cells[0].source = header(nb, saved_note(nb, quick=quick, forced_quick=forced_quick, where=where,
-                                                          seconds=seconds))
+            built.cells[0].source = header(
+                nb, saved_note(nb, quick=quick, forced_quick=forced_quick, where=where, seconds=seconds)
+            )
             print(f"{name}: ran in {seconds:.0f} s ({'quick' if quick else 'full'} budget)")
         nbformat.write(built, HERE / f"{name}.ipynb")
     return 0

@@ -21,7 +21,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def _load_build():
     spec = importlib.util.spec_from_file_location("notebooks_build", ROOT / "notebooks" / "build.py")
     module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module   # dataclasses resolves the module of the classes it processes
+    sys.modules[spec.name] = module  # dataclasses resolves the module of the classes it processes
     spec.loader.exec_module(module)
     return module
 
@@ -35,7 +35,7 @@ def path_of(name: str) -> Path:
 
 def execute(name: str, out: Path) -> nbformat.NotebookNode:
     notebook = nbformat.read(path_of(name), as_version=4)
-    for cell in notebook.cells:   # the returned outputs are this run's only, whatever the file holds
+    for cell in notebook.cells:  # the returned outputs are this run's only, whatever the file holds
         if cell.cell_type == "code":
             cell.outputs, cell.execution_count = [], None
     BUILD.execute(notebook, quick=True, out=out, cwd=out)

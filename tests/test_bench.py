@@ -15,6 +15,9 @@ import envs
 from ppo_jax.cli.main import main
 from ppo_jax.run import bench
 
+# Compiles whole training or MJX programs, or runs CLI subprocesses end to end.
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture(scope="module")
 def bandit_bench(tmp_path_factory):

@@ -32,6 +32,9 @@ from ppo_jax.cli import main as cli
 from ppo_jax.run import checkpoint as ckpt
 from ppo_jax.run.runner import CheckpointPlan, chunk_length, run_seeds
 
+# Compiles whole training or MJX programs, or runs CLI subprocesses end to end.
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parents[1]
 ITERATIONS = 6
 SEEDS = [0, 1]

@@ -121,6 +121,7 @@ def test_subprocess_error_is_one_line():
     assert proc.stdout == ""
 
 
+@pytest.mark.slow
 def test_console_script_error_is_one_line():
     script = Path(sys.executable).parent / "ppo-jax"
     if not script.exists():
@@ -288,6 +289,7 @@ def two_config_run(tmp_path_factory):
     return rc, out
 
 
+@pytest.mark.slow
 def test_train_end_to_end_files(two_config_run):
     rc, out = two_config_run
     assert rc == 0
@@ -305,6 +307,7 @@ def test_train_end_to_end_files(two_config_run):
         assert PPOConfig.from_dict(config["ppo"]).validate().batch_size == 32
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("objective", ["clip", "kl-reverse"])
 def test_train_end_to_end_summary_and_metrics(two_config_run, objective):
     _, out = two_config_run
@@ -348,6 +351,7 @@ def test_train_end_to_end_summary_and_metrics(two_config_run, objective):
     assert np.all(np.abs(csv_return) < 1.5)
 
 
+@pytest.mark.slow
 def test_single_config_writes_into_out(tmp_path, capsys):
     out = tmp_path / "single"
     rc, stdout, err = run_cli(

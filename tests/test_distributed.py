@@ -17,6 +17,10 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
+
+# Compiles whole training or MJX programs, or runs CLI subprocesses end to end.
+pytestmark = pytest.mark.slow
 
 ROOT = Path(__file__).resolve().parents[1]
 # With evaluation envs, so that each process's evaluation columns (its own seeds) are gathered too.

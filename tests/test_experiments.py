@@ -1,4 +1,4 @@
-"""`ppo-jax experiment`: the padded discrete bandit, the sweep runner, the bandit experiments' numbers, files, bad input.
+"""`ppo-jax experiment`: the padded discrete bandit, the sweep runner, the bandit experiments' numbers and files.
 
 The sweeps here are the experiments' `--quick` forms (failure-discrete: n = 10 and 100, 20 seeds;
 single-peak: Gaussian with clip and kl-reverse, 20 seeds), run once per module and checked
@@ -21,6 +21,9 @@ from envs.bandits import ARM_ABSENT, ARM_HALF, ARM_OPTIMAL, ARM_ZERO
 from experiments import registry
 from experiments.sweep import group_programs, load_sweep
 from ppo_jax.cli import experiment as cli_experiment
+
+# Compiles whole training or MJX programs, or runs CLI subprocesses end to end.
+pytestmark = pytest.mark.slow
 
 
 def run_cli(*args: str) -> int:

@@ -5,14 +5,16 @@ Slow on a CPU (XLA compiles MJX's physics: tens of seconds a program). The fixtu
 the Beta run of `ppo-jax experiment beta-vs-gaussian --quick` (its config, env and seeds, through
 `run_seeds`), so the notebook's experiment, run last in this file's process (the same worker, so
 the same per-worker compilation cache: tests/conftest.py), loads that program from the cache
-instead of compiling it again (measured here: that experiment's Beta "compile" then took 17 s, of
-which tracing is most, against 37 s with an empty cache).
+instead of compiling it again (what remains of its "compile" time is mostly tracing).
 """
 
 import json
 
 import numpy as np
 import pytest
+
+# Compiles whole training or MJX programs, or runs CLI subprocesses end to end.
+pytestmark = pytest.mark.slow
 
 pytest.importorskip("mujoco.mjx")
 
@@ -25,7 +27,7 @@ from ppo_jax.run.runner import run_seeds  # noqa: E402
 from ppo_jax.run.runtime import compiler_options  # noqa: E402
 
 ITERATIONS = QUICK_CONFIG["iterations"]
-SEEDS = [0, 1]   # the experiment's `--quick` seeds (range(2))
+SEEDS = [0, 1]  # the experiment's `--quick` seeds (range(2))
 
 
 @pytest.fixture(scope="module")
@@ -53,8 +55,9 @@ def test_metrics_have_seed_and_iteration_axes_and_are_finite(run):
 
 def test_training_changes_the_policy_and_episodes_end(run):
     initial, config, state, metrics = run
-    moved = jax.tree_util.tree_map(lambda a, b: float(np.max(np.abs(np.asarray(a) - np.asarray(b)))),
-                                   initial.params, state.params)
+    moved = jax.tree_util.tree_map(
+        lambda a, b: float(np.max(np.abs(np.asarray(a) - np.asarray(b)))), initial.params, state.params
+    )
     assert all(v > 0 for v in jax.tree_util.tree_leaves(moved))  # every layer, policy and value, learned
     assert np.max(np.abs(metrics["kl_old_new"])) > 1e-6
     assert np.all(metrics["value_loss"] > 0)
@@ -90,11 +93,11 @@ def test_solver_caps_reach_the_model_brax_steps_and_default_to_brax_own():
     from ppo_jax.core.config import ConfigError
 
     default = envs.make("hopper").brax_env.sys.opt
-    assert (default.iterations, default.ls_iterations) == (4, 50)        # hopper.xml and MuJoCo's default
+    assert (default.iterations, default.ls_iterations) == (4, 50)  # hopper.xml and MuJoCo's default
     capped = envs.make("hopper", solver_iterations=2, ls_iterations=8).brax_env.sys.opt
     assert (capped.iterations, capped.ls_iterations) == (2, 8)
     ant = envs.make("ant", ls_iterations=6).brax_env.sys.opt
-    assert (ant.iterations, ant.ls_iterations) == (1, 6)                 # brax's own Ant iterations kept
+    assert (ant.iterations, ant.ls_iterations) == (1, 6)  # brax's own Ant iterations kept
     with pytest.raises(ConfigError, match="env.ls_iterations=0 is invalid"):
         envs.make("hopper", ls_iterations=0)
 

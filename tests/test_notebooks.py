@@ -38,10 +38,10 @@ def test_committed_notebook_is_saved_with_the_outputs_of_a_run(name):
     note = r"on \d{4}-\d\d-\d\d, on .*jax \d+(\.\d+)+: the (full|quick) budget.*\. It took \d+ s"
     assert re.search(note, saved), saved
     code = [c for c in committed.cells if c.cell_type == "code"]
-    assert [c.execution_count for c in code] == list(range(1, len(code) + 1))   # one run, top to bottom
+    assert [c.execution_count for c in code] == list(range(1, len(code) + 1))  # one run, top to bottom
     assert not [o for o in _outputs(committed) if o.output_type == "error"]
     assert _has_figure(committed)
-    assert not [c.source for c in committed.cells if "sys.path" in c.source]   # the package is installed
+    assert not [c.source for c in committed.cells if "sys.path" in c.source]  # the package is installed
     assert path.stat().st_size < 1 << 20
 
 

@@ -31,6 +31,9 @@ from ppo_jax.core.normalization import normalize_obs
 from ppo_jax.io.tensorboard import read_scalars
 from ppo_jax.run import checkpoint as ckpt
 
+# Compiles whole training or MJX programs, or runs CLI subprocesses end to end.
+pytestmark = pytest.mark.slow
+
 TASK = "playground:CartpoleBalance"
 STEPS = 8  # episode limit (env.episode_length) = steps per env per iteration
 TRAIN = [

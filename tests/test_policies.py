@@ -21,6 +21,9 @@ from ppo_jax.core.normalization import normalize_obs
 from ppo_jax.io import policies
 from ppo_jax.io.tensorboard import read_scalars
 
+# Compiles whole training or MJX programs, or runs CLI subprocesses end to end.
+pytestmark = pytest.mark.slow
+
 
 def run_cli(capsys, argv):
     rc = cli.main([str(a) for a in argv])

@@ -19,6 +19,9 @@ import pytest
 
 from ppo_jax.core.config import ConfigError
 
+# Compiles whole training or MJX programs, or runs CLI subprocesses end to end.
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parents[1]
 
 CHILD = r"""

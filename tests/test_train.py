@@ -137,6 +137,7 @@ def test_same_key_same_result_different_keys_differ(vmapped, single_train):
         assert not np.allclose(metrics["p_optimal"][a], metrics["p_optimal"][b])
 
 
+@pytest.mark.slow
 def test_chunk_invariance(small, single_train):
     _, _, trainer = small
     key = seed_keys([4])[0]
@@ -157,6 +158,7 @@ def test_chunk_invariance(small, single_train):
     assert not np.allclose(m_b["p_optimal"], m_a["p_optimal"])
 
 
+@pytest.mark.slow
 def test_hyperparams_vmapped(small, single_train):
     env, config, trainer = small
     lrs = [0.01, 0.1]
@@ -192,6 +194,7 @@ def readme_grid_example() -> str:
     return blocks[0]
 
 
+@pytest.mark.slow
 def test_readme_grid_example_runs_each_row_as_that_row_alone(small):
     """Issue 21: the README's grid trains in one vmapped program, and each row is the run of the
     same seed and hyperparameters alone (iteration 1, to float32 rounding: XLA may vectorise a
@@ -275,6 +278,7 @@ def test_hyperparams_grid_is_the_cartesian_product_in_field_order(small):
 # ---- learning (qualitative, with tolerance) -----------------------------------------------------
 
 
+@pytest.mark.slow
 def test_discrete_bandit_learns_with_paper_config():
     """kl-reverse at the paper's lr 0.1 finds the optimal arm of 10; lr 1e-5 stays near uniform."""
     env = envs.make("discrete-bandit", num_actions=10)
@@ -300,6 +304,7 @@ def test_discrete_bandit_learns_with_paper_config():
     assert final(1e-5, "episode_return").mean() < 0.6
 
 
+@pytest.mark.slow
 def test_mlp_policy_solves_contextual_bandit():
     env = envs.make("contextual-bandit")
     config = envs.get_spec("contextual-bandit").default_config().replace(iterations=40)
@@ -334,6 +339,7 @@ def single_peak_runs():
     return out
 
 
+@pytest.mark.slow
 def test_single_peak_failure_mode_1(single_peak_runs):
     """The paper's failure mode 1 with its own set-up (100 iterations, 512 samples, 16 minibatches,
     10 epochs, lr 0.1), 8 seeds (0..7), single-seed programs at the runner's CPU options.
@@ -369,6 +375,7 @@ def test_a_preset_is_that_preset_and_the_task_policy_with_nothing_of_the_other(t
     assert spec.default_config() == spec.default_config("paper")
 
 
+@pytest.mark.slow
 def test_brax_preset_policy_starts_near_std_0694_with_a_state_dependent_scale_head():
     from envs.spaces import Box
     from ppo_jax.core import distributions as D
@@ -410,6 +417,7 @@ def test_brax_preset_policy_starts_near_std_0694_with_a_state_dependent_scale_he
     assert vector_params["policy"]["params"]["scale_raw"].shape == (d,)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("network", ["mlp", "tabular"])
 def test_brax_gaussian_trains_two_finite_iterations_on_a_bandit(network):
     from ppo_jax.core.config import PRESETS, PPOConfig
@@ -467,6 +475,7 @@ def test_unrolls_keep_each_envs_steps_in_order_so_their_gae_is_the_segmented_gae
     )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("minibatches", [1, 4])
 def test_recomputed_advantages_match_the_rollouts_until_the_value_net_moves(minibatches):
     """One epoch of one minibatch: the value net in the loss is the rollout's, so recomputing the
