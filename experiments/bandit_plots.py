@@ -79,6 +79,16 @@ def mass_over_iterations(
     return mass
 
 
+def reward_landscape(ax: Any, env: Any, grid: np.ndarray, legend_loc: str = "best") -> None:
+    """A continuous bandit's mean reward over the action `grid`, with a band of +- the noise std."""
+    mean_reward = np.asarray(env.mean_reward(grid[:, None]))
+    ax.plot(grid, mean_reward, color="black", lw=1.4, label="mean reward")
+    label = f"+- noise std ({env.noise:g})"
+    ax.fill_between(grid, mean_reward - env.noise, mean_reward + env.noise, color="gray", alpha=0.3, lw=0, label=label)
+    ax.set(xlabel="action a", ylabel="reward", title="reward landscape")
+    ax.legend(frameon=False, fontsize=8, loc=legend_loc)
+
+
 def heatmap(ax: Any, mass: np.ndarray, low: float, high: float, title: str, peaks: Sequence[float] = ()) -> Any:
     """Iterations along x, actions along y; colour: probability mass per cell on a log scale (a
     concentrated policy and the mass it left behind are both visible)."""

@@ -111,7 +111,16 @@ def claims(result: SweepResult) -> list[Claim]:
 
 
 def figures(result: SweepResult, out: Path) -> list[Path]:
-    from experiments.bandit_plots import POLICY_COLORS, band, heatmap, heatmap_label, mass_over_iterations, pyplot, save
+    from experiments.bandit_plots import (
+        POLICY_COLORS,
+        band,
+        heatmap,
+        heatmap_label,
+        mass_over_iterations,
+        pyplot,
+        reward_landscape,
+        save,
+    )
 
     plt = pyplot()
     first = result.sweep.configurations[0]
@@ -119,19 +128,7 @@ def figures(result: SweepResult, out: Path) -> list[Path]:
     low, high = env.low, env.high
     grid = np.linspace(low, high, 801)
     fig, axes = plt.subplots(1, 4, figsize=(18, 3.8), gridspec_kw={"width_ratios": [1, 1.3, 1.3, 1.3]})
-    mean_reward = np.asarray(env.mean_reward(grid[:, None]))
-    axes[0].plot(grid, mean_reward, color="black", lw=1.4, label="mean reward")
-    axes[0].fill_between(
-        grid,
-        mean_reward - env.noise,
-        mean_reward + env.noise,
-        color="gray",
-        alpha=0.3,
-        lw=0,
-        label=f"+- noise std ({env.noise:g})",
-    )
-    axes[0].set(xlabel="action a", ylabel="reward", title="reward landscape")
-    axes[0].legend(frameon=False, fontsize=8)
+    reward_landscape(axes[0], env, grid)
     for ax, policy in zip(axes[1:3], POLICIES):
         c = result.select(policy=policy)[0]
         mass = mass_over_iterations(result.metrics[c.name], 0, policy, c.config, low, high)

@@ -119,6 +119,7 @@ def figures(result: SweepResult, out: Path) -> list[Path]:
         heatmap_label,
         mass_over_iterations,
         pyplot,
+        reward_landscape,
         save,
     )
 
@@ -131,19 +132,7 @@ def figures(result: SweepResult, out: Path) -> list[Path]:
 
     # The paper's figure: landscape, one run's policy density over iterations, mean reward with a band.
     fig, axes = plt.subplots(1, 3, figsize=(14, 3.8), gridspec_kw={"width_ratios": [1, 1.4, 1.4]})
-    mean_reward = np.asarray(env.mean_reward(grid[:, None]))
-    axes[0].plot(grid, mean_reward, color="black", lw=1.4, label="mean reward")
-    axes[0].fill_between(
-        grid,
-        mean_reward - env.noise,
-        mean_reward + env.noise,
-        color="gray",
-        alpha=0.3,
-        lw=0,
-        label=f"+- noise std ({env.noise:g})",
-    )
-    axes[0].set(xlabel="action a", ylabel="reward", title="reward landscape")
-    axes[0].legend(frameon=False, fontsize=8, loc="upper right")
+    reward_landscape(axes[0], env, grid, legend_loc="upper right")
     shown = result.select(policy="gaussian", objective="clip") or [first]
     c = shown[0]
     mass = mass_over_iterations(result.metrics[c.name], 0, c.labels["policy"], c.config, low, high)

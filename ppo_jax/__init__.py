@@ -19,7 +19,7 @@ __version__ = "0.1.0"
 _EXPORTS = {
     "ConfigError": "ppo_jax.core.config",
     "PPOConfig": "ppo_jax.core.config",
-    "Hyperparams": "ppo_jax.core.train",
+    "Hyperparams": "ppo_jax.core.hyperparams",
     "TrainState": "ppo_jax.core.train",
     "Trainer": "ppo_jax.core.train",
     "make_train": "ppo_jax.core.train",

@@ -32,16 +32,17 @@ configure_runtime()
 # reordering (by the number of tests in a file, which put the few-test notebook files last) is off,
 # so starting these first keeps a worker from picking up a two-minute file at the end.
 SLOWEST_FIRST = (
-    "test_mjx.py",
-    "test_notebooks.py",
     "test_playground.py",
+    "test_mjx.py",
     "test_bench.py",
+    "test_train.py",
     "test_experiments.py",
     "test_checkpoint.py",
-    "test_distributed.py",
-    "test_sharding.py",
     "test_policies.py",
-    "test_train.py",
+    "test_doc_examples.py",
+    "test_sharding.py",
+    "test_notebooks.py",
+    "test_distributed.py",
     "test_cli.py",
 )
 

@@ -46,22 +46,29 @@ def gae(
         stops = jnp.logical_or(stops, segment_ends.reshape((-1,) + (1,) * (rewards.ndim - 1)))
     continues = 1.0 - stops.astype(rewards.dtype)
     deltas = rewards + gamma * not_terminal * next_values - values
+    advantages = _backward_sum(deltas, continues, gamma * gae_lambda)
+    return advantages, advantages + values
+
+
+def _backward_sum(deltas: jax.Array, continues: jax.Array, decay: float) -> jax.Array:
+    """x_t = delta_t + decay * continues_t * x_{t+1} (x_T = 0), over the leading time axis: the
+    lambda-discounted sum of TD errors that both estimators share."""
 
     def backward(carry, x):
         delta, cont = x
-        advantage = delta + gamma * gae_lambda * cont * carry
-        return advantage, advantage
+        acc = delta + decay * cont * carry
+        return acc, acc
 
     # A short recursion (the per-minibatch GAE over unrolls of 5) runs unrolled: as a loop, each of
     # its few steps would be separate small kernels, 128 minibatches x L times per iteration.
-    _, advantages = scan(
+    _, out = scan(
         backward,
         jnp.zeros_like(deltas[0]),
         (deltas, continues),
         reverse=True,
-        unroll=rewards.shape[0] <= SHORT_RECURSION,
+        unroll=deltas.shape[0] <= SHORT_RECURSION,
     )
-    return advantages, advantages + values
+    return out
 
 
 def brax_gae(
@@ -89,20 +96,7 @@ def brax_gae(
     ends = ends.reshape((-1,) + (1,) * (rewards.ndim - 1))
     continues = not_terminal * kept * (1.0 - ends.astype(dtype))
     deltas = (rewards + gamma * not_terminal * next_values - values) * kept
-
-    def backward(carry, x):
-        delta, cont = x
-        acc = delta + gamma * cont * gae_lambda * carry
-        return acc, acc
-
-    _, vs_minus_v = scan(
-        backward,
-        jnp.zeros_like(deltas[0]),
-        (deltas, continues),
-        reverse=True,
-        unroll=rewards.shape[0] <= SHORT_RECURSION,
-    )
-    vs = vs_minus_v + values
+    vs = _backward_sum(deltas, continues, gamma * gae_lambda) + values
     vs_next = jnp.where(ends, next_values, jnp.concatenate([vs[1:], vs[-1:]], axis=0))
     advantages = (rewards + gamma * not_terminal * vs_next - values) * kept
     return advantages, vs
