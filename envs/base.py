@@ -8,21 +8,23 @@ An environment is a plain Python object with static attributes (`observation_siz
     state = env.step(state, action)       # one transition, without any reset
 
 `State.terminated` (a true end: no bootstrap) and `State.truncated` (a time limit: bootstrap from
-`final_obs`) are kept apart. `AutoReset` wraps an environment so that a finished episode is
-replaced by a fresh `reset` with a new key (never a cached first state) while `final_obs` keeps
-the observation the finished episode ended on.
+`final_obs`) are kept apart. `AutoReset` wraps an environment so that a finished episode restarts
+(its `reset_mode`: a fresh `reset` with a new key, the default; or a start cached in the state,
+Brax's first state or one redrawn once per unroll) while `final_obs` keeps the observation the
+finished episode ended on.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 from flax import struct
 
 from envs.spaces import Box, Discrete  # noqa: F401  (re-exported: the interface's action spaces)
+from ppo_jax.core.config import RESET_MODES, ConfigError
 
 
 @struct.dataclass
@@ -39,6 +41,7 @@ class State:
     episode_length: jax.Array = struct.field(default_factory=lambda: jnp.zeros((), jnp.int32))
     completed_return: jax.Array = struct.field(default_factory=lambda: jnp.zeros((), jnp.float32))
     completed_length: jax.Array = struct.field(default_factory=lambda: jnp.zeros((), jnp.int32))
+    start: Any = ()  # what a finished episode restarts from under AutoReset's "first" and "pool" (a Start)
 
     @property
     def done(self) -> jax.Array:
@@ -95,16 +98,44 @@ def initial_state(obs: jax.Array, key: jax.Array, task: Any, inner: Any = ()) ->
     )
 
 
+class Start(NamedTuple):
+    """An episode's first observation and simulator state: what AutoReset restarts a finished env from."""
+
+    obs: jax.Array
+    inner: Any
+
+
 @dataclasses.dataclass(frozen=True)
 class AutoReset:
-    """Resets a finished episode with a fresh draw, applies an optional time limit, tracks returns.
+    """Restarts a finished episode, applies an optional time limit, tracks returns.
 
     After a step that ended an episode, `completed_return`/`completed_length` hold that episode's
-    return and length and `obs` is the first observation of the next one.
+    return and length and `obs` is the first observation of the next one. How it restarts is
+    `reset_mode` (static; config.RESET_MODES):
+
+    - "fresh": a fresh `reset` with a new key from the env's own, every time. Every step computes
+      a reset for every env and keeps it where the episode ended (under vmap a reset only where
+      needed is no cheaper: both sides of a select are computed).
+    - "first": Brax's AutoResetWrapper. `reset` caches the state it returns (`State.start`), and a
+      finished env restarts from it, the same start every time; no reset is computed after the
+      first.
+    - "pool": the cached start of "first", redrawn from a fresh reset with a new key by
+      `refresh_start`, which the rollout calls once per unroll before its first step: N resets per
+      unroll of T steps instead of N per step. Each env has its own entry of the pool of N fresh
+      starts, so envs that finish at the same step start apart; an env that finishes twice within
+      one unroll restarts from the same start twice.
+
+    `start` is () under "fresh", so its states (and results) are those of an AutoReset without the
+    option.
     """
 
     env: Env
     max_episode_steps: int | None = None
+    reset_mode: str = "fresh"
+
+    def __post_init__(self):
+        if self.reset_mode not in RESET_MODES:
+            raise ConfigError(f"reset_mode={self.reset_mode!r} is not known; allowed: {', '.join(RESET_MODES)}")
 
     def __getattr__(self, name: str) -> Any:  # observation_size, action_space, policy_metrics ...
         if name == "env":  # not yet set (copy, unpickling): avoid recursing
@@ -112,7 +143,24 @@ class AutoReset:
         return getattr(self.env, name)
 
     def reset(self, key: jax.Array, task: Any = None) -> State:
-        return self.env.reset(key, task)
+        state = self.env.reset(key, task)
+        if self.reset_mode == "fresh":
+            return state
+        return state.replace(start=Start(state.obs, state.inner))
+
+    def refresh_start(self, state: State) -> State:
+        """Under "pool", `state` with its cached start redrawn: a fresh reset with a new key from
+        the env's own; otherwise `state` itself. One env's (vmap it over the batch); the rollout
+        calls it once per unroll, before its first step."""
+        if self.reset_mode != "pool":
+            return state
+        key, start_key = jax.random.split(state.key)
+        fresh = self.env.reset(start_key, state.task)
+        # The next step's action (and so its physics) waits for the fresh start: see _once_computed
+        # for why two MJX programs must not run at once on the CPU. obs is unchanged unless the
+        # start holds a NaN.
+        obs = jnp.where(jnp.isnan(jnp.sum(fresh.obs)), jnp.nan, state.obs).astype(state.obs.dtype)
+        return state.replace(obs=obs, key=key, start=Start(fresh.obs, fresh.inner))
 
     def step(self, state: State, action: jax.Array) -> State:
         after = self.env.step(state, action)
@@ -124,15 +172,24 @@ class AutoReset:
         truncated = jnp.logical_and(truncated, jnp.logical_not(after.terminated))
         done = jnp.logical_or(after.terminated, truncated)
 
-        key, reset_key = jax.random.split(after.key)
-        fresh = self.env.reset(_once_computed(reset_key, after.reward), after.task)
+        if self.reset_mode == "fresh":
+            key, reset_key = jax.random.split(after.key)
+            fresh = self.env.reset(_once_computed(reset_key, after.reward), after.task)
+            restart = Start(fresh.obs, fresh.inner)
+        else:
+            if not isinstance(state.start, Start):
+                raise ValueError(
+                    f"reset_mode={self.reset_mode!r} steps states from AutoReset.reset (theirs hold the start)"
+                )
+            key, restart = after.key, state.start
         pick = lambda new, old: jnp.where(done, new, old)  # noqa: E731
         return after.replace(
-            obs=pick(fresh.obs, after.obs),
-            inner=jax.tree_util.tree_map(pick, fresh.inner, after.inner),
+            obs=pick(restart.obs, after.obs),
+            inner=jax.tree_util.tree_map(pick, restart.inner, after.inner),
             final_obs=after.obs,
             truncated=truncated,
             key=key,
+            start=state.start,
             episode_return=jnp.where(done, 0.0, episode_return).astype(jnp.float32),
             episode_length=jnp.where(done, 0, episode_length).astype(jnp.int32),
             completed_return=jnp.where(done, episode_return, 0.0).astype(jnp.float32),

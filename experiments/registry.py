@@ -8,6 +8,7 @@ Each experiment module defines:
 and optionally
     seed_values(result, configuration) -> {name: [seeds]}   per-seed numbers (default sweep.final_values)
     run(sweep, log) -> sweep.SweepResult                      if it is not PPO training (score-weighting)
+    report_sections(result, out) -> str                       more of report.md (tables; may write files)
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ EXPERIMENTS: dict[str, str] = {
     "kl-direction": "experiments.kl_direction",
     "reward-scaling": "experiments.reward_scaling",
     "advantage-normalization": "experiments.advantage_normalization",
+    "mujoco-appendix": "experiments.mujoco_appendix",
 }
 
 

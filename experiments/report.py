@@ -100,7 +100,11 @@ def write_outputs(module: ModuleType, result: SweepResult, out: Path, figures: b
             missing = "matplotlib is not installed here: draw them with ppo-jax experiment --replot DIR"
         else:
             drawn = list(module.figures(result, out))
-    atomic_write(out / "report.md", lambda f: f.write(report_text(module, result, drawn, out, missing)))
+    text = report_text(module, result, drawn, out, missing)
+    sections: Callable | None = getattr(module, "report_sections", None)
+    if sections is not None:  # an experiment's own tables (it may write files of its own beside)
+        text += "\n" + sections(result, out)
+    atomic_write(out / "report.md", lambda f: f.write(text))
     return drawn
 
 

@@ -2,21 +2,27 @@
 
 An experiment states its set-up as data: a `Sweep` of `Configuration`s (labels such as objective,
 policy, an env parameter; the env; the PPO config; the seeds). `run_sweep` groups configurations
-into programs: configurations that differ only in a *vmappable* env parameter (the discrete
-bandit's arm count, see `VMAPPED_ENV_PARAMS`) share one program, with every run of every such
-configuration a row of the same vmapped batch; every other configuration is a program of its own.
-Each program goes through `ppo_jax.run.runner.run_seeds` (compiled once, seeds vmapped).
+into programs: configurations share one program when their PPO configs may pack
+(ppo_jax.core.packing: they differ only in the objective, the sweepable floats, the reward scaling
+or advantage normalisation) and their envs differ at most in a *vmappable* env parameter (the
+discrete bandit's arm count, see `VMAPPED_ENV_PARAMS`); every run of every such configuration is a
+row of the same vmapped batch (ppo_jax.run.packed.run_packed, compiled once).
 
 Results live in a folder: `sweep.json` (the set-up, timings, the command) and one
 `metrics/NAME.npz` per configuration ([seeds, iterations, ...] per metric), so that figures and
 the report can be redrawn later from the folder alone (`load_sweep`), e.g. on a machine with
-matplotlib after a GPU run on one without.
+matplotlib after a GPU run on one without. Given that folder (`run_sweep(..., out=DIR)`), a sweep
+is resumable: each program's configurations are saved as soon as it finishes (and `sweep.json`
+with them), a program checkpoints as it runs (`DIR/programs/ID/checkpoints/`, with
+`checkpoint_every`), and a rerun into the same folder skips the finished programs and resumes a
+program cut short from its newest checkpoint, bit for bit.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import shutil
 import time
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -143,14 +149,29 @@ class Program:
     def seeds(self) -> list[int]:
         return [s for c in self.configurations for s in c.seeds]
 
+    @property
+    def id(self) -> str:
+        """A name for its folder that stays the same whatever else the sweep holds."""
+        import hashlib
+
+        digest = hashlib.sha1("\n".join(c.name for c in self.configurations).encode()).hexdigest()[:8]
+        return f"{self.configurations[0].name}+{len(self.configurations) - 1}-{digest}"
+
+    def record(self) -> dict[str, Any]:
+        """What the program runs, as recorded in its checkpoints (a resumed program must match it)."""
+        return {"configurations": [c.to_dict() for c in self.configurations], "env_params": dict(self.env_params)}
+
 
 def group_programs(sweep: Sweep) -> list[Program]:
-    """Configurations that differ only in a vmappable env parameter become one program."""
+    """Configurations whose configs pack (ppo_jax.core.packing.program_key) and whose envs differ at
+    most in a vmappable env parameter become one program."""
+    from ppo_jax.core.packing import program_key
+
     groups: dict[Any, list[Configuration]] = {}
     for c in sweep.configurations:
         vmappable = [p for (env, p) in VMAPPED_ENV_PARAMS if env == c.env_name and p in c.env_params]
         rest = tuple(sorted((k, repr(v)) for k, v in c.env_params.items() if k not in vmappable))
-        key = (c.env_name, rest, c.config, tuple(vmappable))
+        key = (c.env_name, rest, program_key(c.config), tuple(vmappable))
         groups.setdefault(key, []).append(c)
     programs = []
     for (_, _, _, vmappable), members in groups.items():
@@ -190,19 +211,29 @@ def run_sweep(
     command: str = "",
     workers: int | None = None,
     should_stop: Callable[[], bool] | None = None,
+    out: Path | None = None,
+    checkpoints_per_run: int | None = None,
 ) -> SweepResult:
     """Runs every program of the sweep (each compiled once, all its runs vmapped), `workers` at a
     time. Once `should_stop()` says True, the programs running finish their chunk in flight and
     stop, programs not yet started are skipped, and the result holds the configurations that ran
     (each with the iterations it did: `timing[name]["iterations_done"]`).
 
+    With `out` (a results folder), the sweep resumes what that folder holds: configurations already
+    saved there with the same set-up are not rerun, a program with a checkpoint continues from it
+    (about `checkpoints_per_run` times per run, at chunk ends; None: only when stopped), and each program's results are
+    saved (save_sweep) as soon as it ends. The folder's configurations of other set-ups (a run with
+    other --tasks) stay and are part of the result.
+
     On a GPU two workers overlap one program's compilation on the host with another's run
     on the device. On a CPU the default is one, in the calling thread: two programs would only
     share its cores. A program's results do not depend on what runs beside it."""
+    import threading
     from concurrent.futures import ThreadPoolExecutor
 
     import jax
 
+    from ppo_jax.core.packing import PACKED
     from ppo_jax.run.runtime import device_description
 
     if workers is None:
@@ -210,7 +241,45 @@ def run_sweep(
     start = time.perf_counter()
     programs = group_programs(sweep)
     stop = should_stop or (lambda: False)
-    run = lambda ip: {} if stop() else _run_program(ip[0], ip[1], len(programs), log, stop)  # noqa: E731
+    held = _held_results(sweep, out) if out is not None else None
+    lock = threading.Lock()
+    device = device_description()
+
+    def finished(program: Program, part: tuple[dict, dict]) -> None:
+        if held is None:
+            return
+        with lock:  # one writer of the folder at a time
+            held.metrics.update(part[0])
+            held.timing.update(part[1])
+            held.device = device
+            held.command = command or held.command
+            save_sweep(_ordered(held, sweep), out)
+        # Its results are saved and a finished program is never rerun: its checkpoints go.
+        shutil.rmtree(Path(out) / "programs" / program.id, ignore_errors=True)
+
+    for index, program in enumerate(programs):
+        state = "done earlier" if held is not None and all(_complete(held, c) for c in program.configurations) else ""
+        packed = sorted({f for f in PACKED if len({getattr(c.config, f) for c in program.configurations}) > 1})
+        how = f"packed: {', '.join(packed)}" if packed else "one set-up"
+        log(
+            f"  program {index + 1}/{len(programs)} {program.id}: {len(program.configurations)} configuration(s), "
+            f"{len(program.seeds)} runs ({how}){'; ' + state if state else ''}"
+        )
+
+    def run(ip: tuple[int, Program]) -> tuple[dict, dict] | None:
+        index, program = ip
+        if held is not None and all(_complete(held, c) for c in program.configurations):
+            log(f"  [{index + 1}/{len(programs)}] {program.id}: done in an earlier run, kept")
+            return {c.name: held.metrics[c.name] for c in program.configurations}, {
+                c.name: held.timing.get(c.name, {}) for c in program.configurations
+            }
+        if stop():
+            return None
+        part = _run_program(index, program, len(programs), log, stop, out, checkpoints_per_run)
+        if all(t["iterations_done"] == c.config.iterations for c, t in zip(program.configurations, part[1].values())):
+            finished(program, part)
+        return part
+
     if workers <= 1:  # in this thread: no thread of ours between XLA and its caller
         done = [run(ip) for ip in enumerate(programs)]
     else:
@@ -218,16 +287,72 @@ def run_sweep(
             done = list(pool.map(run, enumerate(programs)))
     metrics = {name: m for part, _ in filter(None, done) for name, m in part.items()}
     timing = {name: t for _, part in filter(None, done) for name, t in part.items()}
+    if held is not None:  # the folder's other configurations (earlier runs of other tasks) stay
+        metrics = {**{k: v for k, v in held.metrics.items() if k not in metrics}, **metrics}
+        timing = {**{k: v for k, v in held.timing.items() if k not in timing}, **timing}
+        sweep = _union(held.sweep, sweep)
     ran = dataclasses.replace(sweep, configurations=tuple(c for c in sweep.configurations if c.name in metrics))
-    return SweepResult(ran, metrics, timing, command, time.perf_counter() - start, device_description())
+    return SweepResult(ran, metrics, timing, command, time.perf_counter() - start, device)
+
+
+def _held_results(sweep: Sweep, out: Path) -> SweepResult:
+    """What `out` holds of earlier runs of this experiment (nothing, for a new folder); a ConfigError
+    if it holds another experiment, or a configuration of the same name with another set-up."""
+    from ppo_jax.core.config import ConfigError
+
+    out = Path(out)
+    if not (out / "sweep.json").exists():
+        return SweepResult(dataclasses.replace(sweep, configurations=()), {}, {})
+    held = load_sweep(out)
+    if held.sweep.experiment != sweep.experiment:
+        raise ConfigError(
+            f"--out {str(out)!r} holds results of {held.sweep.experiment!r}, not {sweep.experiment!r}; "
+            "allowed: a new folder, or the same experiment's"
+        )
+    wanted = {c.name: c for c in sweep.configurations}
+    for c in held.sweep.configurations:
+        if c.name in wanted and wanted[c.name].to_dict() != c.to_dict():
+            raise ConfigError(
+                f"--out {str(out)!r} holds {c.name!r} run with another set-up (other --seeds, --set or "
+                "--quick); allowed: the same options as before, or a new folder"
+            )
+    return held
+
+
+def _complete(held: SweepResult, c: Configuration) -> bool:
+    """Whether the folder holds `c`'s results of every iteration (not a run cut short)."""
+    return c.name in held.metrics and held.timing.get(c.name, {}).get("iterations_done") == c.config.iterations
+
+
+def _union(held: Sweep, sweep: Sweep) -> Sweep:
+    """The folder's configurations followed by this sweep's new ones."""
+    names = {c.name for c in held.configurations}
+    return dataclasses.replace(
+        sweep, configurations=held.configurations + tuple(c for c in sweep.configurations if c.name not in names)
+    )
+
+
+def _ordered(held: SweepResult, sweep: Sweep) -> SweepResult:
+    """`held` with its set-up extended by this sweep's configurations that have results."""
+    union = _union(held.sweep, sweep)
+    kept = tuple(c for c in union.configurations if c.name in held.metrics)
+    return dataclasses.replace(held, sweep=dataclasses.replace(union, configurations=kept))
 
 
 def _run_program(
-    index: int, program: Program, count: int, log: Callable[[str], None], should_stop: Callable[[], bool]
+    index: int,
+    program: Program,
+    count: int,
+    log: Callable[[str], None],
+    should_stop: Callable[[], bool],
+    out: Path | None = None,
+    checkpoints_per_run: int | None = None,
 ) -> tuple[dict[str, dict[str, np.ndarray]], dict[str, dict[str, Any]]]:
-    """One program through run_seeds; its metrics and timing split back per configuration."""
+    """One program through run_packed; its metrics and timing split back per configuration."""
     from envs.registry import make
-    from ppo_jax.run.runner import run_seeds
+    from ppo_jax.run import checkpoint as ckpt
+    from ppo_jax.run.packed import run_packed
+    from ppo_jax.run.runner import CheckpointPlan, chunk_length
 
     env = make(program.env_name, **program.env_params)
     label = ", ".join(c.name for c in program.configurations)
@@ -243,32 +368,48 @@ def _run_program(
         last_line[0] = time.perf_counter()
         log(
             f"  [{index + 1}/{count}] {label}: iteration {done}/{config.iterations}, "
-            f"mean return {float(np.mean(chunk['episode_return'][:, -1])):.3f}"
+            f"mean return {float(np.nanmean(chunk['episode_return'][:, -1])):.3f}"
         )
 
-    result = run_seeds(
-        config, env, program.seeds, progress=progress, setup=_setup_for(program, env), should_stop=should_stop
+    checkpoints = None
+    if out is not None:
+        folder = Path(out) / "programs" / program.id / "checkpoints"
+        resume = ckpt.latest(folder) is not None
+        every = None
+        if checkpoints_per_run:  # a multiple of the chunk the run has without checkpoints: the same chunks
+            chunk = chunk_length(config.iterations)
+            every = chunk * max(1, round(config.iterations / checkpoints_per_run / chunk))
+        checkpoints = CheckpointPlan(folder, program.record(), every, keep=1, resume=resume)
+        if resume:
+            log(f"  [{index + 1}/{count}] {program.id}: resuming from its newest checkpoint")
+    results = run_packed(
+        [c.config for c in program.configurations],
+        env,
+        [c.seeds for c in program.configurations],
+        progress=progress,
+        setup=_setup_for(program, env),
+        should_stop=should_stop,
+        checkpoints=checkpoints,
     )
-    metrics, timing, offset = {}, {}, 0
-    for c in program.configurations:
-        rows = slice(offset, offset + len(c.seeds))
-        offset += len(c.seeds)
-        metrics[c.name] = {k: np.asarray(v[rows]) for k, v in result.metrics.items()}
+    metrics, timing = {}, {}
+    for c, result in zip(program.configurations, results, strict=True):
+        metrics[c.name] = {k: np.asarray(v) for k, v in result.metrics.items()}
         timing[c.name] = {
-            "program": index,
+            "program": program.id,
             "program_runs": len(program.seeds),
             "compile_seconds": result.compile_seconds,
+            "compile_breakdown": result.compile_breakdown,
             "run_seconds": result.run_seconds,
             "steps_per_second": result.steps_per_second,
             "iterations_done": result.done,
+            "resumed_from": result.resumed_from,
         }
-    returns = np.asarray(result.metrics["episode_return"])[:, -1]
-    stopped = (
-        "" if result.done == config.iterations else f" (stopped at iteration {result.done} of {config.iterations})"
-    )
+    first = results[0]
+    returns = np.concatenate([np.asarray(r.metrics["episode_return"])[:, -1] for r in results])
+    stopped = "" if first.done == config.iterations else f" (stopped at iteration {first.done} of {config.iterations})"
     log(
         f"  [{index + 1}/{count}] {label}: {len(program.seeds)} runs in one program{stopped}, compile "
-        f"{result.compile_seconds:.1f} s, run {result.run_seconds:.1f} s, final mean return {returns.mean():.3f}"
+        f"{first.compile_seconds:.1f} s, run {first.run_seconds:.1f} s, final mean return {np.nanmean(returns):.3f}"
     )
     return metrics, timing
 

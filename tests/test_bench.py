@@ -314,7 +314,7 @@ def test_the_baselines_are_measured_before_our_trainer_so_a_cut_short_run_keeps_
     here; each has its own test above.)"""
     calls = []
 
-    def raw(env, num_envs, steps, repeats, auto_reset=False, episode_steps=None):
+    def raw(env, num_envs, steps, repeats, auto_reset=False, episode_steps=None, reset_mode="fresh"):
         calls.append("raw stepping" + (" + auto-reset" if auto_reset else ""))
         return {"what": calls[-1], "envs": num_envs, "steps_per_second": 2.0}
 

@@ -295,7 +295,9 @@ def test_train_end_to_end_files(two_config_run):
     assert rc == 0
     assert (out / "curves.png").stat().st_size > 0
     comparison = json.loads((out / "comparison.json").read_text())
-    assert [s["objective"] for s in comparison] == ["clip", "kl-reverse"]
+    assert [s["objective"] for s in comparison["runs"]] == ["clip", "kl-reverse"]
+    assert comparison["programs_compiled"] == 1  # two objectives of one family: one packed program
+    assert {s["program"] for s in comparison["runs"]} == {0}
     for objective in ("clip", "kl-reverse"):
         run_dir = out / f"{objective}_softmax"
         for name in ("config.json", "metrics.npz", "metrics.csv", "summary.json"):

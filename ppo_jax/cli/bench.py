@@ -4,9 +4,10 @@
                   [--repeats R] [--no-raw] [--vs-brax [--brax-seeds N]] [--set KEY=VALUE ...] [--out DIR]
 
 For every E in --envs, in this order: raw stepping of E envs (no policy, no learning; with and
-without the auto-reset; --no-raw leaves it out); with --vs-brax, Brax's own trainer on the same
-env and preset for T steps, once per seed 0..N-1 (--brax-seeds N, default 1), one after another;
-and this trainer with each S in --seeds vmapped (E envs per seed, T env steps per seed, the first
+without the auto-reset, in the config's reset_mode: fresh, or `--set reset_mode=first` (Brax's) or
+pool; --no-raw leaves it out); with --vs-brax, Brax's own trainer on the same env and preset for
+T steps, once per seed 0..N-1 (--brax-seeds N, default 1), one after another; and this trainer
+with each S in --seeds vmapped (E envs per seed, T env steps per seed, the first
 quarter a warm-up). The baselines come first, so that a run cut short keeps them. Brax evaluates
 at the same env steps as ours (after each quarter of the run). Prints a table (steps/s, ratios to
 raw stepping and to Brax) and the eval return at equal steps (ours: mean and 95% CI over seeds;
@@ -149,7 +150,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
     def report(row: dict[str, Any]) -> None:
         rows.append(row)
         seed = f" (seed {row['seed']})" if "seed" in row else ""
-        print(f"  {row['what']}{seed}: {row['steps_per_second']:,.0f} env steps/s", file=sys.stderr, flush=True)
+        reset = f", reset_mode={row['reset_mode']}" if row.get("reset_mode") else ""
+        print(f"  {row['what']}{seed}{reset}: {row['steps_per_second']:,.0f} env steps/s", file=sys.stderr, flush=True)
         # Rewritten (atomically) after every measurement, so a run cut short keeps what it measured.
         atomic.write_json(plan["out"] / "bench.json", dict(record(), complete=False))
         if row.get("eval_steps"):
@@ -162,7 +164,13 @@ def cmd_bench(args: argparse.Namespace) -> int:
             report(bench.raw_stepping(env, envs_per_seed, RAW_STEPS, args.repeats))
             report(
                 bench.raw_stepping(
-                    env, envs_per_seed, RAW_STEPS, args.repeats, auto_reset=True, episode_steps=config.max_episode_steps
+                    env,
+                    envs_per_seed,
+                    RAW_STEPS,
+                    args.repeats,
+                    auto_reset=True,
+                    episode_steps=config.max_episode_steps,
+                    reset_mode=config.reset_mode,
                 )
             )
         # The baselines before our rows: a call cut off by a device time limit keeps what ours is

@@ -8,7 +8,11 @@ Writes to DIR: the figure(s) (PNG and SVG), results.csv (one row per configurati
 summary.json (per configuration: mean and 95% bootstrap CI; for discrete bandits the converge and
 stuck rates with Wilson CIs), report.md (the paper's claims beside the measured numbers), and the
 raw results (sweep.json, metrics/*.npz) from which `--replot DIR` redraws the figures and the
-report, e.g. after a run on a machine without matplotlib. Bad input ends in one line, exit 2,
+report, e.g. after a run on a machine without matplotlib. Configurations that may share a compiled
+program run packed in one (experiments.sweep). A rerun with the same --out continues: programs
+finished before are kept, a program cut short resumes from its checkpoint (MuJoCo programs save
+one about CHECKPOINTS_PER_RUN times per run), and results of other --tasks already in the folder
+stay and join the report. Bad input ends in one line, exit 2,
 before anything is compiled. SIGINT or SIGTERM (a second one stops at once) lets the programs
 running finish their chunk in flight, skips the rest, writes what ran (MJX comparisons of runs cut
 short are made at the iterations both did) and exits 128 + the signal's number.
@@ -25,6 +29,10 @@ from pathlib import Path
 
 from ppo_jax.cli import common
 from ppo_jax.core.config import ConfigError
+
+# MuJoCo programs checkpoint about this often per run, so that a machine taken back mid-run loses
+# at most an eighth of a program; the bandits' programs take seconds and checkpoint only when stopped.
+CHECKPOINTS_PER_RUN = 8
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -125,7 +133,14 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         if hasattr(module, "run"):  # an experiment of one tiny program (score-weighting): no stopping
             result = module.run(sweep, log=print)
         else:
-            result = sweeps.run_sweep(sweep, log=print, should_stop=lambda: bool(received))
+            result = sweeps.run_sweep(
+                sweep,
+                log=print,
+                command=_command(args, out),
+                should_stop=lambda: bool(received),
+                out=out,
+                checkpoints_per_run=CHECKPOINTS_PER_RUN if module.KIND == "mjx" else None,
+            )
     result.command = _command(args, out)
     if received and not result.sweep.configurations:
         if created:

@@ -13,9 +13,13 @@ from the newest complete checkpoint, bit for bit as the uninterrupted run would 
 NaN/Inf in a seed's losses, returns or parameters stops the run at the end of that chunk (exit 3),
 names the seeds, keeps the last good checkpoint and marks them in summary.json ("diverged_seeds").
 
-Several objectives or policies (comma-separated, or `all`) run one after another, each compiled
-once with all its seeds vmapped in one program, and are compared in one table and one figure.
-Every input error is found by `plan_train` / `plan_resume` before anything is compiled.
+Several objectives or policies (comma-separated, or `all`) are compared in one table and one
+figure. Configurations that may share a program (ppo_jax.core.packing: e.g. objectives of one
+policy family) run packed, every seed of each side by side in one compiled program; the others run
+one program after another. The plan is printed first, and comparison.json records
+`programs_compiled`. With --checkpoint-every, each configuration is a program of its own (each run
+folder holds its own checkpoints). Every input error is found by `plan_train` / `plan_resume`
+before anything is compiled.
 """
 
 from __future__ import annotations
@@ -68,6 +72,15 @@ class TrainPlan:
     resume: bool = False  # continue the run recorded in `out` from its newest checkpoint
     devices: int | None = None  # local devices the seeds are laid over (None: all; ppo_jax.run.sharding)
     tensorboard: bool = False  # also write RUN/tensorboard/ (ppo_jax.io.tensorboard)
+
+    def programs(self, packable: bool = True) -> list[list[int]]:
+        """Indices of `configs` by compiled program: packed where ppo_jax.core.packing allows and
+        `packable` (not with checkpoints, which each run folder keeps for itself)."""
+        from ppo_jax.core import packing
+
+        if packable and self.checkpoint_every is None and not self.resume:
+            return packing.group(self.configs)
+        return [[i] for i in range(len(self.configs))]
 
     def run_dir(self, config: PPOConfig) -> Path:
         """Where `config`'s run folder goes: `out` itself, or one folder per configuration in it."""
@@ -258,50 +271,71 @@ def cmd_train(args: argparse.Namespace) -> int:
         raise ConfigError(
             f"--out {str(plan.out)!r} cannot be created ({err.strerror or err}); allowed: a writable folder path"
         ) from None
+    from ppo_jax.core import packing
+    from ppo_jax.run.packed import run_packed
+
     multi = len(plan.configs) > 1
+    programs = plan.programs(packable=not distributed)
+    if multi and lead:
+        print("\n".join(packing.describe(plan.configs, programs)), flush=True)
     rows, curves, summaries = [], [], []
     with stop_on_signals() as received:
-        for config in plan.configs:
-            label = f"{config.objective} / {config.policy}"
-            run_dir = plan.run_dir(config)
-            recorded = plan.run_config(config)
-            if not plan.resume and lead:  # first of all, so that a run killed at any moment can be resumed
-                run_folder.write_config(run_dir, recorded)
-            checkpoints = runner.CheckpointPlan(
-                run_dir / run_folder.CHECKPOINTS, recorded, plan.checkpoint_every, plan.keep_checkpoints, plan.resume
-            )
+        for n, members in enumerate(programs):
+            configs = [plan.configs[i] for i in members]
+            label = " + ".join(f"{c.objective}" for c in configs) + f" / {configs[0].policy}"
+            for config in configs:
+                if not plan.resume and lead:  # first of all, so that a run killed at any moment can be resumed
+                    run_folder.write_config(plan.run_dir(config), plan.run_config(config))
             if plan.resume:
-                print(f"resuming {run_dir} from its newest checkpoint")
-            progress = progress_bar(label, config, len(plan.seeds), args.no_progress or not lead)
-            result = runner.run_seeds(
-                config,
+                print(f"resuming {plan.out} from its newest checkpoint")
+            run_dir = plan.run_dir(configs[0])
+            checkpoints = runner.CheckpointPlan(
+                run_dir / run_folder.CHECKPOINTS,
+                plan.run_config(configs[0]),
+                plan.checkpoint_every,
+                plan.keep_checkpoints,
+                plan.resume,
+            )
+            progress = progress_bar(label, configs[0], len(plan.seeds) * len(configs), args.no_progress or not lead)
+            results_of_program = run_packed(
+                configs,
                 plan.env,
-                plan.seeds,
+                [plan.seeds] * len(configs),
                 progress=progress,
-                checkpoints=None if distributed else checkpoints,
+                checkpoints=None if distributed or len(configs) > 1 else checkpoints,
                 should_stop=lambda: bool(received),
                 devices=plan.devices,
             )
-            if distributed:  # each process writes its own seeds; process 0 gathers every seed's
-                result = parts.gather_result(run_dir, result)
-                if not lead:
-                    if not result.completed:
-                        if result.stop_reason == "diverged":
-                            return EXIT_DIVERGED
-                        return 128 + (received or [signal.SIGINT])[0]
+            exit_code = None
+            for config, result in zip(configs, results_of_program, strict=True):
+                run_dir = plan.run_dir(config)
+                if distributed:  # each process writes its own seeds; process 0 gathers every seed's
+                    result = parts.gather_result(run_dir, result)
+                    if not lead:
+                        if not result.completed:
+                            if result.stop_reason == "diverged":
+                                return EXIT_DIVERGED
+                            return 128 + (received or [signal.SIGINT])[0]
+                        continue
+                if not result.completed:
+                    code = _stopped(run_dir, plan, config, result, received)
+                    exit_code = code if exit_code is None else exit_code
                     continue
-            if not result.completed:
-                return _stopped(run_dir, plan, config, result, received)
-            summary = results.summarize(plan.env_name, config, result.metrics, list(plan.seeds), result.timing())
-            summary["completed"] = True
-            summary["resumed_from_iteration"] = result.resumed_from
-            write_run_files(run_dir, plan, config, result, summary)
-            summaries.append(summary)
-            curves.append((label, result.metrics, config.batch_size))
-            rows.append(_summary_row(summary))
-            if received and config is not plan.configs[-1]:
-                later = ", ".join(f"{c.objective}/{c.policy}" for c in plan.configs[plan.configs.index(config) + 1 :])
-                print(f"ppo-jax: interrupted after {run_dir} completed; not started: {later}", file=sys.stderr)
+                summary = results.summarize(plan.env_name, config, result.metrics, list(plan.seeds), result.timing())
+                summary["completed"] = True
+                summary["resumed_from_iteration"] = result.resumed_from
+                summary["program"] = n
+                write_run_files(run_dir, plan, config, result, summary)
+                summaries.append(summary)
+                curves.append((f"{config.objective} / {config.policy}", result.metrics, config.batch_size))
+                rows.append(_summary_row(summary))
+            if exit_code is not None:
+                return exit_code
+            if received and n < len(programs) - 1:
+                later = ", ".join(
+                    f"{plan.configs[i].objective}/{plan.configs[i].policy}" for m in programs[n + 1 :] for i in m
+                )
+                print(f"ppo-jax: interrupted after program {n + 1} completed; not started: {later}", file=sys.stderr)
                 return 128 + received[0]
 
     if not lead:
@@ -311,7 +345,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         curves, plan.out / "curves.png", metrics, title=f"{plan.env_name}: mean and 95% CI over {len(plan.seeds)} seeds"
     )
     if multi:
-        atomic.write_json(plan.out / "comparison.json", summaries)
+        atomic.write_json(plan.out / "comparison.json", {"programs_compiled": len(programs), "runs": summaries})
         atomic.atomic_write(
             plan.out / "comparison.csv",
             lambda f: f.write(results.csv_text([dict(zip(SUMMARY_HEADER, r, strict=True)) for r in rows])),

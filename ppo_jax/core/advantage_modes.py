@@ -8,7 +8,8 @@ Two modes, one object each, chosen once per trainer by `advantage_mode(config, n
   sample [T * N, ...].
 - `MinibatchAdvantages` (recompute_advantages=True, Brax's PPO): the batch is whole unrolls
   [T / L * N, L, ...] (L = unroll_length), and each minibatch's loss estimates over each of its
-  unrolls with the value net of that moment, as Brax's loss does.
+  unrolls with the value net of that moment, as Brax's loss does. With Brax's estimator the value
+  net runs on L + 1 observations per unroll, as Brax's does (`next_values_of_unroll`).
 
 Both estimate with `ppo_jax.core.advantages.estimate(config.advantage_estimator, ...)`: GAE, or
 Brax's estimator.
@@ -51,6 +52,18 @@ def split_into_unrolls(x: jax.Array, length: int) -> jax.Array:
     x = x.reshape((x.shape[0] // length, length) + x.shape[1:])
     x = jnp.swapaxes(x, 1, 2)
     return x.reshape((-1, length) + x.shape[3:])
+
+
+def next_values_of_unroll(values: jax.Array, bootstrap: jax.Array) -> jax.Array:
+    """[B, L] values of the observations each step of an unroll reached, from the unroll's own
+    `values` ([B, L], V(obs_t)) and `bootstrap` ([B], V(next_obs_{L-1})): V(obs_{t+1}) for t < L - 1.
+
+    Exact where no episode ended at step t: then next_obs_t is obs_{t+1}, both normalised with the
+    statistics of the same iteration (ppo_jax.core.rollout.unroll). Where one ended, next_obs_t is
+    the final observation and obs_{t+1} the next episode's first, so this is not V(next_obs_t);
+    Brax's estimator never reads it there (x (1 - terminated) at a termination, masked at a
+    truncation), GAE does at a truncation."""
+    return jnp.concatenate([values[:, 1:], bootstrap[:, None]], axis=1)
 
 
 def advantage_metrics(advantages: jax.Array) -> Metrics:
@@ -97,8 +110,24 @@ class RolloutAdvantages:
 
 @dataclasses.dataclass(frozen=True)
 class MinibatchAdvantages:
+    """Advantages per minibatch of whole unrolls, with the value net of that moment.
+
+    The value of what each step reached: with Brax's estimator `next_values_of_unroll`, V of the
+    unroll's L observations (which the loss computes anyway) and of its last next observation, so
+    L + 1 value-net rows per unroll instead of 2L, and the batch keeps one next observation per
+    unroll ("bootstrap_obs") instead of L, a fifth of it to shuffle at L = 5. The advantages and
+    targets equal those from V(next_obs) at every step, up to float32 rounding of the value net on
+    a batch of another shape (tests/test_minibatch_advantages.py). GAE bootstraps a truncated step
+    from V of its final observation, which no other row holds, so it keeps V(next_obs) at every
+    step ("next_obs"): a where over the L steps would need those values at every step anyway."""
+
     config: PPOConfig
     value: nn.Module
+
+    @property
+    def bootstraps_once_per_unroll(self) -> bool:
+        """Whether the next values come from the unroll's own values (`next_values_of_unroll`)."""
+        return self.config.advantage_estimator == "brax"
 
     def batch(self, value_params: Any, tr: Transition) -> tuple[Batch, Metrics]:
         batch = _acted(tr)
@@ -106,16 +135,25 @@ class MinibatchAdvantages:
         # (and value clipping): two value-net passes over the whole batch saved per iteration.
         if self.config.clip_value:
             batch["values"] = self.value.apply(value_params, tr.obs)
-        batch.update(reward=tr.reward, terminated=tr.terminated, truncated=tr.truncated, next_obs=tr.next_obs)
+        batch.update(reward=tr.reward, terminated=tr.terminated, truncated=tr.truncated)
         length = self.config.unroll_length
-        return jax.tree_util.tree_map(lambda x: split_into_unrolls(x, length), batch), {}
+        batch = jax.tree_util.tree_map(lambda x: split_into_unrolls(x, length), batch)
+        next_obs = split_into_unrolls(tr.next_obs, length)
+        if self.bootstraps_once_per_unroll:
+            batch["bootstrap_obs"] = next_obs[:, -1]
+        else:
+            batch["next_obs"] = next_obs
+        return batch, {}
 
     def targets(self, value_params: Any, values: jax.Array, mb: Batch) -> tuple[jax.Array, jax.Array, Metrics]:
         """Advantages and value targets of a minibatch of unrolls ([B, L]) under the current value
         net (`values` its V(obs)), each unroll on its own, held constant for the gradient (as
         Brax's loss does)."""
         config = self.config
-        next_values = self.value.apply(value_params, mb["next_obs"])
+        if self.bootstraps_once_per_unroll:
+            next_values = next_values_of_unroll(values, self.value.apply(value_params, mb["bootstrap_obs"]))
+        else:
+            next_values = self.value.apply(value_params, mb["next_obs"])
         time_major = lambda x: jnp.swapaxes(x, 0, 1)  # noqa: E731
         advantages, returns = estimate(
             config.advantage_estimator,

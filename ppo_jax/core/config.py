@@ -1,8 +1,10 @@
 """The static run configuration: a frozen, hashable dataclass, its validation, and `--set` parsing.
 
-Static choices (objective, policy, sizes, switches) pick code at trace time. The four continuous
-hyperparameters a user may sweep (`lr`, `clip_eps`, `kl_beta`, `entropy_coef`) also live here as
-defaults, but the trainer reads them from a `Hyperparams` pytree so that `jax.vmap` can map over them.
+Static choices (objective, policy, sizes, switches) pick code at trace time. The five continuous
+hyperparameters a user may sweep (`lr`, `clip_eps`, `kl_beta`, `entropy_coef`, `reward_scale`) also
+live here as defaults, but the trainer reads them from a `Hyperparams` pytree so that `jax.vmap` can
+map over them (and, in a packed program, the objective, reward scaling and advantage normalisation
+too: ppo_jax.core.packing).
 
 This module imports no JAX: the CLI validates input with it before anything is imported or compiled.
 """
@@ -33,9 +35,13 @@ ADVANTAGE_ESTIMATORS = ("gae", "brax")
 # Weight initialisers of the MLPs (ppo_jax.core.networks): "orthogonal" (the paper's code: gain
 # sqrt 2, policy heads 0.01, value head 1), or "lecun_uniform" (Brax's MLP, every layer).
 KERNEL_INITS = ("orthogonal", "lecun_uniform")
+# How a finished episode restarts (envs.base.AutoReset): "fresh", a fresh reset with a new key;
+# "pool", from a fresh reset drawn for each env once per unroll; "first", from the state the env
+# was first reset to (Brax's AutoResetWrapper).
+RESET_MODES = ("fresh", "pool", "first")
 
 # Names of the fields that a `Hyperparams` pytree carries and that `jax.vmap` may map over.
-SWEEPABLE = ("lr", "clip_eps", "kl_beta", "entropy_coef")
+SWEEPABLE = ("lr", "clip_eps", "kl_beta", "entropy_coef", "reward_scale")
 
 
 # PPO settings for the MJX tasks (`--preset NAME`). `paper`: the paper's MuJoCo hyperparameter
@@ -43,7 +49,8 @@ SWEEPABLE = ("lr", "clip_eps", "kl_beta", "entropy_coef")
 # 2048 = 32 envs x 64 steps in 32 minibatches (2000 does not divide into 64s), 489 iterations
 # ~ 1M steps. `brax`: Brax's PPO defaults, for side-by-side runs: 4096 envs x 80 steps (Brax's
 # 16 unrolls of 5) = 327,680 samples in 32 minibatches, 4 epochs, its network sizes, swish
-# activations and lecun_uniform initialisation, its advantage estimator, and its Gaussian:
+# activations and lecun_uniform initialisation, its advantage estimator, its restart of a finished
+# episode from the env's first state (reset_mode="first"), and its Gaussian:
 # tanh-squashed into the box, std = softplus(raw) + 1e-3 from a head of the policy net (about 0.69
 # on average at the start). Ant's control cost 0.5 sum a^2 is ~2.06 per step under a clipped
 # N(0, 1) and ~1.07 under this one, against a survival bonus of 1: with the former, ending
@@ -106,6 +113,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         tanh_squash=True,
         gaussian_scale="softplus",
         state_dependent_std=True,
+        reset_mode="first",
     ),
 }
 
@@ -178,8 +186,9 @@ class PPOConfig:
     # the std as exp(log_scale) or softplus(scale_raw) + 1e-3 (one of GAUSSIAN_SCALES).
     tanh_squash: bool = False
     gaussian_scale: str = "exp"
-    # Episodes (None: the environment's own limit).
+    # Episodes (None: the environment's own limit), and how a finished one restarts (RESET_MODES).
     max_episode_steps: int | None = None
+    reset_mode: str = "fresh"
     # Evaluation after every chunk (ppo_jax.core.evaluation): one whole episode on each of `eval_envs`
     # envs of its own per seed (0: none), with the family's deterministic action unless told otherwise.
     eval_envs: int = 0
@@ -241,6 +250,7 @@ class PPOConfig:
         _choice("gaussian_scale", self.gaussian_scale, GAUSSIAN_SCALES)
         _choice("advantage_estimator", self.advantage_estimator, ADVANTAGE_ESTIMATORS)
         _choice("kernel_init", self.kernel_init, KERNEL_INITS)
+        _choice("reset_mode", self.reset_mode, RESET_MODES)
         for name in ("iterations", "batch_size", "epochs", "minibatches", "discrete_bins"):
             _at_least(name, getattr(self, name), 1)
         if self.discrete_bins < 2:

@@ -1,7 +1,13 @@
-"""The sweepable floats of a run (`Hyperparams`: lr, clip_eps, kl_beta, entropy_coef), a pytree `jax.vmap` maps over.
+"""The per-run values of a program (`Hyperparams`), a pytree `jax.vmap` maps over.
 
-A `Hyperparams` holds either one run's values (every field a float32 scalar) or a batch of runs'
-(every field a float32 [n] array, one row per run), so that
+They are the sweepable floats (lr, clip_eps, kl_beta, entropy_coef, reward_scale) and the choices
+that a packed program carries per run as data (ppo_jax.core.packing): the objective, the
+reward-scaling scheme and advantage normalisation, as indices into `OBJECTIVES` and
+`REWARD_SCALINGS` and a flag. A program built for one configuration ignores the choices (its code
+is the config's, fixed at trace time); a packed one selects by them.
+
+A `Hyperparams` holds either one run's values (every field a scalar) or a batch of runs' (every
+field an [n] array, one row per run), so that
 
     grid = Hyperparams.from_config(config, lr=jnp.array([0.1, 0.03, 0.01, 0.003]))
     state, metrics = jax.vmap(trainer.train)(ppo_jax.seed_keys(range(4)), grid)
@@ -13,23 +19,28 @@ lists as one such batch. Bad values are a one-line `ConfigError` before anything
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
-from ppo_jax.core.config import SWEEPABLE, ConfigError, PPOConfig
+from ppo_jax.core.config import OBJECTIVES, REWARD_SCALINGS, SWEEPABLE, ConfigError, PPOConfig
 
 _ALLOWED_VALUE = "a number, or a 1-d array of values (one per run)"
 
 
 class Hyperparams(NamedTuple):
-    """The floats a grid of runs may vary inside one program (vmap over a batch of these)."""
+    """What the runs of one program may differ in (vmap over a batch of these)."""
 
     lr: jax.Array
     clip_eps: jax.Array
     kl_beta: jax.Array
     entropy_coef: jax.Array
+    reward_scale: jax.Array
+    objective: jax.Array  # int32: index into ppo_jax.core.config.OBJECTIVES
+    reward_scaling: jax.Array  # int32: index into ppo_jax.core.config.REWARD_SCALINGS
+    normalize_advantages: jax.Array  # bool
 
     @classmethod
     def from_config(cls, config: PPOConfig, **changes: Any) -> Hyperparams:
@@ -40,7 +51,8 @@ class Hyperparams(NamedTuple):
         for `jax.vmap`. Raises ConfigError for an unknown field, an array of rank > 1, an empty one,
         or swept arrays of different lengths."""
         _check_names(changes)
-        values = {name: _as_values(name, changes.get(name, getattr(config, name))) for name in cls._fields}
+        values = {name: _as_values(name, changes.get(name, getattr(config, name))) for name in SWEEPABLE}
+        values.update(_choices(config))
         lengths = {name: v.shape[0] for name, v in values.items() if v.ndim == 1}
         if not lengths:
             return cls(**values)
@@ -54,19 +66,25 @@ class Hyperparams(NamedTuple):
         return cls(**{name: jnp.broadcast_to(v, (n,)) for name, v in values.items()})
 
     @classmethod
+    def stack(cls, runs: Sequence[Hyperparams]) -> Hyperparams:
+        """Single runs' values (scalar fields, e.g. `from_config` of several configurations) as one
+        batch: row i is `runs[i]`."""
+        return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *runs)
+
+    @classmethod
     def grid(cls, config: PPOConfig, **values: Any) -> Hyperparams:
         """Every combination of the given value lists as one batch of runs (for `jax.vmap`).
 
         `values` maps field names to 1-d value lists (swept) or numbers (held fixed); fields not
         given take the config's value. Every field of the result is [n] with n the product of the
         lists' lengths (1 when no list is given). Rows run through the swept fields in the order
-        of `Hyperparams._fields` (lr, clip_eps, kl_beta, entropy_coef), whatever the keyword
+        of `SWEEPABLE` (lr, clip_eps, kl_beta, entropy_coef, reward_scale), whatever the keyword
         order, the last swept field varying fastest (as `itertools.product`): row i takes field
         k's value `np.unravel_index(i, lengths)[k]`. E.g. `grid(config, clip_eps=[0.1, 0.2],
         lr=[1e-3, 3e-4, 1e-4])` gives lr = [1e-3, 1e-3, 3e-4, 3e-4, 1e-4, 1e-4] and
         clip_eps = [0.1, 0.2, 0.1, 0.2, 0.1, 0.2]. Raises ConfigError as `from_config` does."""
         _check_names(values)
-        given = {name: _as_values(name, values[name]) for name in cls._fields if name in values}
+        given = {name: _as_values(name, values[name]) for name in SWEEPABLE if name in values}
         swept = [name for name, v in given.items() if v.ndim == 1]
         columns = jnp.meshgrid(*(given[name] for name in swept), indexing="ij")
         given.update({name: column.ravel() for name, column in zip(swept, columns, strict=True)})
@@ -74,8 +92,17 @@ class Hyperparams(NamedTuple):
         return batch if swept else jax.tree_util.tree_map(lambda x: x[None], batch)
 
 
+def _choices(config: PPOConfig) -> dict[str, jax.Array]:
+    """The config's per-run choices as the codes a packed program selects by."""
+    return {
+        "objective": jnp.asarray(OBJECTIVES.index(config.objective), jnp.int32),
+        "reward_scaling": jnp.asarray(REWARD_SCALINGS.index(config.reward_scaling), jnp.int32),
+        "normalize_advantages": jnp.asarray(config.normalize_advantages, bool),
+    }
+
+
 def _check_names(changes: dict[str, Any]) -> None:
-    unknown = sorted(set(changes) - set(Hyperparams._fields))
+    unknown = sorted(set(changes) - set(SWEEPABLE))
     if unknown:
         raise ConfigError(f"{unknown[0]!r} is not a sweepable hyperparameter; allowed: {', '.join(SWEEPABLE)}")
 

@@ -13,11 +13,13 @@ from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import jax
+import jax.numpy as jnp
 
 from envs.base import State
 from ppo_jax.core import distributions as D
 from ppo_jax.core.acting import decide, normalized
-from ppo_jax.core.config import PPOConfig
+from ppo_jax.core.config import REWARD_SCALINGS, PPOConfig
+from ppo_jax.core.hyperparams import Hyperparams
 from ppo_jax.core.normalization import ReturnScaler, RunningStats, scale_by_return_std
 from ppo_jax.core.scan import scan
 
@@ -47,9 +49,12 @@ def unroll(
     obs_stats: RunningStats,
     scaler: ReturnScaler,
     key: jax.Array,
+    hp: Hyperparams,
+    reward_scalings: tuple[str, ...],
 ) -> tuple[State, ReturnScaler, Transition]:
     """Runs `config.steps_per_env` steps of the vmapped envs; returns the new env state and the
-    batch of transitions [T, N, ...]."""
+    batch of transitions [T, N, ...]. Rewards are scaled by the scheme of `reward_scalings` (the
+    program's: one, fixed at trace time, or several, selected by `hp.reward_scaling`)."""
 
     def step(carry, step_key):
         env_state, scaler = carry
@@ -59,12 +64,7 @@ def unroll(
         log_prob = family.log_prob(acted.dist_params, acted.sample)
         next_state = jax.vmap(env.step)(env_state, acted.action)
         raw_reward = next_state.reward
-        if config.reward_scaling == "return-std":
-            scaler, reward = scale_by_return_std(scaler, raw_reward, next_state.done, config.gamma, config.reward_clip)
-        elif config.reward_scaling == "constant":
-            reward = raw_reward * config.reward_scale
-        else:
-            reward = raw_reward
+        scaler, reward = scaled_reward(config, reward_scalings, hp, scaler, raw_reward, next_state.done)
         transition = Transition(
             obs=acted.obs,
             raw_obs=env_state.obs,
@@ -81,6 +81,35 @@ def unroll(
         )
         return (next_state, scaler), transition
 
+    # This unroll's fresh starts ("pool" reset mode: envs/base.AutoReset); a no-op otherwise.
+    env_state = jax.vmap(env.refresh_start)(env_state)
     keys = jax.random.split(key, config.steps_per_env)
     (env_state, scaler), batch = scan(step, (env_state, scaler), keys)
     return env_state, scaler, batch
+
+
+def scaled_reward(
+    config: PPOConfig,
+    reward_scalings: tuple[str, ...],
+    hp: Hyperparams,
+    scaler: ReturnScaler,
+    raw_reward: jax.Array,
+    done: jax.Array,
+) -> tuple[ReturnScaler, jax.Array]:
+    """The reward to learn from under each scheme of `reward_scalings`, and the return scaler after it."""
+    outcomes = {}
+    for scheme in reward_scalings:
+        if scheme == "return-std":
+            outcomes[scheme] = scale_by_return_std(scaler, raw_reward, done, config.gamma, config.reward_clip)
+        elif scheme == "constant":
+            outcomes[scheme] = (scaler, raw_reward * hp.reward_scale)
+        else:
+            outcomes[scheme] = (scaler, raw_reward)
+    if len(outcomes) == 1:
+        return next(iter(outcomes.values()))
+    # The scaler state is selected too, so that a run not scaling by the return's std keeps the
+    # untouched scaler it would have alone.
+    chosen = [hp.reward_scaling == REWARD_SCALINGS.index(s) for s in reward_scalings]
+    return jax.tree_util.tree_map(
+        lambda *options: jnp.select(chosen[:-1], options[:-1], options[-1]), *outcomes.values()
+    )

@@ -7,8 +7,11 @@ updates at the rate `learning_rate(config, lr)` -> KL both ways between the old 
 policy -> update the observation statistics -> metrics.
 
 Everything is a pure function of explicit state (`TrainState`: params, optimiser state, env state,
-normaliser, keys), so `jax.vmap(train)(keys)` runs many seeds in one program, and the sweepable
-floats (`Hyperparams`, ppo_jax.core.hyperparams) can be vmapped beside the keys.
+normaliser, keys), so `jax.vmap(train)(keys)` runs many seeds in one program, and the per-run
+values (`Hyperparams`, ppo_jax.core.hyperparams) can be vmapped beside the keys. A Trainer built
+for a `Packing` of several objectives, reward scalings or advantage normalisations (a packed
+program, ppo_jax.core.packing) selects each run's by its Hyperparams; with one of each, the code
+is that one's, as the config says.
 `Trainer.run(state, n)` advances a state by n iterations; the host calls it chunk by chunk to show
 progress without leaving compiled code inside a chunk, and the result does not depend on the chunk
 size.
@@ -28,11 +31,12 @@ from envs.base import AutoReset, State, run_task
 from ppo_jax.core import distributions as D
 from ppo_jax.core.advantage_modes import AdvantageMode, advantage_mode
 from ppo_jax.core.advantages import normalize
-from ppo_jax.core.config import PPOConfig
+from ppo_jax.core.config import OBJECTIVES, PPOConfig
 from ppo_jax.core.hyperparams import Hyperparams
 from ppo_jax.core.networks import Networks, make_networks
 from ppo_jax.core.normalization import ReturnScaler, RunningStats, init_return_scaler, init_stats, update_stats
 from ppo_jax.core.objectives import SurrogateInputs, clip_fraction, surrogate_loss, value_loss
+from ppo_jax.core.packing import Packing
 from ppo_jax.core.rollout import Transition, unroll
 from ppo_jax.core.scan import scan
 
@@ -85,6 +89,7 @@ class Trainer:
     env: Any
     family: D.Family
     networks: Networks
+    packing: Packing  # the choices its runs may take (one of each: the config's)
 
     # ---- optimiser ------------------------------------------------------------------------
     def optimizer(self, hp: Hyperparams) -> optax.GradientTransformation:
@@ -135,14 +140,14 @@ class Trainer:
         log_ratio = family.log_prob(new, mb["sample"]) - mb["log_prob"]
         values = None if self.networks.value is None else self.networks.value.apply(params["value"], mb["obs"])
         advantages, returns, advantage_metrics = self.advantages.targets(params.get("value"), values, mb)
-        advantages = normalize(advantages) if config.normalize_advantages else advantages
+        advantages = self._normalized(advantages, hp)
         inputs = SurrogateInputs(
             log_ratio=log_ratio,
             advantages=advantages,
             kl_old_new=D.kl(family, mb["dist_params"], new),
             kl_new_old=D.kl(family, new, mb["dist_params"]),
         )
-        policy_loss = surrogate_loss(config.objective, inputs, hp.clip_eps, hp.kl_beta)
+        policy_loss = self._surrogate(inputs, hp)
         entropy = jnp.mean(family.entropy(new))
         loss = policy_loss - hp.entropy_coef * entropy
         v_loss = jnp.zeros(())
@@ -157,6 +162,22 @@ class Trainer:
             **advantage_metrics,
         }
         return loss, aux
+
+    def _normalized(self, advantages: jax.Array, hp: Hyperparams) -> jax.Array:
+        choices = self.packing.normalize_advantages
+        if len(choices) == 1:
+            return normalize(advantages) if choices[0] else advantages
+        return jnp.where(hp.normalize_advantages, normalize(advantages), advantages)
+
+    def _surrogate(self, inputs: SurrogateInputs, hp: Hyperparams) -> jax.Array:
+        objectives = self.packing.objectives
+        losses = [surrogate_loss(o, inputs, hp.clip_eps, hp.kl_beta) for o in objectives]
+        if len(losses) == 1:
+            return losses[0]
+        # A select, not lax.switch: under vmap a switch on per-run data becomes one anyway, and
+        # the unselected losses get zero cotangents, so each run's gradient is its objective's.
+        chosen = [hp.objective == OBJECTIVES.index(o) for o in objectives[:-1]]
+        return jnp.select(chosen, losses[:-1], losses[-1])
 
     def _update(self, params, opt_state, batch: dict[str, Any], hp: Hyperparams, key: jax.Array):
         config = self.config
@@ -195,6 +216,8 @@ class Trainer:
             state.obs_stats,
             state.return_scaler,
             unroll_key,
+            hp,
+            self.packing.reward_scalings,
         )
         tr: Transition
 
@@ -260,13 +283,16 @@ class Trainer:
         return self.run(self.init(key, hparams), self.config.iterations)
 
 
-def make_trainer(config: PPOConfig, env: Any) -> Trainer:
-    """Validates `config` against `env` (ConfigError before anything is traced) and builds a Trainer."""
+def make_trainer(config: PPOConfig, env: Any, packing: Packing | None = None) -> Trainer:
+    """Validates `config` against `env` (ConfigError before anything is traced) and builds a Trainer
+    for the choices of `packing` (default: the config's own; a packed program's from
+    `Packing.of(configs)`, whose configs share `config`'s ppo_jax.core.packing.program_key)."""
     config.validate()
     family = D.make_family(config, env.action_space)
     limit = config.max_episode_steps or getattr(env, "max_episode_steps", None)
-    env = env if isinstance(env, AutoReset) else AutoReset(env, limit)
-    return Trainer(config, env, family, make_networks(config, family))
+    env = env if isinstance(env, AutoReset) else AutoReset(env, limit, config.reset_mode)
+    packing = Packing.of([config]) if packing is None else packing
+    return Trainer(config, env, family, make_networks(config, family), packing)
 
 
 def make_train(config: PPOConfig, env: Any):

@@ -1,8 +1,9 @@
 """Throughput measured in one process: raw env stepping, this trainer, Brax's PPO, and this trainer over device counts.
 
 - `raw_stepping`: the ceiling. A jitted `lax.scan` of `vmap(env.step)` with zero actions, no policy
-  and no learning; measured with and without this project's auto-reset (a fresh reset per
-  episode), so that the cost of the reset is a number, not a guess.
+  and no learning; measured with and without this project's auto-reset (in a `reset_mode` of
+  envs.base.AutoReset: "fresh", a fresh reset per episode; "pool", once per program; "first",
+  Brax's), so that the cost of the reset is a number, not a guess.
 - `trainer_throughput`: this trainer end to end (unroll, GAE, epochs of minibatch updates) with all
   seeds vmapped in one program. Compiled ahead of time (compile time reported apart); the first
   chunk is a warm-up; steps/s is the median over the timed chunks. After the run every seed is
@@ -17,7 +18,8 @@ Every timing blocks on the result (`block_until_ready`); the first three are med
 one device. Figures are only comparable within one call (the same machine, one process).
 `format_table`, `equal_step_tables` and `eval_curves` (drawn by `plot_eval_curves`) summarise the
 rows: speed, and eval return against env steps, ours (mean, 95% CI over seeds) beside Brax's
-(every seed, their mean, and [min, max]).
+(every seed, their mean, and [min, max]). Every row with an auto-reset names its `reset_mode`
+(Brax's rows "first": its AutoResetWrapper).
 """
 
 from __future__ import annotations
@@ -57,27 +59,37 @@ def zero_action(env: Any) -> jax.Array:
 
 
 def raw_stepping(
-    env: Any, num_envs: int, steps: int, repeats: int = 5, auto_reset: bool = False, episode_steps: int | None = None
+    env: Any,
+    num_envs: int,
+    steps: int,
+    repeats: int = 5,
+    auto_reset: bool = False,
+    episode_steps: int | None = None,
+    reset_mode: str = "fresh",
 ) -> dict[str, Any]:
-    """Env steps/s of `num_envs` envs stepped `steps` times with zero actions, in one program."""
+    """Env steps/s of `num_envs` envs stepped `steps` times with zero actions, in one program (with
+    `auto_reset`, AutoReset's `reset_mode`; "pool" redraws its starts once, before the steps, as
+    the trainer does once per unroll)."""
     limit = episode_steps or getattr(env, "max_episode_steps", None)
-    step_fn = AutoReset(env, limit).step if auto_reset else env.step
+    wrapped = AutoReset(env, limit, reset_mode) if auto_reset else env
+    refresh = getattr(wrapped, "refresh_start", lambda state: state)
     action = jnp.broadcast_to(zero_action(env), (num_envs,) + zero_action(env).shape)
 
     def rollout(states):
         def body(states, _):
-            return jax.vmap(step_fn)(states, action), None
+            return jax.vmap(wrapped.step)(states, action), None
 
-        return jax.lax.scan(body, states, None, length=steps)[0]
+        return jax.lax.scan(body, jax.vmap(refresh)(states), None, length=steps)[0]
 
     start = time.perf_counter()
-    reset = jax.jit(jax.vmap(env.reset))
+    reset = jax.jit(jax.vmap(wrapped.reset))
     states = jax.block_until_ready(reset(jax.random.split(jax.random.key(0), num_envs)))
     program = jax.jit(rollout).lower(states).compile()
     compile_seconds = time.perf_counter() - start
     median, times = _median_seconds(lambda: program(states), repeats)
     return {
         "what": "raw stepping" + (" + auto-reset" if auto_reset else ""),
+        "reset_mode": reset_mode if auto_reset else None,
         "envs": num_envs,
         "steps": steps,
         "steps_per_second": num_envs * steps / median,
@@ -133,6 +145,7 @@ def trainer_throughput(
     steps_per_chunk = seeds * length * config.batch_size
     return {
         "what": "ppo-jax trainer",
+        "reset_mode": trainer.env.reset_mode,  # what the trainer's env did, whatever the config asked
         "seeds": seeds,
         "envs_per_seed": config.envs_per_seed,
         "steps_per_env_per_iteration": config.steps_per_env,
@@ -302,6 +315,7 @@ def brax_throughput(
     (s2, t2, _), (sn, tn, last) = marks[2], marks[-1]
     return {
         "what": "brax.training.agents.ppo",
+        "reset_mode": "first",  # its AutoResetWrapper: every env restarts from its first state
         "seed": seed,
         "envs": settings.num_envs,
         "env_steps": marks[-1][0],
@@ -362,7 +376,7 @@ def _range_text(returns: Sequence[float]) -> str:
 
 def format_table(rows: Sequence[dict[str, Any]]) -> list[tuple[str, ...]]:
     """Table rows: what, batch, steps/s, ratio to raw stepping and to Brax (with as many envs per
-    seed; Brax's steps/s the mean over its seeds), eval return, compile s."""
+    seed; Brax's steps/s the mean over its seeds), eval return, compile s, reset mode."""
 
     def rate(what: Callable[[dict[str, Any]], bool], envs: int | None) -> float | None:
         rates = [r["steps_per_second"] for r in rows if what(r) and _envs(r) == envs]
@@ -391,12 +405,13 @@ def format_table(rows: Sequence[dict[str, Any]]) -> list[tuple[str, ...]]:
                 f"{sps / brax:.2f}" if brax else "",
                 eval_text,
                 f"{r['compile_seconds']:.1f}" if "compile_seconds" in r else "",
+                r.get("reset_mode") or "",
             )
         )
     return out
 
 
-TABLE_HEADER = ("measured", "batch", "env steps/s", "/ raw", "/ brax", "eval return", "compile s")
+TABLE_HEADER = ("measured", "batch", "env steps/s", "/ raw", "/ brax", "eval return", "compile s", "reset")
 
 
 def _brax_runs(rows: Sequence[dict[str, Any]], envs: int) -> list[dict[str, Any]]:

@@ -10,7 +10,9 @@ NaN at the iterations in between).
 
 Between chunks the host also guards the run: a NaN or Inf in a seed's losses, returns or
 parameters stops every seed at the end of that chunk (the healthy seeds' results so far are kept,
-the sick seeds are named in `RunResult.diverged`); `should_stop()` (set by a signal handler) stops
+the sick seeds are named in `RunResult.diverged`); in a packed program (`groups`: the runs of
+each configuration) it stops that configuration's group only, as the configuration alone would
+have stopped, and the program runs on while any group is healthy; `should_stop()` (set by a signal handler) stops
 it cleanly; and with a `CheckpointPlan` the whole vmapped state is saved every `every` iterations
 (the chunk length then divides `every`) and when the run stops early, and a run may start from its
 newest checkpoint. Since a chunk's program is the same whatever came before, a resumed run computes
@@ -37,6 +39,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ppo_jax.core.config import PPOConfig
+from ppo_jax.core.packing import Packing
 from ppo_jax.core.train import Hyperparams, Trainer, TrainState, make_trainer
 from ppo_jax.run import checkpoint as ckpt
 from ppo_jax.run import sharding
@@ -58,6 +61,11 @@ class RunResult:
     diverged: dict[int, int] = dataclasses.field(default_factory=dict)  # seed -> first bad iteration (1-based)
     checkpoint: Path | None = None  # newest complete checkpoint written or resumed from
     mesh: dict[str, Any] | None = None  # how seeds and envs lay on the devices (ppo_jax.run.sharding)
+    # Seconds of each program's compilation (and the init's first run) within compile_seconds.
+    compile_breakdown: dict[str, float] = dataclasses.field(default_factory=dict)
+    # Packed programs: group index -> how that group stopped early (see GroupStop; states unpadded).
+    stopped_groups: dict[int, GroupStop] = dataclasses.field(default_factory=dict)
+    program_runs: int | None = None  # runs in the program this result came from (None: len(seeds))
 
     @property
     def done(self) -> int:
@@ -69,9 +77,10 @@ class RunResult:
 
     @property
     def steps_per_second(self) -> float:
-        """Environment steps of all seeds together per second of compiled run time (compile excluded);
-        of this process's part only, for a resumed run."""
-        return len(self.seeds) * (self.done - self.resumed_from) * self.config.batch_size / max(self.run_seconds, 1e-9)
+        """Environment steps of all runs of the program together per second of compiled run time
+        (compile excluded); of this process's part only, for a resumed run."""
+        runs = len(self.seeds) if self.program_runs is None else self.program_runs
+        return runs * (self.done - self.resumed_from) * self.config.batch_size / max(self.run_seconds, 1e-9)
 
     def timing(self) -> dict[str, Any]:
         return {
@@ -81,7 +90,18 @@ class RunResult:
             "device": device_description(),
             "jax_version": jax.__version__,
             "mesh": self.mesh,
+            "compile_breakdown": self.compile_breakdown,
+            "program_runs": len(self.seeds) if self.program_runs is None else self.program_runs,
         }
+
+
+@dataclasses.dataclass(frozen=True)
+class GroupStop:
+    """A group of a packed program that diverged while the others ran on."""
+
+    done: int  # the iteration its results end at (the end of the chunk that went bad)
+    state: TrainState | None  # the padded states at that iteration (None: resumed past it)
+    diverged: dict[int, int]  # lane -> first bad iteration (1-based)
 
 
 def chunk_length(iterations: int, chunks: int = 20, dividing: int | None = None) -> int:
@@ -248,15 +268,19 @@ class Start:
     pieces: list[dict[str, np.ndarray]]  # host metrics of those iterations ([seeds, iterations, ...])
     chunk: int  # iterations per compiled chunk
     checkpoint: Path | None = None  # the checkpoint it was restored from
+    seconds: dict[str, float] = dataclasses.field(default_factory=dict)  # init's compile and run
 
 
 def fresh_start(vinit: InitFn, placement: Placement, chunk: int, options: dict[str, Any] | None) -> Start:
     """Every seed's initial state, from a compiled init: iteration 0 of a fresh run."""
+    begin = time.perf_counter()
     init = jax.jit(vinit, out_shardings=placement.shardings).lower(placement.keys, placement.hparams).compile(options)
+    compiled = time.perf_counter()
     # Waited for before the other programs compile, so that compiling never overlaps running on
     # the CPU's two cores.
     state = jax.block_until_ready(init(placement.keys, placement.hparams))
-    return Start(state, 0, [], chunk)
+    seconds = {"init_compile": compiled - begin, "init_run": time.perf_counter() - compiled}
+    return Start(state, 0, [], chunk, seconds=seconds)
 
 
 def restored_start(directory: Path, placement: Placement, iterations: int) -> Start:
@@ -287,6 +311,7 @@ class Programs:
     step: Callable  # states -> (states, metrics [S, chunk, ...]): `chunk` iterations of every seed
     finite: Callable  # params -> [S] bool: whether all of a seed's parameters are finite
     evaluate: Callable | None  # (states, keys, iteration) -> {"eval_return", "eval_length"} [S]; None: no eval
+    seconds: dict[str, float] = dataclasses.field(default_factory=dict)  # each program's compile time
 
 
 def compile_programs(
@@ -295,16 +320,22 @@ def compile_programs(
     """A chunk of `chunk` iterations, the divergence guard and (with `config.eval_envs`) the
     evaluation, compiled for `placement.template`."""
     template = placement.template
+    begin = time.perf_counter()
     step = (
         jax.jit(jax.vmap(lambda s: trainer.run(s, chunk)), out_shardings=(placement.shardings, placement.by_seed))
         .lower(template)
         .compile(options)
     )
+    seconds = {"step_compile": time.perf_counter() - begin}
     # A program of its own (rather than another output of `step`), so that the guard cannot
     # change how XLA fuses the training computation.
     finite = jax.jit(jax.vmap(_all_finite)).lower(template.params).compile(options)
-    evaluate = _compile_evaluation(config, trainer, template, placement.keys, options) if config.eval_envs else None
-    return Programs(chunk, step, finite, evaluate)
+    evaluate = None
+    if config.eval_envs:
+        begin = time.perf_counter()
+        evaluate = _compile_evaluation(config, trainer, template, placement.keys, options)
+        seconds["eval_compile"] = time.perf_counter() - begin
+    return Programs(chunk, step, finite, evaluate, seconds)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -353,6 +384,7 @@ class Outcome:
     checkpoint: Path | None  # the newest complete checkpoint, written or resumed from
     stop_reason: str | None  # None (ran to the end), "interrupted" or "diverged"
     diverged: dict[int, int]  # seed -> first bad iteration (1-based)
+    stopped_groups: dict[int, GroupStop] = dataclasses.field(default_factory=dict)
 
 
 def run_chunks(
@@ -365,6 +397,7 @@ def run_chunks(
     progress: Callable[[int, dict[str, np.ndarray]], None] | None = None,
     should_stop: Callable[[], bool] | None = None,
     checkpoints: CheckpointPlan | None = None,
+    groups: Sequence[Sequence[int]] | None = None,
 ) -> Outcome:
     """Runs the chunks from `start` to `iterations`. The next chunk is dispatched before the
     previous chunk's metrics are pulled to the host, so the device does not wait on the host; on
@@ -372,8 +405,15 @@ def run_chunks(
     process after that chunk, dropping the chunk in flight and keeping the last checkpoint as it
     is), reported to `progress`, and checkpointed every `checkpoints.every` iterations and at the
     end. `should_stop()` is asked before each dispatch; once True on any process, the chunk in
-    flight is finished and, with `checkpoints`, saved."""
+    flight is finished and, with `checkpoints`, saved.
+
+    `groups` (a packed program's runs by configuration, as positions in `seeds`, whose entries
+    are then unique labels) confines a NaN/Inf to its group: that group's results end at the
+    chunk (`Outcome.stopped_groups`), and the run goes on until every group has stopped or the
+    end. A group already bad in a restored checkpoint's metrics counts as stopped where it went bad."""
     layout = placement.layout
+    groups = [list(range(len(seeds)))] if groups is None else [list(g) for g in groups]
+    stopped = _stopped_before(start, groups, seeds) if len(groups) > 1 else {}
     local_seeds = list(seeds)[layout.local_block]
     every = None if checkpoints is None else checkpoints.every
     save = None if checkpoints is None else _saver(checkpoints, layout, programs.chunk)
@@ -397,9 +437,19 @@ def run_chunks(
             bad = sharding.union_over_processes(  # every process stops at the same chunk
                 diverged_seeds(host, layout.host(pending.params_finite), first, local_seeds), seeds
             )
-            if bad:
-                stop_reason, diverged = "diverged", bad
+            newly = [g for g, lanes in enumerate(groups) if g not in stopped and any(seeds[i] in bad for i in lanes)]
+            if len(stopped) + len(newly) == len(groups) and newly:
+                stop_reason, diverged = (
+                    "diverged",
+                    {k: v for k, v in bad.items() if _in_groups(k, newly, groups, seeds)},
+                )
+                for old in stopped.values():
+                    diverged.update(old.diverged)
                 break
+            for g in newly:
+                stopped[g] = GroupStop(
+                    pending.done, pending.state, {seeds[i]: bad[seeds[i]] for i in groups[g] if seeds[i] in bad}
+                )
             if progress is not None:
                 progress(pending.done, host)
             if every is not None and (pending.done % every == 0 or pending.done == iterations):
@@ -409,7 +459,27 @@ def run_chunks(
         pending = dispatched
     if stop_reason == "interrupted" and save is not None and final_done > saved:
         checkpoint = save(final, final_done, pieces)
-    return Outcome(final, final_done, pieces, checkpoint, stop_reason, diverged)
+    return Outcome(final, final_done, pieces, checkpoint, stop_reason, diverged, stopped)
+
+
+def _in_groups(label: int, chosen: Sequence[int], groups: list[list[int]], seeds: Sequence[int]) -> bool:
+    return any(seeds[i] == label for g in chosen for i in groups[g])
+
+
+def _stopped_before(start: Start, groups: list[list[int]], seeds: Sequence[int]) -> dict[int, GroupStop]:
+    """The groups whose restored metrics already hold a NaN/Inf: stopped at the end of the chunk
+    where it appeared (their state then is gone: None)."""
+    if not start.pieces:
+        return {}
+    metrics = _joined(start.pieces)
+    bad = diverged_seeds(metrics, np.ones(len(seeds), bool), 0, seeds)
+    out = {}
+    for g, lanes in enumerate(groups):
+        hits = {seeds[i]: bad[seeds[i]] for i in lanes if seeds[i] in bad}
+        if hits:
+            first = min(hits.values())
+            out[g] = GroupStop(-(-first // start.chunk) * start.chunk, None, hits)
+    return out
 
 
 def _saver(plan: CheckpointPlan, layout: sharding.Layout, chunk: int) -> Callable[..., Path]:
@@ -442,6 +512,8 @@ def run_seeds(
     devices: int | None = None,
     env_shards: int | None = None,
     setup: Callable[[TrainState], TrainState] | None = None,
+    packing: Packing | None = None,
+    groups: Sequence[Sequence[int]] | None = None,
 ) -> RunResult:
     """Trains every seed in one vmapped program; `hparams` (optional) has a leading seeds axis.
 
@@ -453,8 +525,12 @@ def run_seeds(
     (ppo_jax.run.sharding); in a multi-process run the result holds this process's seeds.
     `setup(states) -> states` (optional, pure) rewrites the batch of initial states (leading axis:
     seeds, padded to fill the devices) inside the compiled init, e.g. to give each seed its own
-    task so that a sweep over an environment parameter runs in one program (experiments.sweep)."""
-    trainer = make_trainer(config, env)
+    task so that a sweep over an environment parameter runs in one program (experiments.sweep).
+    `packing` and `groups` make a packed program (ppo_jax.run.packed builds them): the choices
+    its runs select by their `hparams`, and which runs belong to one configuration; `seeds` may
+    then repeat (each run's key is its seed's), and `RunResult.diverged` and `stopped_groups`
+    name runs by position."""
+    trainer = make_trainer(config, env, packing)
     seeds = [int(s) for s in seeds]
     keys = seed_keys(seeds)
     options = compiler_options()
@@ -477,12 +553,13 @@ def run_seeds(
     end = run_chunks(
         programs,
         placement,
-        seeds,
+        seeds if groups is None else list(range(len(seeds))),
         start,
         config.iterations,
         progress=progress,
         should_stop=should_stop,
         checkpoints=checkpoints,
+        groups=groups,
     )
     jax.block_until_ready(end.state)
     run_seconds = time.perf_counter() - begin
@@ -501,4 +578,9 @@ def run_seeds(
         diverged=end.diverged,
         checkpoint=end.checkpoint,
         mesh=layout.describe(),
+        compile_breakdown={**start.seconds, **programs.seconds},
+        stopped_groups={
+            g: dataclasses.replace(stop, state=None if stop.state is None else layout.unpad(stop.state))
+            for g, stop in end.stopped_groups.items()
+        },
     )

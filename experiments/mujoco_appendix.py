@@ -1,0 +1,266 @@
+"""mujoco-appendix: every MuJoCo comparison of the paper on its eight tasks, packed one program per task and family.
+
+The five comparisons (beta-vs-gaussian, clip-vs-kl with Beta, kl-direction with Gaussian and Beta,
+reward-scaling, advantage-normalization) need nine distinct configurations per task (VARIANTS);
+the paper preset, 10 seeds, 1M steps each. Those of one policy family differ only in the
+objective, the reward scaling and advantage normalisation, so they pack (ppo_jax.core.packing): a
+task is two compiled programs, Gaussian (6 configurations x 10 seeds = 60 runs) and Beta (3 x 10).
+
+The run is resumable (experiments.sweep.run_sweep with the output folder): each program saves its
+results when it ends and checkpoints about eight times per run, a rerun with the same --out skips
+what finished and resumes what was cut short, and `--tasks` adds tasks to the same folder.
+
+Reported: each comparison's claims and figure as its own experiment module reports them (on the
+subset of configurations it needs), the paper's tasks not yet run marked "not measured"; per task
+the final training return (ppo_jax.io.results.final_return over the last FINAL_WINDOW = 10
+iterations, what the paper plots) and the deterministic eval return (the last evaluation, 128
+envs), each as mean [95% CI] over seeds; across tasks, rliable's IQM and mean of min-max
+normalised scores and the probability of improvement (experiments.aggregate); and every
+program's compile and run time.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from experiments.mjx_sweep import FINAL_WINDOW, PAPER_TASKS, plan_tasks, tasks_of
+from experiments.registry import Options
+from experiments.report import Claim, fmt_ci
+from experiments.sweep import SweepResult, final_values
+
+NAME = "mujoco-appendix"
+KIND = "mjx"
+DESCRIPTION = "Every MuJoCo comparison of the paper on its eight tasks, one packed program per task and family."
+
+CONSTANT_SCALE = 0.1  # as experiments.reward_scaling
+VARIANTS: list[tuple[dict[str, str], dict[str, Any]]] = [
+    ({"variant": "gaussian-clip"}, {"policy": "gaussian", "objective": "clip"}),
+    ({"variant": "gaussian-kl-forward"}, {"policy": "gaussian", "objective": "kl-forward"}),
+    ({"variant": "gaussian-kl-reverse"}, {"policy": "gaussian", "objective": "kl-reverse"}),
+    (
+        {"variant": "gaussian-clip-constant-scale"},
+        {"policy": "gaussian", "objective": "clip", "reward_scaling": "constant", "reward_scale": CONSTANT_SCALE},
+    ),
+    ({"variant": "gaussian-clip-no-scale"}, {"policy": "gaussian", "objective": "clip", "reward_scaling": "none"}),
+    (
+        {"variant": "gaussian-clip-no-adv-norm"},
+        {"policy": "gaussian", "objective": "clip", "normalize_advantages": False},
+    ),
+    ({"variant": "beta-clip"}, {"policy": "beta", "objective": "clip"}),
+    ({"variant": "beta-kl-forward"}, {"policy": "beta", "objective": "kl-forward"}),
+    ({"variant": "beta-kl-reverse"}, {"policy": "beta", "objective": "kl-reverse"}),
+]
+SWEPT = ("policy", "objective", "reward_scaling", "reward_scale", "normalize_advantages")
+
+# Each comparison: its experiment module, and variant -> the labels that module reads.
+COMPARISONS: dict[str, dict[str, dict[str, str]]] = {
+    "beta-vs-gaussian": {"beta-clip": {"policy": "beta"}, "gaussian-clip": {"policy": "gaussian"}},
+    "clip-vs-kl": {"beta-kl-reverse": {"objective": "kl-reverse"}, "beta-clip": {"objective": "clip"}},
+    "kl-direction": {
+        v: {"variant": v} for v in ("gaussian-kl-forward", "gaussian-kl-reverse", "beta-kl-forward", "beta-kl-reverse")
+    },
+    "reward-scaling": {
+        "gaussian-clip": {"scaling": "return-std"},
+        "gaussian-clip-constant-scale": {"scaling": "constant"},
+        "gaussian-clip-no-scale": {"scaling": "none"},
+    },
+    "advantage-normalization": {
+        "gaussian-clip": {"normalized": "on"},
+        "gaussian-clip-no-adv-norm": {"normalized": "off"},
+    },
+}
+# The probabilities of improvement reported across tasks: (X, Y) for P(X > Y).
+PAIRS = (
+    ("beta-clip", "gaussian-clip"),
+    ("beta-kl-reverse", "beta-clip"),
+    ("gaussian-kl-reverse", "gaussian-clip"),
+)
+BOOTSTRAP_REPS = 1000
+
+
+def plan(options: Options):
+    return plan_tasks(NAME, options, VARIANTS, SWEPT)
+
+
+def comparison(result: SweepResult, name: str) -> SweepResult:
+    """The configurations comparison `name` needs, labelled as its own experiment module expects."""
+    relabel = COMPARISONS[name]
+    chosen = tuple(
+        dataclasses.replace(c, labels={"task": c.labels["task"], **relabel[c.labels["variant"]]})
+        for c in result.sweep.configurations
+        if c.labels["variant"] in relabel
+    )
+    names = {c.name for c in chosen}
+    return dataclasses.replace(
+        result,
+        sweep=dataclasses.replace(result.sweep, experiment=name, configurations=chosen),
+        metrics={k: v for k, v in result.metrics.items() if k in names},
+        timing={k: v for k, v in result.timing.items() if k in names},
+    )
+
+
+def _module(name: str):
+    from experiments.registry import EXPERIMENTS
+
+    return importlib.import_module(EXPERIMENTS[name])
+
+
+def claims(result: SweepResult) -> list[Claim]:
+    out: list[Claim] = []
+    measured = set(tasks_of(result))
+    for name in COMPARISONS:
+        part = comparison(result, name)
+        if part.sweep.configurations:
+            own = [c for c in _module(name).claims(part) if c.what != "budget" or not out]  # one budget line
+            out += [dataclasses.replace(c, what=f"{name}: {c.what}") for c in own]
+    missing = [t for t in PAPER_TASKS if t not in measured]
+    if missing and not any(c.config.iterations < 50 for c in result.sweep.configurations):
+        out.append(Claim(f"tasks not run yet: {', '.join(missing)}", "every comparison", "not measured", None))
+    out += _aggregate_claims(result)
+    return out
+
+
+def figures(result: SweepResult, out: Path) -> list[Path]:
+    drawn: list[Path] = []
+    for name in COMPARISONS:
+        part = comparison(result, name)
+        if part.sweep.configurations:
+            drawn += list(_module(name).figures(part, out))
+    return drawn
+
+
+# ---- the tables of report.md ---------------------------------------------------------------------
+
+
+def per_task_values(result: SweepResult) -> dict[str, dict[str, dict[str, np.ndarray]]]:
+    """task -> variant -> per-seed values (final_return, and final_eval_return where evaluated)."""
+    out: dict[str, dict[str, dict[str, np.ndarray]]] = {}
+    for c in result.sweep.configurations:
+        values = final_values(result.metrics[c.name], FINAL_WINDOW)
+        out.setdefault(c.labels["task"], {})[c.labels["variant"]] = values
+    return out
+
+
+def aggregate_scores_table(result: SweepResult, metric: str = "final_return") -> dict[str, Any] | None:
+    """experiments.aggregate.aggregate_table over the tasks where every variant ran with equal
+    seeds; None when no task has them all or rliable is missing."""
+    from experiments import aggregate
+
+    values = per_task_values(result)
+    variants = [labels["variant"] for labels, _ in VARIANTS]
+    tasks = [
+        t
+        for t in values
+        if all(v in values[t] and metric in values[t][v] for v in variants)
+        and len({len(values[t][v][metric]) for v in variants}) == 1
+    ]
+    if not tasks or len({len(values[t][variants[0]][metric]) for t in tasks}) != 1:
+        return None
+    raw = {v: np.stack([values[t][v][metric] for t in tasks], axis=1) for v in variants}
+    try:
+        return aggregate.aggregate_table(raw, PAIRS, tasks=tasks, reps=BOOTSTRAP_REPS)
+    except ImportError:
+        return None
+
+
+def _aggregate_claims(result: SweepResult) -> list[Claim]:
+    table = aggregate_scores_table(result)
+    if table is None:
+        return [
+            Claim(
+                "across tasks (rliable)",
+                "Beta >= Gaussian; KL comparable to clip",
+                "not measured (needs every variant on a task, and rliable: pip install -e '.[report]')",
+                None,
+            )
+        ]
+    probability = table["probability_of_improvement"]
+    out = []
+    for (x, y), paper in zip(
+        PAIRS, ("> 0.5 (Beta >= Gaussian)", "~0.5 (comparable)", "~0.5 (comparable)"), strict=True
+    ):
+        p = probability[f"{x} vs {y}"]
+        out.append(
+            Claim(
+                f"P({x} > {y}) across {len(table['tasks'])} task(s), final return",
+                paper,
+                fmt_ci(p["p"], p["ci95"]),
+                None,
+            )
+        )
+    return out
+
+
+def report_sections(result: SweepResult, out: Path) -> str:
+    """The per-task table, the cross-task aggregates (also written to aggregates.json) and the
+    programs' times, as markdown for report.md."""
+    from experiments import aggregate
+    from ppo_jax.io.atomic import write_json
+    from ppo_jax.io.stats import bootstrap_ci
+
+    values = per_task_values(result)
+    variants = [labels["variant"] for labels, _ in VARIANTS]
+    lines = [
+        "## Per task",
+        "",
+        f"Final training return (mean of the last {FINAL_WINDOW} iterations, the paper's metric) and the "
+        "deterministic eval return (the last evaluation), mean [95% bootstrap CI] over seeds.",
+        "",
+        "| task | variant | seeds | final training return | eval return |",
+        "|---|---|---|---|---|",
+    ]
+    for task, by_variant in values.items():
+        for v in variants:
+            if v not in by_variant:
+                continue
+            train = by_variant[v]["final_return"]
+            row = f"| {task} | {v} | {len(train)} | {fmt_ci(*_ci(bootstrap_ci, train), 0)} |"
+            evaluated = by_variant[v].get("final_eval_return")
+            row += f" {fmt_ci(*_ci(bootstrap_ci, evaluated), 0)} |" if evaluated is not None else " - |"
+            lines.append(row)
+    table = aggregate_scores_table(result)
+    lines += ["", "## Across tasks (rliable)", ""]
+    if table is None:
+        lines.append("Not computed: no task has every variant yet, or rliable is not installed.")
+    else:
+        write_json(Path(out) / "aggregates.json", table)
+        lines += [
+            f"Tasks: {', '.join(table['tasks'])}. Scores are min-max normalised per task over the compared "
+            "runs (the paper gives no reference scores), so they move when variants or tasks are added.",
+            "",
+            aggregate.format_markdown(table),
+        ]
+    lines += ["", "## Programs", "", "| program | runs | compile s | of which init | run s | iterations |"]
+    lines.append("|---|---|---|---|---|---|")
+    for program, timing in _programs(result).items():
+        breakdown = timing.get("compile_breakdown", {})
+        init = breakdown.get("init_compile", 0.0) + breakdown.get("init_run", 0.0)
+        lines.append(
+            f"| {program} | {timing.get('program_runs', '')} | {timing.get('compile_seconds', float('nan')):.1f} | "
+            f"{init:.1f} | {timing.get('run_seconds', float('nan')):.1f} | {timing.get('iterations_done', '')} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def _ci(bootstrap_ci: Any, values: np.ndarray) -> tuple[float, tuple[float, float]]:
+    finite = np.asarray(values, np.float64)
+    finite = finite[np.isfinite(finite)]
+    if not finite.size:
+        return float("nan"), (float("nan"), float("nan"))
+    mean, low, high = bootstrap_ci(finite)
+    return mean, (low, high)
+
+
+def _programs(result: SweepResult) -> Mapping[str, dict[str, Any]]:
+    """program id -> its timing (shared by its configurations)."""
+    out: dict[str, dict[str, Any]] = {}
+    for c in result.sweep.configurations:
+        timing = result.timing.get(c.name, {})
+        out.setdefault(str(timing.get("program", c.name)), timing)
+    return out

@@ -1,0 +1,105 @@
+"""Configurations that share a program (ppo_jax.core.packing) trained as one: every run of every
+configuration vmapped side by side, the results split back into one RunResult per configuration.
+
+    results = run_packed(configs, env, [seeds] * len(configs))   # one compiled program
+
+Run r of configuration i gets seed `seeds_per_config[i][r]`'s key and configuration i's
+`Hyperparams`, so it computes what configuration i alone would for that seed, up to XLA's freedom
+to fuse the packed program differently (tests/test_packing.py states and checks the tolerance).
+A NaN/Inf stops its configuration's runs only (ppo_jax.run.runner.run_chunks' groups); the
+compile and run times are the program's, shared by its configurations (`program_runs` says how
+many runs the program held, and steps/s is the program's).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from typing import Any
+
+import jax
+import numpy as np
+
+from ppo_jax.core.config import ConfigError, PPOConfig
+from ppo_jax.core.hyperparams import Hyperparams
+from ppo_jax.core.packing import Packing, split_reasons
+from ppo_jax.run import runner
+from ppo_jax.run.runner import RunResult
+
+
+def packed_hparams(configs: Sequence[PPOConfig], seeds_per_config: Sequence[Sequence[int]]) -> Hyperparams:
+    """One row per run: configuration i's values, once per seed of it."""
+    return Hyperparams.stack(
+        [Hyperparams.from_config(c) for c, seeds in zip(configs, seeds_per_config, strict=True) for _ in seeds]
+    )
+
+
+def check_packable(configs: Sequence[PPOConfig]) -> None:
+    """ConfigError naming the first field that keeps `configs` from one program."""
+    for other in configs[1:]:
+        reasons = split_reasons(configs[0], other)
+        if reasons:
+            raise ConfigError(
+                f"configurations differing in {', '.join(reasons)} cannot share a program; allowed: "
+                "configurations that differ only in ppo_jax.core.packing.PACKED fields"
+            )
+
+
+def run_packed(
+    configs: Sequence[PPOConfig], env: Any, seeds_per_config: Sequence[Sequence[int]], **run_options: Any
+) -> list[RunResult]:
+    """Trains every configuration's seeds in one program (ppo_jax.run.runner.run_seeds with
+    `packing` and `groups`); `run_options` go to run_seeds (progress, chunk, checkpoints,
+    should_stop, devices, setup). One configuration alone runs exactly as run_seeds would run it."""
+    configs = list(configs)
+    seeds_per_config = [[int(s) for s in seeds] for seeds in seeds_per_config]
+    if len(configs) != len(seeds_per_config) or not configs:
+        raise ConfigError(
+            f"{len(configs)} configurations and {len(seeds_per_config)} seed lists; allowed: one seed list each"
+        )
+    if len(configs) == 1:
+        return [runner.run_seeds(configs[0], env, seeds_per_config[0], **run_options)]
+    check_packable(configs)
+    sizes = [len(seeds) for seeds in seeds_per_config]
+    offsets = np.concatenate([[0], np.cumsum(sizes)]).tolist()
+    groups = [list(range(offsets[i], offsets[i + 1])) for i in range(len(configs))]
+    lanes = [s for seeds in seeds_per_config for s in seeds]
+    # The program is built from the first configuration: the PACKED fields, in which the others
+    # differ from it, reach the trainer only through the Hyperparams and the Packing.
+    program = runner.run_seeds(
+        configs[0],
+        env,
+        lanes,
+        packed_hparams(configs, seeds_per_config),
+        packing=Packing.of(configs),
+        groups=groups,
+        **run_options,
+    )
+    return [_part(program, configs[i], seeds_per_config[i], i, groups[i]) for i in range(len(configs))]
+
+
+def _part(program: RunResult, config: PPOConfig, seeds: list[int], group: int, lanes: list[int]) -> RunResult:
+    """Configuration `group`'s share of a packed program's result."""
+    rows = np.asarray(lanes)
+    stop = program.stopped_groups.get(group)
+    done = program.done if stop is None else stop.done
+    metrics = {k: np.asarray(v)[rows, :done] for k, v in program.metrics.items()}  # iterations 1..done
+    state = program.state if stop is None or stop.state is None else stop.state
+    if stop is None:
+        diverged = {seeds[lane - lanes[0]]: it for lane, it in program.diverged.items() if lane in lanes}
+        reason = program.stop_reason
+    else:
+        diverged = {seeds[lane - lanes[0]]: it for lane, it in stop.diverged.items()}
+        reason = "diverged"
+    return dataclasses.replace(
+        program,
+        config=config,
+        seeds=seeds,
+        metrics=metrics,
+        state=jax.tree_util.tree_map(lambda x: x[rows], state),
+        iterations_done=done,
+        stop_reason=reason,
+        diverged=diverged,
+        stopped_groups={},
+        program_runs=len(program.seeds),
+    )
