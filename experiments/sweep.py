@@ -253,7 +253,7 @@ def run_sweep(
             held.timing.update(part[1])
             held.device = device
             held.command = command or held.command
-            save_sweep(_ordered(held, sweep), out)
+            save_sweep(_ordered(held, sweep), out, only=set(part[0]))
         # Its results are saved and a finished program is never rerun: its checkpoints go.
         shutil.rmtree(Path(out) / "programs" / program.id, ignore_errors=True)
 
@@ -276,8 +276,10 @@ def run_sweep(
         if stop():
             return None
         part = _run_program(index, program, len(programs), log, stop, out, checkpoints_per_run)
-        if all(t["iterations_done"] == c.config.iterations for c, t in zip(program.configurations, part[1].values())):
+        if all(_finished(c, part[1][c.name]) for c in program.configurations):
             finished(program, part)
+            if held is not None:
+                log(f"  [{index + 1}/{len(programs)}] {program.id}: results saved in {out}")
         return part
 
     if workers <= 1:  # in this thread: no thread of ours between XLA and its caller
@@ -319,9 +321,15 @@ def _held_results(sweep: Sweep, out: Path) -> SweepResult:
     return held
 
 
+def _finished(c: Configuration, timing: Mapping[str, Any]) -> bool:
+    """Whether `c`'s run is over: every iteration done, or stopped by the divergence guard (a rerun
+    would diverge again); a run stopped by a signal is not."""
+    return timing.get("iterations_done") == c.config.iterations or timing.get("stop_reason") == "diverged"
+
+
 def _complete(held: SweepResult, c: Configuration) -> bool:
-    """Whether the folder holds `c`'s results of every iteration (not a run cut short)."""
-    return c.name in held.metrics and held.timing.get(c.name, {}).get("iterations_done") == c.config.iterations
+    """Whether the folder holds `c`'s finished results (not a run cut short)."""
+    return c.name in held.metrics and _finished(c, held.timing.get(c.name, {}))
 
 
 def _union(held: Sweep, sweep: Sweep) -> Sweep:
@@ -374,7 +382,15 @@ def _run_program(
     checkpoints = None
     if out is not None:
         folder = Path(out) / "programs" / program.id / "checkpoints"
-        resume = ckpt.latest(folder) is not None
+        found = ckpt.latest(folder)
+        if found is not None and found[1].get("run_config") != program.record():
+            from ppo_jax.core.config import ConfigError
+
+            raise ConfigError(
+                f"--out {str(out)!r} holds a checkpoint of {program.id} run with another set-up (other "
+                "--seeds, --set or --quick); allowed: the same options as before, or a new folder"
+            )
+        resume = found is not None
         every = None
         if checkpoints_per_run:  # a multiple of the chunk the run has without checkpoints: the same chunks
             chunk = chunk_length(config.iterations)
@@ -403,6 +419,7 @@ def _run_program(
             "steps_per_second": result.steps_per_second,
             "iterations_done": result.done,
             "resumed_from": result.resumed_from,
+            "stop_reason": result.stop_reason,
         }
     first = results[0]
     returns = np.concatenate([np.asarray(r.metrics["episode_return"])[:, -1] for r in results])
@@ -417,12 +434,15 @@ def _run_program(
 # ---- files --------------------------------------------------------------------------------------
 
 
-def save_sweep(result: SweepResult, out: Path) -> None:
-    """sweep.json and metrics/NAME.npz (each written atomically)."""
+def save_sweep(result: SweepResult, out: Path, only: set[str] | None = None) -> None:
+    """sweep.json and metrics/NAME.npz (each written atomically); with `only`, the metrics of those
+    configurations alone (the others' files are already in `out`)."""
     from ppo_jax.io.atomic import atomic_write, write_json
 
     out = Path(out)
     for name, metrics in result.metrics.items():
+        if only is not None and name not in only:
+            continue
         arrays = {k: np.asarray(v) for k, v in metrics.items()}
         atomic_write(out / "metrics" / f"{name}.npz", lambda f, a=arrays: np.savez_compressed(f, **a), binary=True)
     write_json(

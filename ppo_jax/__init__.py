@@ -26,6 +26,7 @@ _EXPORTS = {
     "make_trainer": "ppo_jax.core.train",
     "RunResult": "ppo_jax.run.runner",
     "run_seeds": "ppo_jax.run.runner",
+    "run_packed": "ppo_jax.run.packed",
     "seed_keys": "ppo_jax.run.runner",
     "load_run": "ppo_jax.io.results",
     "Policy": "ppo_jax.io.policies",

@@ -56,12 +56,13 @@ def test_fewer_arms_follow_the_recipe_and_the_rest_are_absent(k):
     np.testing.assert_allclose(probs[group != ARM_ABSENT], 1.0 / k, rtol=1e-6)
 
 
-def test_arm_counts_of_one_objective_share_one_program():
+def test_arm_counts_and_objectives_share_one_program():
     sweep = registry.get("failure-discrete").plan(registry.Options())
-    programs = group_programs(sweep)
-    assert len(sweep.configurations) == 30 and len(programs) == 3
-    assert all(p.vmapped == "num_actions" and p.env_params["num_actions"] == 100 for p in programs)
-    assert all(len(p.seeds) == 200 for p in programs)
+    (program,) = group_programs(sweep)  # arm counts vmapped, the three objectives packed
+    assert len(sweep.configurations) == 30
+    assert program.vmapped == "num_actions" and program.env_params["num_actions"] == 100
+    assert len(program.seeds) == 600
+    assert {c.config.objective for c in program.configurations} == {"clip", "kl-forward", "kl-reverse"}
 
 
 # ---- failure-discrete ---------------------------------------------------------------------------
@@ -217,7 +218,7 @@ def test_list_names_every_experiment(capsys):
 def test_a_stopped_sweep_keeps_what_ran_and_skips_the_rest():
     from experiments import sweep as sweeps
 
-    sweep = registry.get("failure-discrete").plan(registry.Options(quick=True))
+    sweep = registry.get("failure-single-peak").plan(registry.Options(quick=True))  # a program per family
     programs = group_programs(sweep)
     asked = []
 

@@ -1,0 +1,562 @@
+"""Packed programs: configurations that differ only in per-run values (ppo_jax.core.packing.PACKED)
+trained side by side in one compiled program give, per seed, what each gives alone.
+
+The contract is per-seed equality at iteration 1 to float32 rounding (rtol 1e-6, atol 1e-7): XLA
+may fuse a packed program (more runs in the vmapped batch, a select between objectives) otherwise
+than a lone one, so two runs that compute the same thing may round differently, and PPO then
+carries such differences on (Adam divides a gradient by its own size, so noise-level differences
+in an unsampled arm's gradient grow into lr-sized steps; see tests/test_train.py's BATCH). Over
+all iterations the objectives and floats packed on the discrete bandit (256 samples per iteration,
+every arm sampled) and the objectives packed on the Beta bandit are bit-identical on the CPU today
+and are asserted so; the Gaussian bandit's objectives, and the discrete bandit's reward scalings
+and advantage normalisations, round differently by ~1e-7 from iteration 1 on and are asserted to
+rtol 1e-5, atol 1e-6 over their 3-4 iterations.
+
+Also here: the plan (which configurations share a program, and why others do not), a NaN confined
+to its configuration, a resumable sweep (finished programs kept, a program cut short resumed from
+its checkpoint, bit for bit) and the CLI's plan line and `programs_compiled`.
+
+Every program is small (bandits, 3-4 iterations, 2 seeds); each lone run is compiled once per module
+(`alone`), and the tests that compile are marked slow.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import json
+import shutil
+
+import jax
+import numpy as np
+import pytest
+
+import envs
+from ppo_jax.core import packing
+from ppo_jax.core.config import ConfigError, PPOConfig
+from ppo_jax.run.packed import run_packed
+from ppo_jax.run.runner import run_seeds
+
+SEEDS = [0, 1]
+OBJECTIVES = ("clip", "kl-forward", "kl-reverse")
+# The contract at iteration 1 (see the module docstring).
+FIRST_RTOL, FIRST_ATOL = 1e-6, 1e-7
+# Where a packed program rounds differently from the lone one: the tolerance over all iterations.
+ALL_RTOL, ALL_ATOL = 1e-5, 1e-6
+
+
+def discrete_setup():
+    env = envs.make("discrete-bandit", num_actions=10)
+    config = envs.get_spec("discrete-bandit").default_config().replace(iterations=4, epochs=2, batch_size=256)
+    return env, config
+
+
+def continuous_setup(policy: str):
+    env = envs.make("single-peak")
+    config = (
+        envs.get_spec("single-peak")
+        .default_config()
+        .replace(policy=policy, iterations=3, epochs=2, batch_size=256, minibatches=4)
+    )
+    return env, config
+
+
+SETUPS = {
+    "discrete": discrete_setup,
+    "gaussian": lambda: continuous_setup("gaussian"),
+    "beta": lambda: continuous_setup("beta"),
+}
+# Whether packed equals alone bit for bit over every iteration (on the CPU, today).
+EXACT = {"discrete": True, "gaussian": False, "beta": True}
+
+
+@pytest.fixture(scope="module")
+def alone():
+    """`alone(setup, config, seeds=SEEDS, **options)`: run_seeds of `config` by itself, each compiled once."""
+    cache = {}
+
+    def run(setup: str, config: PPOConfig, seeds=tuple(SEEDS), **options):
+        key = (setup, config, tuple(seeds), tuple(sorted(options.items())))
+        if key not in cache:
+            env, _ = SETUPS[setup]()
+            cache[key] = run_seeds(config, env, list(seeds), **options)
+        return cache[key]
+
+    return run
+
+
+def assert_same_run(packed, lone, exact: bool) -> None:
+    """`packed` (one configuration's share of a packed program) against the same configuration alone."""
+    assert packed.seeds == lone.seeds
+    assert (packed.done, packed.stop_reason, packed.diverged) == (lone.done, lone.stop_reason, lone.diverged)
+    assert sorted(packed.metrics) == sorted(lone.metrics)
+    for name in lone.metrics:
+        p, a = np.asarray(packed.metrics[name]), np.asarray(lone.metrics[name])
+        assert p.shape == a.shape, name
+        np.testing.assert_allclose(p[:, :1], a[:, :1], rtol=FIRST_RTOL, atol=FIRST_ATOL, err_msg=f"{name} @ 1")
+        if exact:
+            np.testing.assert_array_equal(p, a, err_msg=name)
+        else:
+            np.testing.assert_allclose(p, a, rtol=ALL_RTOL, atol=ALL_ATOL, err_msg=name)
+    leaves_p, tree_p = jax.tree_util.tree_flatten(jax.tree_util.tree_map(raw, packed.state))
+    leaves_a, tree_a = jax.tree_util.tree_flatten(jax.tree_util.tree_map(raw, lone.state))
+    assert tree_p == tree_a
+    for p, a in zip(leaves_p, leaves_a, strict=True):
+        p, a = np.asarray(p), np.asarray(a)
+        if exact or not np.issubdtype(a.dtype, np.inexact):
+            np.testing.assert_array_equal(p, a)
+        else:
+            np.testing.assert_allclose(p, a, rtol=ALL_RTOL, atol=ALL_ATOL)
+
+
+def raw(x):
+    """An array as NumPy can hold it (a PRNG key as its key data)."""
+    return jax.random.key_data(x) if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key) else x
+
+
+def differ(a, b, name: str) -> bool:
+    return not np.array_equal(np.asarray(a.metrics[name]), np.asarray(b.metrics[name]))
+
+
+# ---- 1. every objective of one family in one program --------------------------------------------
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("setup", ["discrete", "gaussian"])
+def test_each_objective_packed_equals_it_alone_per_seed(setup, alone):
+    """clip, kl-forward and kl-reverse in one program: each configuration's seeds compute what that
+    configuration alone computes (iteration 1 to rounding; over all iterations exactly where XLA
+    fuses both alike, which it does today for the discrete bandit, else to ALL_RTOL/ALL_ATOL)."""
+    env, base = SETUPS[setup]()
+    configs = [base.replace(objective=o) for o in OBJECTIVES]
+    assert packing.Packing.of(configs).packed and len(packing.group(configs)) == 1
+    results = run_packed(configs, env, [SEEDS] * 3)
+    assert [r.config.objective for r in results] == list(OBJECTIVES)
+    for result in results:
+        assert result.program_runs == 3 * len(SEEDS)
+        assert_same_run(result, alone(setup, result.config), EXACT[setup])
+    # The objectives do train differently (a select that ignored the per-run choice would not).
+    assert differ(results[0], results[1], "policy_loss") and differ(results[1], results[2], "policy_loss")
+
+
+@pytest.mark.slow
+def test_beta_objectives_packed_equal_them_alone_per_seed(alone):
+    """As above for the Beta family, on two objectives (Beta compiles slowest)."""
+    env, base = SETUPS["beta"]()
+    configs = [base.replace(objective=o) for o in ("clip", "kl-reverse")]
+    results = run_packed(configs, env, [SEEDS] * 2)
+    for result in results:
+        assert_same_run(result, alone("beta", result.config), EXACT["beta"])
+    assert differ(results[0], results[1], "policy_loss")
+
+
+# ---- 2. the packed floats --------------------------------------------------------------------------
+
+
+@pytest.mark.slow
+def test_two_values_of_packed_floats_equal_them_alone(alone):
+    """lr and kl_beta differing between configurations of one program (and clip_eps with them):
+    each run takes its own configuration's value, not the first configuration's."""
+    env, base = SETUPS["discrete"]()
+    configs = [
+        base,  # lr 0.1, the program's first configuration
+        base.replace(lr=0.03, clip_eps=0.05),
+        base.replace(objective="kl-forward", kl_beta=0.3),
+        base.replace(objective="kl-forward"),  # kl_beta 3.0
+    ]
+    assert len(packing.group(configs)) == 1
+    results = run_packed(configs, env, [SEEDS] * len(configs))
+    for result in results:
+        assert_same_run(result, alone("discrete", result.config), exact=True)
+    np.testing.assert_allclose(np.asarray(results[1].metrics["lr"]), 0.03, rtol=1e-6)
+    assert differ(results[0], results[1], "policy/logits")
+    assert differ(results[2], results[3], "policy/logits")
+
+
+@pytest.mark.slow
+def test_packed_floats_alone_in_one_program_are_not_a_packed_choice(alone):
+    """Two lr values and nothing else: one program without any select (Packing not `.packed`),
+    each run at its own lr, equal to it alone."""
+    env, base = SETUPS["discrete"]()
+    configs = [base, base.replace(lr=0.03)]
+    assert not packing.Packing.of(configs).packed
+    results = run_packed(configs, env, [SEEDS, SEEDS])
+    for result in results:
+        assert_same_run(result, alone("discrete", result.config), exact=True)
+    assert differ(results[0], results[1], "policy/logits")
+
+
+# ---- 3. the packed choices: reward scaling and advantage normalisation -----------------------------
+
+# The KL objective weighs the advantage against the KL penalty, so the advantages' scale changes
+# what it learns (the clipped objective's gradient only scales with it, and Adam undoes a scale);
+# without normalisation the reward scaling reaches the advantages.
+_SCALING_BASE = dict(objective="kl-reverse", normalize_advantages=False)
+SCALINGS = {
+    "none": dict(_SCALING_BASE, reward_scaling="none"),
+    "constant": dict(_SCALING_BASE, reward_scaling="constant", reward_scale=10.0),
+    "return-std": dict(_SCALING_BASE, reward_scaling="return-std"),
+    "normalised": dict(_SCALING_BASE, reward_scaling="none", normalize_advantages=True),
+}
+
+
+@pytest.fixture(scope="module")
+def scalings():
+    env, base = SETUPS["discrete"]()
+    configs = [base.replace(**changes) for changes in SCALINGS.values()]
+    chosen = packing.Packing.of(configs)
+    assert chosen.reward_scalings == ("none", "constant", "return-std")
+    assert chosen.normalize_advantages == (False, True)
+    return dict(zip(SCALINGS, run_packed(configs, env, [SEEDS] * len(configs)), strict=True))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", list(SCALINGS))
+def test_reward_scaling_and_normalisation_packed_equal_them_alone(scalings, alone, name):
+    result = scalings[name]
+    assert_same_run(result, alone("discrete", result.config), exact=False)
+
+
+@pytest.mark.slow
+def test_reward_scaling_and_normalisation_variants_learn_differently(scalings):
+    """The variants differ from each other, so the equalities above would catch a select that
+    gave every run the program's first choice."""
+    names = list(scalings)
+    for i, a in enumerate(names):
+        for b in names[i + 1 :]:
+            assert differ(scalings[a], scalings[b], "policy/logits"), (a, b)
+    # The rewards as reported are the env's, whatever the scaling: equal where the policies still are.
+    np.testing.assert_array_equal(
+        np.asarray(scalings["none"].metrics["reward"])[:, 0], np.asarray(scalings["constant"].metrics["reward"])[:, 0]
+    )
+
+
+# ---- 4. the plan: which configurations share a program ---------------------------------------------
+
+
+def test_configurations_differing_in_shapes_are_separate_programs():
+    _, gaussian = SETUPS["gaussian"]()
+    beta = gaussian.replace(policy="beta")
+    contextual = envs.get_spec("contextual-bandit").default_config()
+    assert packing.group([gaussian, beta, gaussian.replace(lr=0.01), beta.replace(objective="kl-reverse")]) == [
+        [0, 2],
+        [1, 3],
+    ]
+    assert packing.group([contextual, contextual.replace(hidden_sizes=(32,))]) == [[0], [1]]
+    assert packing.group([gaussian, gaussian.replace(num_envs=32)]) == [[0], [1]]
+    assert packing.group([gaussian, gaussian.replace(batch_size=128)]) == [[0], [1]]
+    assert packing.split_reasons(gaussian, beta) == ["policy"]
+    assert packing.split_reasons(contextual, contextual.replace(hidden_sizes=(32,), epochs=2)) == [
+        "epochs",
+        "hidden_sizes",
+    ]
+    assert packing.split_reasons(gaussian, gaussian.replace(num_envs=32, batch_size=128)) == [
+        "batch_size",
+        "num_envs",
+    ]
+
+
+def test_configurations_differing_in_packed_values_are_one_program():
+    _, base = SETUPS["discrete"]()
+    variants = [
+        base,
+        base.replace(objective="kl-forward"),
+        base.replace(objective="none", lr=0.01),
+        base.replace(reward_scaling="return-std", normalize_advantages=False),
+        base.replace(reward_scaling="constant", reward_scale=3.0, clip_eps=0.1, kl_beta=1.0, entropy_coef=0.01),
+    ]
+    assert packing.group(variants) == [[0, 1, 2, 3, 4]]
+    assert all(packing.split_reasons(base, v) == [] for v in variants)
+    chosen = packing.Packing.of(variants)
+    # Each set in the fixed order of ppo_jax.core.config, whatever the configurations' order.
+    assert chosen == packing.Packing(
+        objectives=("clip", "kl-forward", "none"),
+        reward_scalings=("none", "constant", "return-std"),
+        normalize_advantages=(False, True),
+    )
+    assert chosen.packed
+    assert packing.Packing.of(list(reversed(variants))) == chosen
+    assert not packing.Packing.of([base]).packed
+    assert not packing.Packing.of([base, base.replace(lr=0.01, kl_beta=1.0)]).packed
+    assert packing.Packing.of([base, base.replace(normalize_advantages=False)]).packed
+
+
+def test_the_plan_says_what_packs_and_what_splits():
+    _, gaussian = SETUPS["gaussian"]()
+    configs = [gaussian, gaussian.replace(policy="beta"), gaussian.replace(objective="kl-reverse")]
+    lines = packing.describe(configs, packing.group(configs))
+    assert lines == [
+        "program 1 of 2: clip/gaussian, kl-reverse/gaussian (packed: objective per run)",
+        "program 2 of 2: clip/beta (one configuration)",
+        "separate programs, as they differ in: policy",
+    ]
+    assert packing.describe([gaussian], [[0]]) == ["program 1 of 1: clip/gaussian (one configuration)"]
+
+
+def test_run_packed_refuses_configurations_that_cannot_share_a_program():
+    env, gaussian = SETUPS["gaussian"]()
+    with pytest.raises(ConfigError) as err:
+        run_packed([gaussian, gaussian.replace(policy="beta", epochs=3)], env, [SEEDS, SEEDS])
+    message = str(err.value)
+    assert "\n" not in message and "differing in policy, epochs cannot share a program" in message
+    with pytest.raises(ConfigError, match="one seed list each"):
+        run_packed([gaussian, gaussian.replace(lr=0.01)], env, [SEEDS])
+
+
+def test_packed_hyperparams_carry_each_configurations_values_once_per_seed():
+    from ppo_jax.core.config import OBJECTIVES as ALL_OBJECTIVES
+    from ppo_jax.core.config import REWARD_SCALINGS
+    from ppo_jax.run.packed import packed_hparams
+
+    _, base = SETUPS["discrete"]()
+    configs = [base, base.replace(objective="kl-reverse", lr=0.02, reward_scaling="constant", reward_scale=5.0)]
+    hp = packed_hparams(configs, [[0, 1, 2], [7]])
+    np.testing.assert_allclose(np.asarray(hp.lr), [0.1, 0.1, 0.1, 0.02], rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(hp.reward_scale), [1.0, 1.0, 1.0, 5.0])
+    assert np.asarray(hp.objective).tolist() == [0, 0, 0, ALL_OBJECTIVES.index("kl-reverse")]
+    assert np.asarray(hp.reward_scaling).tolist() == [0, 0, 0, REWARD_SCALINGS.index("constant")]
+    assert np.asarray(hp.normalize_advantages).tolist() == [True] * 4
+
+
+def test_a_sweep_of_two_families_is_one_program_per_family():
+    from experiments.sweep import Configuration, Sweep, group_programs
+
+    sweep = _two_family_sweep(Configuration, Sweep)
+    programs = group_programs(sweep)
+    assert [[c.name for c in p.configurations] for p in programs] == [
+        ["clip_gaussian", "kl-reverse_gaussian"],
+        ["clip_beta", "kl-reverse_beta"],
+    ]
+    assert len({p.id for p in programs}) == 2
+
+
+def _two_family_sweep(Configuration, Sweep, seeds=(0, 1), experiment="packing-test"):
+    _, base = continuous_setup("gaussian")
+    base = base.replace(iterations=4, epochs=1, batch_size=128, minibatches=2)
+    configurations = tuple(
+        Configuration(
+            f"{objective}_{policy}",
+            {"objective": objective, "policy": policy},
+            "single-peak",
+            {},
+            base.replace(policy=policy, objective=objective),
+            tuple(seeds),
+        )
+        for policy in ("gaussian", "beta")
+        for objective in ("clip", "kl-reverse")
+    )
+    return Sweep(experiment, configurations)
+
+
+# ---- 5. a NaN stops its own configuration only ---------------------------------------------------
+
+
+@pytest.mark.slow
+def test_a_diverging_configuration_stops_alone_and_the_others_run_on(alone):
+    """One update per iteration at lr 1e30: the Gaussian's loc jumps to ~1e30 and iteration 2 is
+    NaN. Packed first (the program is built from the first configuration) beside a healthy one,
+    checked after every iteration (chunk 1)."""
+    env, base = SETUPS["gaussian"]()
+    healthy = base.replace(iterations=4, epochs=1, batch_size=128, minibatches=1)
+    sick = healthy.replace(lr=1e30)
+    sick_alone = alone("gaussian", sick, chunk=1)
+    assert sick_alone.stop_reason == "diverged" and 1 < sick_alone.done < healthy.iterations
+    assert sick_alone.diverged == {0: 2, 1: 2}
+
+    sick_packed, healthy_packed = run_packed([sick, healthy], env, [SEEDS, SEEDS], chunk=1)
+    healthy_alone = alone("gaussian", healthy, chunk=1)
+    assert healthy_packed.completed and healthy_packed.done == healthy.iterations
+    assert np.asarray(healthy_packed.metrics["episode_return"]).shape == (len(SEEDS), healthy.iterations)
+    assert_same_run(healthy_packed, healthy_alone, EXACT["gaussian"])
+
+    assert sick_packed.stop_reason == "diverged" and not sick_packed.completed
+    assert sick_packed.done == sick_alone.done
+    assert sick_packed.diverged == sick_alone.diverged
+    for name, value in sick_alone.metrics.items():
+        packed_value = np.asarray(sick_packed.metrics[name])
+        assert packed_value.shape == np.asarray(value).shape, name
+        np.testing.assert_allclose(packed_value, value, rtol=ALL_RTOL, atol=ALL_ATOL, equal_nan=True, err_msg=name)
+
+
+# ---- 6. a sweep resumes ---------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def sweep_runs(tmp_path_factory):
+    """The two-family sweep uninterrupted; stopped after its first program and rerun into the same
+    folder; cut short after the first program's first chunk (with checkpoints) and rerun."""
+    from experiments.sweep import Configuration, Sweep, run_sweep
+
+    sweep = _two_family_sweep(Configuration, Sweep)
+    whole = run_sweep(sweep, log=lambda line: None)
+
+    stopped_out = tmp_path_factory.mktemp("stopped") / "out"
+    first_log, second_log = [], []
+    # sweep.json is first written when the first program has finished.
+    first = run_sweep(sweep, log=first_log.append, out=stopped_out, should_stop=(stopped_out / "sweep.json").exists)
+    files = {c.name: stopped_out / "metrics" / f"{c.name}.npz" for c in sweep.configurations}
+    before = {name: (f.stat().st_mtime_ns, f.read_bytes()) for name, f in files.items() if f.exists()}
+    second = run_sweep(sweep, log=second_log.append, out=stopped_out)
+    after = {name: (f.stat().st_mtime_ns, f.read_bytes()) for name, f in files.items() if f.exists()}
+
+    cut_out = tmp_path_factory.mktemp("cut") / "out"
+    asked = []
+
+    def after_one_chunk() -> bool:  # asked before the program starts, then before each chunk's dispatch
+        asked.append(1)
+        return len(asked) > 2
+
+    cut = run_sweep(sweep, log=lambda line: None, out=cut_out, should_stop=after_one_chunk, checkpoints_per_run=2)
+    cut_copy = tmp_path_factory.mktemp("cut-copy") / "out"
+    shutil.copytree(cut_out, cut_copy)
+    cut_log = []
+    resumed = run_sweep(sweep, log=cut_log.append, out=cut_out, checkpoints_per_run=2)
+    return dict(
+        sweep=sweep,
+        whole=whole,
+        stopped_out=stopped_out,
+        first=first,
+        second=second,
+        first_log=first_log,
+        second_log=second_log,
+        before=before,
+        after=after,
+        cut=cut,
+        cut_copy=cut_copy,
+        resumed=resumed,
+        cut_log=cut_log,
+    )
+
+
+def assert_same_sweep_metrics(a, b) -> None:
+    assert sorted(a.metrics) == sorted(b.metrics)
+    for name in a.metrics:
+        assert sorted(a.metrics[name]) == sorted(b.metrics[name])
+        for metric in a.metrics[name]:
+            np.testing.assert_array_equal(a.metrics[name][metric], b.metrics[name][metric], err_msg=(name, metric))
+
+
+@pytest.mark.slow
+def test_a_stopped_sweep_keeps_its_finished_program_and_runs_the_rest(sweep_runs):
+    from experiments.sweep import group_programs, load_sweep
+
+    sweep, first, second = sweep_runs["sweep"], sweep_runs["first"], sweep_runs["second"]
+    programs = group_programs(sweep)
+    done_first = [c.name for c in programs[0].configurations]
+    assert sorted(first.metrics) == sorted(done_first)  # the second program never started
+    assert sorted(sweep_runs["before"]) == sorted(done_first)
+    kept = [line for line in sweep_runs["second_log"] if "done in an earlier run, kept" in line]
+    assert len(kept) == 1 and programs[0].id in kept[0], sweep_runs["second_log"]
+    assert any(f"program 1/2 {programs[0].id}" in line and "done earlier" in line for line in sweep_runs["second_log"])
+    assert not any("done in an earlier run" in line for line in sweep_runs["first_log"])
+    for name in done_first:  # the kept results are the first run's, unchanged
+        before = np.load(io.BytesIO(sweep_runs["before"][name][1]))
+        for metric in before.files:
+            np.testing.assert_array_equal(second.metrics[name][metric], before[metric])
+    assert_same_sweep_metrics(second, sweep_runs["whole"])
+    assert_same_sweep_metrics(load_sweep(sweep_runs["stopped_out"]), sweep_runs["whole"])
+    assert [c.name for c in second.sweep.configurations] == [c.name for c in sweep.configurations]
+
+
+@pytest.mark.slow
+def test_a_resumed_sweep_does_not_rewrite_the_kept_programs_files(sweep_runs):
+    for name, (mtime, data) in sweep_runs["before"].items():
+        assert sweep_runs["after"][name] == (mtime, data), name
+
+
+@pytest.mark.slow
+def test_a_program_cut_short_resumes_from_its_checkpoint_bit_for_bit(sweep_runs):
+    from experiments.sweep import group_programs
+
+    sweep, cut, resumed = sweep_runs["sweep"], sweep_runs["cut"], sweep_runs["resumed"]
+    programs = group_programs(sweep)
+    assert sorted(cut.metrics) == sorted(c.name for c in programs[0].configurations)
+    assert all(cut.timing[name]["iterations_done"] == 1 for name in cut.metrics)
+    assert any("resuming from its newest checkpoint" in line for line in sweep_runs["cut_log"]), sweep_runs["cut_log"]
+    assert not any("done in an earlier run" in line for line in sweep_runs["cut_log"])
+    assert all(resumed.timing[c.name]["resumed_from"] == 1 for c in programs[0].configurations)
+    assert all(resumed.timing[c.name]["resumed_from"] == 0 for c in programs[1].configurations)
+    assert_same_sweep_metrics(resumed, sweep_runs["whole"])
+
+
+@pytest.mark.slow
+def test_a_rerun_with_another_set_up_into_the_same_folder_is_refused(sweep_runs):
+    from experiments.sweep import Configuration, Sweep, run_sweep
+
+    other = _two_family_sweep(Configuration, Sweep, seeds=(0, 1, 2))
+    with pytest.raises(ConfigError) as err:
+        run_sweep(other, log=lambda line: None, out=sweep_runs["stopped_out"])
+    message = str(err.value)
+    assert "\n" not in message and "clip_gaussian" in message and "another set-up" in message
+    with pytest.raises(ConfigError, match="holds results of 'packing-test'"):
+        run_sweep(
+            dataclasses.replace(other, experiment="another"), log=lambda line: None, out=sweep_runs["stopped_out"]
+        )
+
+
+@pytest.mark.slow
+def test_a_program_cut_short_is_not_resumed_under_another_set_up(sweep_runs):
+    """The cut folder (a checkpoint, no sweep.json yet) rerun with other seeds of the same count:
+    the checkpoint holds the other seeds' runs, so resuming it would label them with these seeds."""
+    from experiments.sweep import Configuration, Sweep, run_sweep
+
+    other = _two_family_sweep(Configuration, Sweep, seeds=(5, 6))
+    with pytest.raises(ConfigError) as err:
+        run_sweep(other, log=lambda line: None, out=sweep_runs["cut_copy"], checkpoints_per_run=2)
+    assert "\n" not in str(err.value)
+
+
+@pytest.mark.slow
+def test_a_program_with_a_diverged_configuration_is_kept_by_a_rerun(tmp_path):
+    from experiments.sweep import Configuration, Sweep, run_sweep
+
+    _, base = SETUPS["gaussian"]()
+    healthy = base.replace(iterations=4, epochs=1, batch_size=128, minibatches=1)
+    configurations = tuple(
+        Configuration(name, {"lr": config.lr}, "single-peak", {}, config, tuple(SEEDS))
+        for name, config in (("healthy", healthy), ("sick", healthy.replace(lr=1e30)))
+    )
+    sweep = Sweep("packing-test-divergence", configurations)
+    first = run_sweep(sweep, log=lambda line: None, out=tmp_path / "out")
+    assert first.timing["sick"]["iterations_done"] == 2 and first.timing["healthy"]["iterations_done"] == 4
+    log = []
+    run_sweep(sweep, log=log.append, out=tmp_path / "out")
+    assert any("done in an earlier run, kept" in line for line in log), log
+
+
+# ---- 7. the CLI --------------------------------------------------------------------------------
+
+
+@pytest.mark.slow
+def test_cli_objective_all_compiles_one_program(tmp_path, capsys):
+    from ppo_jax.cli import main as cli
+
+    out = tmp_path / "out"
+    argv = ["train", "discrete-bandit", "--objective", "all", "--seeds", "3", "--iterations", "3"]
+    assert cli.main(argv + ["--out", str(out), "--no-progress"]) == 0
+    printed = capsys.readouterr().out
+    assert "program 1 of 1: clip/softmax, kl-forward/softmax, kl-reverse/softmax (packed: objective per run)" in printed
+    comparison = json.loads((out / "comparison.json").read_text())
+    assert comparison["programs_compiled"] == 1
+    assert [s["objective"] for s in comparison["runs"]] == ["clip", "kl-forward", "kl-reverse"]
+    assert [s["program"] for s in comparison["runs"]] == [0, 0, 0]
+
+
+@pytest.mark.slow
+def test_cli_two_policy_families_compile_one_program_each(tmp_path, capsys):
+    from ppo_jax.cli import main as cli
+
+    out = tmp_path / "out"
+    argv = ["train", "single-peak", "--objective", "clip,kl-reverse", "--policy", "gaussian,beta", "--seeds", "2"]
+    argv += ["--iterations", "3", "--set", "batch_size=128", "--set", "minibatches=2", "--set", "epochs=1"]
+    assert cli.main(argv + ["--out", str(out), "--no-progress"]) == 0
+    printed = capsys.readouterr().out
+    assert "program 1 of 2: " in printed and "program 2 of 2: " in printed
+    assert "separate programs, as they differ in: policy" in printed
+    comparison = json.loads((out / "comparison.json").read_text())
+    assert comparison["programs_compiled"] == 2
+    by_program = {}
+    for s in comparison["runs"]:
+        by_program.setdefault(s["program"], set()).add(s["policy"])
+    assert sorted(by_program) == [0, 1] and all(len(p) == 1 for p in by_program.values())
+    assert len(comparison["runs"]) == 4
