@@ -383,3 +383,30 @@ def test_single_config_writes_into_out(tmp_path, capsys):
     assert summary["objective"] == "kl-reverse" and summary["seeds"] == [0, 1]
     assert summary["env_steps"] == 2 * 32
     assert "kl-reverse" in stdout  # the summary table
+
+
+@pytest.mark.parametrize(
+    "item, words",
+    [("lr=0.1,0.1", ["lr=0.1,0.1", "distinct"]), ("clip_eps=0.2,x", ["clip_eps", "a number"])],
+)
+def test_several_values_of_a_swept_key_are_checked_before_compiling(capsys, tmp_path, item, words):
+    rc, _, err = run_cli(capsys, DB + ["--set", item, "--out", str(tmp_path / "r")])
+    assert rc == 2
+    assert_one_line_error(err, *words)
+
+
+@pytest.mark.slow
+def test_several_values_of_a_swept_key_run_packed_one_folder_each(capsys, tmp_path):
+    out = tmp_path / "sweep"
+    argv = DB + ["--objective", "clip", "--set", "lr=0.1,0.03", "--seeds", "2", "--iterations", "2"]
+    rc, printed, err = run_cli(capsys, argv + ["--set", "anneal_lr=false", "--out", str(out), "--no-progress"])
+    assert rc == 0, err
+    assert "program 1 of 1: clip/softmax lr=0.1, clip/softmax lr=0.03 (packed: lr per run)" in printed
+    comparison = json.loads((out / "comparison.json").read_text())
+    assert comparison["programs_compiled"] == 1
+    assert [r["settings"] for r in comparison["runs"]] == [{"lr": 0.1}, {"lr": 0.03}]
+    for lr in (0.1, 0.03):
+        run_dir = out / f"clip_softmax_lr={lr:g}"
+        assert json.loads((run_dir / "config.json").read_text())["ppo"]["lr"] == lr
+        with np.load(run_dir / "metrics.npz") as metrics:  # the rate each run trained at
+            np.testing.assert_allclose(metrics["lr"], lr, rtol=1e-6)

@@ -218,7 +218,7 @@ def test_list_names_every_experiment(capsys):
 def test_a_stopped_sweep_keeps_what_ran_and_skips_the_rest():
     from experiments import sweep as sweeps
 
-    sweep = registry.get("failure-single-peak").plan(registry.Options(quick=True))  # a program per family
+    sweep = registry.get("failure-double-peak").plan(registry.Options(quick=True))  # a program per family
     programs = group_programs(sweep)
     asked = []
 

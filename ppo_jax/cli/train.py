@@ -27,13 +27,24 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import datetime
+import itertools
 import signal
 import sys
 from pathlib import Path
 from typing import Any
 
 from ppo_jax.cli.common import EXIT_DIVERGED, print_table, split_sets, stop_on_signals
-from ppo_jax.core.config import OBJECTIVES, POLICIES, ConfigError, PPOConfig, apply_overrides, describe_fields
+from ppo_jax.core.config import (
+    OBJECTIVES,
+    POLICIES,
+    SWEEPABLE,
+    ConfigError,
+    PPOConfig,
+    apply_overrides,
+    describe_fields,
+    field_hints,
+    parse_value,
+)
 from ppo_jax.io import run_folder
 
 MAX_ITERATIONS = 2**31 - 1  # the iteration counter in TrainState is int32
@@ -72,6 +83,15 @@ class TrainPlan:
     resume: bool = False  # continue the run recorded in `out` from its newest checkpoint
     devices: int | None = None  # local devices the seeds are laid over (None: all; ppo_jax.run.sharding)
     tensorboard: bool = False  # also write RUN/tensorboard/ (ppo_jax.io.tensorboard)
+    swept: tuple[str, ...] = ()  # sweepable keys given several values (`--set lr=0.1,0.03`)
+
+    def settings(self, config: PPOConfig) -> str:
+        """`config`'s values of the swept keys, e.g. "lr=0.1" ("" when nothing is swept)."""
+        return " ".join(f"{k}={getattr(config, k):g}" for k in self.swept)
+
+    def label(self, config: PPOConfig) -> str:
+        """How figures and messages name `config`."""
+        return " ".join(filter(None, (f"{config.objective}/{config.policy}", self.settings(config))))
 
     def programs(self, packable: bool = True) -> list[list[int]]:
         """Indices of `configs` by compiled program: packed where ppo_jax.core.packing allows and
@@ -84,7 +104,7 @@ class TrainPlan:
 
     def run_dir(self, config: PPOConfig) -> Path:
         """Where `config`'s run folder goes: `out` itself, or one folder per configuration in it."""
-        return self.out / run_folder.sub_run_name(config) if len(self.configs) > 1 else self.out
+        return self.out / run_folder.sub_run_name(config, self.swept) if len(self.configs) > 1 else self.out
 
     def run_config(self, config: PPOConfig) -> dict[str, Any]:
         """`config`'s config.json (ppo_jax.io.run_folder.make_config)."""
@@ -111,6 +131,7 @@ def plan_train(args: argparse.Namespace) -> TrainPlan:
     for flag_key in ("objective", "policy"):
         if flag_key in config_sets and getattr(args, flag_key) is not None:
             raise ConfigError(f"{flag_key} given both as --{flag_key} and --set {flag_key}=...; allowed: one of them")
+    config_sets, sweeps = _several_values(config_sets)
     base = apply_overrides(spec.default_config(args.preset), config_sets)
     if args.iterations is not None and args.total_steps is not None:
         raise ConfigError("--iterations and --total-steps were both given; allowed: one of them")
@@ -148,9 +169,10 @@ def plan_train(args: argparse.Namespace) -> TrainPlan:
     configs = []
     for policy in policies:
         for objective in objectives:
-            config = base.replace(objective=objective, policy=policy).validate()
-            make_family(config, env.action_space)
-            configs.append(config)
+            for values in itertools.product(*sweeps.values()):
+                config = base.replace(objective=objective, policy=policy, **dict(zip(sweeps, values, strict=True)))
+                make_family(config.validate(), env.action_space)
+                configs.append(config)
     out = Path(args.out) if args.out else Path("runs") / f"{args.env}-{datetime.datetime.now():%Y%m%d-%H%M%S}"
     plan = TrainPlan(
         args.env,
@@ -161,6 +183,7 @@ def plan_train(args: argparse.Namespace) -> TrainPlan:
         checkpoint_every=every,
         keep_checkpoints=3 if keep is None else keep,
         devices=devices,
+        swept=tuple(sweeps),
     )
     try:
         not_a_folder = out.exists() and not out.is_dir()
@@ -239,6 +262,21 @@ def plan_resume(args: argparse.Namespace) -> TrainPlan:
     )
 
 
+def _several_values(config_sets: dict[str, str]) -> tuple[dict[str, str], dict[str, list[float]]]:
+    """`--set KEY=V1,V2,...` of a sweepable float split off: (the other --set items, {key: values})."""
+    hints = field_hints(PPOConfig)
+    single, several = {}, {}
+    for key, text in config_sets.items():
+        if key in SWEEPABLE and "," in text:
+            values = [parse_value(key, part.strip(), hints[key]) for part in text.split(",") if part.strip()]
+            if len(set(values)) != len(values):
+                raise ConfigError(f"--set {key}={text} repeats a value; allowed: distinct values")
+            several[key] = values
+        else:
+            single[key] = text
+    return single, several
+
+
 def _policies_for(env: Any) -> tuple[str, ...]:
     from envs.spaces import Discrete
 
@@ -277,12 +315,13 @@ def cmd_train(args: argparse.Namespace) -> int:
     multi = len(plan.configs) > 1
     programs = plan.programs(packable=not distributed)
     if multi and lead:
-        print("\n".join(packing.describe(plan.configs, programs)), flush=True)
+        print("\n".join(packing.describe(plan.configs, programs, [plan.label(c) for c in plan.configs])), flush=True)
     rows, curves, summaries = [], [], []
     with stop_on_signals() as received:
         for n, members in enumerate(programs):
             configs = [plan.configs[i] for i in members]
-            label = " + ".join(f"{c.objective}" for c in configs) + f" / {configs[0].policy}"
+            label = ", ".join(plan.label(c) for c in configs)
+            label = label if len(label) <= 40 else f"{len(configs)} configurations"
             for config in configs:
                 if not plan.resume and lead:  # first of all, so that a run killed at any moment can be resumed
                     run_folder.write_config(plan.run_dir(config), plan.run_config(config))
@@ -325,16 +364,16 @@ def cmd_train(args: argparse.Namespace) -> int:
                 summary["completed"] = True
                 summary["resumed_from_iteration"] = result.resumed_from
                 summary["program"] = n
+                if plan.swept:
+                    summary["settings"] = {k: getattr(config, k) for k in plan.swept}
                 write_run_files(run_dir, plan, config, result, summary)
                 summaries.append(summary)
-                curves.append((f"{config.objective} / {config.policy}", result.metrics, config.batch_size))
-                rows.append(_summary_row(summary))
+                curves.append((plan.label(config), result.metrics, config.batch_size))
+                rows.append(_summary_row(summary, plan.settings(config)))
             if exit_code is not None:
                 return exit_code
             if received and n < len(programs) - 1:
-                later = ", ".join(
-                    f"{plan.configs[i].objective}/{plan.configs[i].policy}" for m in programs[n + 1 :] for i in m
-                )
+                later = ", ".join(plan.label(plan.configs[i]) for m in programs[n + 1 :] for i in m)
                 print(f"ppo-jax: interrupted after program {n + 1} completed; not started: {later}", file=sys.stderr)
                 return 128 + received[0]
 
@@ -431,7 +470,8 @@ SUMMARY_HEADER = (
 )
 
 
-def _summary_row(summary: dict) -> tuple[str, ...]:
+def _summary_row(summary: dict, settings: str = "") -> tuple[str, ...]:
+    """A table row; `settings` (the swept --set values) join the objective's cell."""
     from ppo_jax.io.stats import format_ci
 
     converged = ""
@@ -440,7 +480,7 @@ def _summary_row(summary: dict) -> tuple[str, ...]:
         converged = f"{rate:.2f} [{low:.2f}, {high:.2f}]"
     evaluated = format_ci(*summary["final_eval_return_mean_ci95"]) if "final_eval_return_mean_ci95" in summary else ""
     return (
-        summary["objective"],
+        " ".join(filter(None, (summary["objective"], settings))),
         summary["policy"],
         str(len(summary["seeds"])),
         format_ci(*summary["final_return_mean_ci95"]),
@@ -544,7 +584,11 @@ def add_parser(sub: Any) -> None:
     length.add_argument("--iterations", type=int, help="PPO iterations")
     length.add_argument("--total-steps", type=int, help="environment steps per seed (rounded up to whole iterations)")
     train.add_argument(
-        "--set", action="append", metavar="KEY=VALUE", help="override a config or env.* key (repeatable)"
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="override a config or env.* key (repeatable); a sweepable float takes several values "
+        f"({', '.join(SWEEPABLE)}: e.g. lr=0.1,0.03), one configuration each",
     )
     train.add_argument("--out", help="output folder (default runs/ENV-TIMESTAMP)")
     train.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -73,14 +73,18 @@ def group(configs: Sequence[PPOConfig]) -> list[list[int]]:
     return list(groups.values())
 
 
-def describe(configs: Sequence[PPOConfig], groups: Sequence[Sequence[int]]) -> list[str]:
-    """One line per program of a plan: its configurations, and what packs or splits them."""
+def describe(
+    configs: Sequence[PPOConfig], groups: Sequence[Sequence[int]], names: Sequence[str] | None = None
+) -> list[str]:
+    """One line per program of a plan: its configurations (`names`, default objective/policy), and
+    what packs or splits them."""
+    names = names or [f"{c.objective}/{c.policy}" for c in configs]
     lines = []
     for n, members in enumerate(groups, 1):
-        names = ", ".join(f"{configs[i].objective}/{configs[i].policy}" for i in members)
+        listed = ", ".join(names[i] for i in members)
         packed = [f for f in PACKED if len({getattr(configs[i], f) for i in members}) > 1]
         how = f"packed: {', '.join(packed)} per run" if packed else "one configuration"
-        lines.append(f"program {n} of {len(groups)}: {names} ({how})")
+        lines.append(f"program {n} of {len(groups)}: {listed} ({how})")
     if len(groups) > 1:
         firsts = [configs[g[0]] for g in groups]
         apart = sorted({r for i, a in enumerate(firsts) for b in firsts[i + 1 :] for r in split_reasons(a, b)})

@@ -53,9 +53,10 @@ class RunConfig:
     keep_checkpoints: int
 
 
-def sub_run_name(config: Any) -> str:
-    """The folder of one configuration inside the folder of a several-configuration run."""
-    return f"{config.objective}_{config.policy}"
+def sub_run_name(config: Any, swept: tuple[str, ...] = ()) -> str:
+    """The folder of one configuration inside the folder of a several-configuration run; `swept`
+    names the keys given several values (`--set lr=0.1,0.03`), whose values join the name."""
+    return f"{config.objective}_{config.policy}" + "".join(f"_{k}={getattr(config, k):g}" for k in swept)
 
 
 def _where(run_dir: Path, where: str | None) -> str:
