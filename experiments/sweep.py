@@ -92,6 +92,7 @@ class SweepResult:
     command: str = ""
     wall_seconds: float = 0.0
     device: str = ""
+    saved: tuple[str, ...] = ()  # configurations whose metrics files in the output folder are final
 
     def configuration(self, name: str) -> Configuration:
         return next(c for c in self.sweep.configurations if c.name == name)
@@ -289,12 +290,14 @@ def run_sweep(
             done = list(pool.map(run, enumerate(programs)))
     metrics = {name: m for part, _ in filter(None, done) for name, m in part.items()}
     timing = {name: t for _, part in filter(None, done) for name, t in part.items()}
+    saved: tuple[str, ...] = ()
     if held is not None:  # the folder's other configurations (earlier runs of other tasks) stay
+        saved = tuple(held.metrics)  # from earlier runs, and this run's finished programs
         metrics = {**{k: v for k, v in held.metrics.items() if k not in metrics}, **metrics}
         timing = {**{k: v for k, v in held.timing.items() if k not in timing}, **timing}
         sweep = _union(held.sweep, sweep)
     ran = dataclasses.replace(sweep, configurations=tuple(c for c in sweep.configurations if c.name in metrics))
-    return SweepResult(ran, metrics, timing, command, time.perf_counter() - start, device)
+    return SweepResult(ran, metrics, timing, command, time.perf_counter() - start, device, saved)
 
 
 def _held_results(sweep: Sweep, out: Path) -> SweepResult:

@@ -151,7 +151,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 128 + received[0]
-    sweeps.save_sweep(result, out)
+    sweeps.save_sweep(result, out, only=set(result.metrics) - set(result.saved))  # the rest is saved
     figures = report.write_outputs(module, result, out, figures=not args.no_figures)
     _print_claims(module, result)
     print(

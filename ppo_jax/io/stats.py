@@ -6,7 +6,10 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
-from scipy import stats as _stats
+
+# scipy.special's quantile functions rather than scipy.stats': the same values, and importing
+# scipy.stats costs a CLI run about a second and a half more.
+from scipy import special as _special
 
 
 def mean_ci_along(values: np.ndarray, level: float = 0.95) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -17,7 +20,7 @@ def mean_ci_along(values: np.ndarray, level: float = 0.95) -> tuple[np.ndarray, 
     n = x.shape[0]
     if n < 2:
         return mean, mean.copy(), mean.copy()
-    half = _stats.t.ppf(0.5 + level / 2, n - 1) * np.std(x, axis=0, ddof=1) / math.sqrt(n)
+    half = _special.stdtrit(n - 1, 0.5 + level / 2) * np.std(x, axis=0, ddof=1) / math.sqrt(n)
     return mean, mean - half, mean + half
 
 
@@ -45,7 +48,7 @@ def wilson_ci(successes: int, trials: int, level: float = 0.95) -> tuple[float, 
     """(rate, low, high): Wilson's score interval for a proportion."""
     if trials == 0:
         return float("nan"), float("nan"), float("nan")
-    z = float(_stats.norm.ppf(0.5 + level / 2))
+    z = float(_special.ndtri(0.5 + level / 2))
     p = successes / trials
     denom = 1 + z * z / trials
     centre = (p + z * z / (2 * trials)) / denom

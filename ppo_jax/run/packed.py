@@ -75,16 +75,23 @@ def run_packed(
         groups=groups,
         **run_options,
     )
-    return [_part(program, configs[i], seeds_per_config[i], i, groups[i]) for i in range(len(configs))]
+    # Every configuration's share of the final state in one compiled program: slicing leaf by
+    # leaf would dispatch (and compile) a gather per leaf and shape.
+    shares = jax.jit(lambda s: [jax.tree_util.tree_map(lambda x: x[g[0] : g[-1] + 1], s) for g in groups])
+    states = shares(program.state)
+    return [_part(program, configs[i], seeds_per_config[i], i, groups[i], states[i]) for i in range(len(configs))]
 
 
-def _part(program: RunResult, config: PPOConfig, seeds: list[int], group: int, lanes: list[int]) -> RunResult:
-    """Configuration `group`'s share of a packed program's result."""
+def _part(
+    program: RunResult, config: PPOConfig, seeds: list[int], group: int, lanes: list[int], state: Any
+) -> RunResult:
+    """Configuration `group`'s share of a packed program's result (`state`: its share of the final state)."""
     rows = np.asarray(lanes)
     stop = program.stopped_groups.get(group)
     done = program.done if stop is None else stop.done
     metrics = {k: np.asarray(v)[rows, :done] for k, v in program.metrics.items()}  # iterations 1..done
-    state = program.state if stop is None or stop.state is None else stop.state
+    if stop is not None and stop.state is not None:  # its runs' states where the group stopped
+        state = jax.tree_util.tree_map(lambda x: x[rows], stop.state)
     if stop is None:
         diverged = {seeds[lane - lanes[0]]: it for lane, it in program.diverged.items() if lane in lanes}
         reason = program.stop_reason
@@ -96,7 +103,7 @@ def _part(program: RunResult, config: PPOConfig, seeds: list[int], group: int, l
         config=config,
         seeds=seeds,
         metrics=metrics,
-        state=jax.tree_util.tree_map(lambda x: x[rows], state),
+        state=state,
         iterations_done=done,
         stop_reason=reason,
         diverged=diverged,

@@ -6,7 +6,8 @@ run time), then calls the compiled chunk until the run is done, pulling metrics 
 between chunks for the progress bar. A chunk's length divides the number of iterations, so one
 program serves every chunk. With `config.eval_envs > 0`, each chunk's end also evaluates every
 seed's policy on envs of its own (a third compiled program; metrics `eval_return`, `eval_length`,
-NaN at the iterations in between).
+NaN at the iterations in between). On a GPU that program compiles on the host while the first
+chunks run, so the first iteration does not wait for it.
 
 Between chunks the host also guards the run: a NaN or Inf in a seed's losses, returns or
 parameters stops every seed at the end of that chunk (the healthy seeds' results so far are kept,
@@ -27,6 +28,7 @@ loop). The runtime they need (`configure_runtime`, `compiler_options`) is ppo_ja
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import math
 import time
@@ -276,8 +278,6 @@ def fresh_start(vinit: InitFn, placement: Placement, chunk: int, options: dict[s
     begin = time.perf_counter()
     init = jax.jit(vinit, out_shardings=placement.shardings).lower(placement.keys, placement.hparams).compile(options)
     compiled = time.perf_counter()
-    # Waited for before the other programs compile, so that compiling never overlaps running on
-    # the CPU's two cores.
     state = jax.block_until_ready(init(placement.keys, placement.hparams))
     seconds = {"init_compile": compiled - begin, "init_run": time.perf_counter() - compiled}
     return Start(state, 0, [], chunk, seconds=seconds)
@@ -311,7 +311,9 @@ class Programs:
     step: Callable  # states -> (states, metrics [S, chunk, ...]): `chunk` iterations of every seed
     finite: Callable  # params -> [S] bool: whether all of a seed's parameters are finite
     evaluate: Callable | None  # (states, keys, iteration) -> {"eval_return", "eval_length"} [S]; None: no eval
-    seconds: dict[str, float] = dataclasses.field(default_factory=dict)  # each program's compile time
+    # Each program's compile time; on a GPU "eval_compile" arrives once the evaluation, compiled
+    # beside the first chunks, is ready.
+    seconds: dict[str, float] = dataclasses.field(default_factory=dict)
 
 
 def compile_programs(
@@ -332,10 +334,30 @@ def compile_programs(
     finite = jax.jit(jax.vmap(_all_finite)).lower(template.params).compile(options)
     evaluate = None
     if config.eval_envs:
-        begin = time.perf_counter()
-        evaluate = _compile_evaluation(config, trainer, template, placement.keys, options)
-        seconds["eval_compile"] = time.perf_counter() - begin
+
+        def compile_evaluation() -> Callable:
+            begin = time.perf_counter()
+            program = _compile_evaluation(config, trainer, template, placement.keys, options)
+            seconds["eval_compile"] = time.perf_counter() - begin
+            return program
+
+        if jax.default_backend() == "cpu":
+            evaluate = compile_evaluation()
+        else:
+            # Off the critical path: the host compiles it while the device runs the first chunks
+            # (the first evaluation waits for it). Not on a CPU, whose cores would share the two.
+            evaluate = _Deferred(concurrent.futures.ThreadPoolExecutor(1).submit(compile_evaluation))
     return Programs(chunk, step, finite, evaluate, seconds)
+
+
+class _Deferred:
+    """A compiled program still compiling in another thread: the first call waits for it."""
+
+    def __init__(self, future: concurrent.futures.Future) -> None:
+        self._future = future
+
+    def __call__(self, *args: Any) -> Any:
+        return self._future.result()(*args)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -540,10 +562,16 @@ def run_seeds(
     placement = place_run(vinit, keys, hparams, config.envs_per_seed, devices, env_shards)
     if checkpoints is not None and checkpoints.resume:
         start = restored_start(checkpoints.directory, placement, config.iterations)
+        programs = compile_programs(config, trainer, placement, start.chunk, options)
     else:
         every = None if checkpoints is None else checkpoints.every
-        start = fresh_start(vinit, placement, chunk or chunk_length(config.iterations, dividing=every), options)
-    programs = compile_programs(config, trainer, placement, start.chunk, options)
+        length = chunk or chunk_length(config.iterations, dividing=every)
+        # The chunk compiles in another thread while this one compiles and runs the init: both are
+        # lowered from abstract values, and XLA compiles each module on one core.
+        with concurrent.futures.ThreadPoolExecutor(1) as pool:
+            compiling = pool.submit(compile_programs, config, trainer, placement, length, options)
+            start = fresh_start(vinit, placement, length, options)
+            programs = compiling.result()
     jax.block_until_ready(start.state)
     compile_seconds = time.perf_counter() - begin
 
