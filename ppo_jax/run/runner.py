@@ -12,9 +12,9 @@ chunks run, so the first iteration does not wait for it.
 Between chunks the host also guards the run: a NaN or Inf in a seed's losses, returns or
 parameters stops every seed at the end of that chunk (the healthy seeds' results so far are kept,
 the sick seeds are named in `RunResult.diverged`); in a packed program (`groups`: the runs of
-each configuration) it stops that configuration's group only, as the configuration alone would
-have stopped, and the program runs on while any group is healthy; `should_stop()` (set by a signal handler) stops
-it cleanly; and with a `CheckpointPlan` the whole vmapped state is saved every `every` iterations
+each configuration) it ends that configuration's results only, where the configuration alone would
+have stopped, and the program runs on while any group is healthy. `should_stop()` (set by a signal
+handler) stops it cleanly; and with a `CheckpointPlan` the whole vmapped state is saved every `every` iterations
 (the chunk length then divides `every`) and when the run stops early, and a run may start from its
 newest checkpoint. Since a chunk's program is the same whatever came before, a resumed run computes
 bit for bit what the uninterrupted run would have (given the same chunk length, which the
