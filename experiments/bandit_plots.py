@@ -29,10 +29,7 @@ def pyplot():
 def save(fig: Any, path: Path) -> Path:
     from ppo_jax.io.plotting import save_figure
 
-    fig.tight_layout()
-    save_figure(fig, path)
-    pyplot().close(fig)
-    return Path(path)
+    return save_figure(fig, path)
 
 
 def _softplus(x: np.ndarray) -> np.ndarray:

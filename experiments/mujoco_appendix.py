@@ -22,6 +22,7 @@ program's compile and run time.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import importlib
 from collections.abc import Mapping
 from pathlib import Path
@@ -150,8 +151,6 @@ def per_task_values(result: SweepResult) -> dict[str, dict[str, dict[str, np.nda
 def aggregate_scores_table(result: SweepResult, metric: str = "final_return") -> dict[str, Any] | None:
     """experiments.aggregate.aggregate_table over the tasks where every variant ran with equal
     seeds; None when no task has them all or rliable is missing."""
-    from experiments import aggregate
-
     values = per_task_values(result)
     variants = [labels["variant"] for labels, _ in VARIANTS]
     tasks = [
@@ -162,11 +161,24 @@ def aggregate_scores_table(result: SweepResult, metric: str = "final_return") ->
     ]
     if not tasks or len({len(values[t][variants[0]][metric]) for t in tasks}) != 1:
         return None
-    raw = {v: np.stack([values[t][v][metric] for t in tasks], axis=1) for v in variants}
+    raw = {v: np.stack([values[t][v][metric] for t in tasks], axis=1).astype(np.float64) for v in variants}
+    key = (tuple(tasks), tuple((v, x.shape, x.tobytes()) for v, x in raw.items()))
     try:
-        return aggregate.aggregate_table(raw, PAIRS, tasks=tasks, reps=BOOTSTRAP_REPS)
+        return _aggregate_table(key)
     except ImportError:
         return None
+
+
+@functools.lru_cache(maxsize=4)
+def _aggregate_table(key: tuple) -> dict[str, Any]:
+    """experiments.aggregate.aggregate_table of the scores `key` spells out, computed once: the
+    claims and report.md both read it (and the CLI prints the claims again), and each pair's
+    bootstrap takes seconds."""
+    from experiments import aggregate
+
+    tasks, columns = key
+    raw = {v: np.frombuffer(data, np.float64).reshape(shape) for v, shape, data in columns}
+    return aggregate.aggregate_table(raw, PAIRS, tasks=list(tasks), reps=BOOTSTRAP_REPS)
 
 
 def _aggregate_claims(result: SweepResult) -> list[Claim]:

@@ -234,7 +234,7 @@ def run_sweep(
 
     import jax
 
-    from ppo_jax.core.packing import PACKED
+    from ppo_jax.core.packing import packed_fields
     from ppo_jax.run.runtime import device_description
 
     if workers is None:
@@ -258,18 +258,22 @@ def run_sweep(
         # Its results are saved and a finished program is never rerun: its checkpoints go.
         shutil.rmtree(Path(out) / "programs" / program.id, ignore_errors=True)
 
+    done_before = {
+        index
+        for index, program in enumerate(programs)
+        if held is not None and all(_complete(held, c) for c in program.configurations)
+    }
     for index, program in enumerate(programs):
-        state = "done earlier" if held is not None and all(_complete(held, c) for c in program.configurations) else ""
-        packed = sorted({f for f in PACKED if len({getattr(c.config, f) for c in program.configurations}) > 1})
+        packed = sorted(packed_fields([c.config for c in program.configurations]))
         how = f"packed: {', '.join(packed)}" if packed else "one set-up"
         log(
             f"  program {index + 1}/{len(programs)} {program.id}: {len(program.configurations)} configuration(s), "
-            f"{len(program.seeds)} runs ({how}){'; ' + state if state else ''}"
+            f"{len(program.seeds)} runs ({how}){'; done earlier' if index in done_before else ''}"
         )
 
     def run(ip: tuple[int, Program]) -> tuple[dict, dict] | None:
         index, program = ip
-        if held is not None and all(_complete(held, c) for c in program.configurations):
+        if index in done_before:
             log(f"  [{index + 1}/{len(programs)}] {program.id}: done in an earlier run, kept")
             return {c.name: held.metrics[c.name] for c in program.configurations}, {
                 c.name: held.timing.get(c.name, {}) for c in program.configurations

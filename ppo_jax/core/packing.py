@@ -73,6 +73,11 @@ def group(configs: Sequence[PPOConfig]) -> list[list[int]]:
     return list(groups.values())
 
 
+def packed_fields(configs: Sequence[PPOConfig]) -> list[str]:
+    """The PACKED fields in which `configs` (one program's) differ: what its runs carry as data."""
+    return [f for f in PACKED if len({getattr(c, f) for c in configs}) > 1]
+
+
 def describe(
     configs: Sequence[PPOConfig], groups: Sequence[Sequence[int]], names: Sequence[str] | None = None
 ) -> list[str]:
@@ -82,7 +87,7 @@ def describe(
     lines = []
     for n, members in enumerate(groups, 1):
         listed = ", ".join(names[i] for i in members)
-        packed = [f for f in PACKED if len({getattr(configs[i], f) for i in members}) > 1]
+        packed = packed_fields([configs[i] for i in members])
         how = f"packed: {', '.join(packed)} per run" if packed else "one configuration"
         lines.append(f"program {n} of {len(groups)}: {listed} ({how})")
     if len(groups) > 1:

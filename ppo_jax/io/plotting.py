@@ -60,19 +60,21 @@ def plot_curves(
         ax.set_xlabel("environment steps per seed")
         ax.set_ylabel(LABELS.get(metric, metric))
     axes[0][0].legend(frameon=False, fontsize=8)
+    return save_figure(fig, path, title)
+
+
+def save_figure(fig, path: Path, title: str | None = None) -> Path:
+    """Lays `fig` out (under `title`, when given), writes `path` (PNG) and the same name with .svg,
+    each atomically, and closes the figure; returns `path`."""
+    from ppo_jax.io.atomic import atomic_write
+
     if title:
         fig.suptitle(title)
     fig.tight_layout()
     path = Path(path)
-    save_figure(fig, path)
-    plt.close(fig)
-    return path
-
-
-def save_figure(fig, path: Path) -> None:
-    """Writes `path` (PNG) and the same name with .svg, each atomically."""
-    from ppo_jax.io.atomic import atomic_write
-
-    path = Path(path)
     atomic_write(path, lambda f: fig.savefig(f, format="png"), binary=True)
     atomic_write(path.with_suffix(".svg"), lambda f: fig.savefig(f, format="svg"), binary=True)
+    import matplotlib.pyplot as plt  # already imported by whoever drew `fig`
+
+    plt.close(fig)
+    return path

@@ -501,7 +501,6 @@ def plot_eval_curves(rows: Sequence[dict[str, Any]], path: Any, title: str | Non
     envs-per-seed: each Brax seed a thin line (SVG id brax-E-seed-K) and their mean a thick one
     (brax-E-mean), each of our rows its mean with its 95% band (ours-E-S). Returns the PNG's
     path, or None when no row of ours has evaluations."""
-    from pathlib import Path
 
     from ppo_jax.io.plotting import _pyplot, save_figure
 
@@ -530,10 +529,4 @@ def plot_eval_curves(rows: Sequence[dict[str, Any]], path: Any, title: str | Non
         ax.set_xlabel("environment steps per seed")
         ax.set_ylabel("eval return (deterministic)")
         ax.legend(frameon=False, fontsize=8)
-    if title:
-        fig.suptitle(title)
-    fig.tight_layout()
-    path = Path(path)
-    save_figure(fig, path)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, title)
