@@ -51,6 +51,8 @@ TRAIN = [
     "epochs=2",
     "--set",
     f"env.episode_length={STEPS}",
+    "--set",
+    "reset_mode=first",  # no MJX reset inside the training step: that program compiles ~20 s faster here
 ]
 
 
