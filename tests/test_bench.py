@@ -527,3 +527,43 @@ def test_eval_curves_interpolate_brax_seeds_onto_the_first_seeds_steps():
     np.testing.assert_allclose(panel["ours"][0]["mean"], [2.0, 4.0])
     ((header, body),) = bench.equal_step_tables([ours, *brax])
     assert header[-1] == "brax 2 seeds [min, max]" and body[0][-1] == "7.5 [5.0, 10.0] (at 100)"
+
+
+def test_vs_brax_names_the_settings_brax_keeps_from_its_preset(monkeypatch, tmp_path, capsys):
+    """`--set lr=...` changes our trainer only: Brax's side of --vs-brax keeps the Brax preset's
+    rate, and the run says so before anything compiles and records it in bench.json."""
+    from ppo_jax.core.config import PRESETS, PPOConfig
+
+    assert bench.BraxSettings.kept_from_preset(PPOConfig(**PRESETS["brax"]), 1000) == []
+    paper = PPOConfig(**PRESETS["paper"])
+    kept = {name: (brax, ours) for name, brax, ours in bench.BraxSettings.kept_from_preset(paper, 500)}
+    assert kept == {"discounting": (0.97, 0.99), "entropy_cost": (0.01, 0.0), "reward_scaling": (10.0, 1.0)}
+
+    seen = []
+    monkeypatch.setattr(
+        bench,
+        "brax_throughput",
+        lambda env, steps, settings, *a, **k: (
+            seen.append(settings)
+            or {"what": "brax.training.agents.ppo", "seed": 0, "envs": settings.num_envs, "steps_per_second": 1.0}
+        ),
+    )
+    monkeypatch.setattr(
+        bench,
+        "trainer_throughput",
+        lambda config, *a, **k: {
+            "what": "ppo-jax trainer",
+            "seeds": 1,
+            "envs_per_seed": config.envs_per_seed,
+            "steps_per_second": 2.0,
+        },
+    )
+    monkeypatch.setattr(type(envs.make("inverted-pendulum")), "brax_env", None)
+    argv = ["bench", "inverted-pendulum", "--envs", "64", "--steps", "64000", "--no-raw", "--vs-brax"]
+    assert main(argv + ["--set", "lr=0.001", "--out", str(tmp_path / "b")]) == 0
+    assert seen[0].learning_rate == 3e-4
+    assert "--vs-brax: Brax's trainer keeps the Brax preset's learning_rate=0.0003 (this run's: 0.001)" in (
+        capsys.readouterr().err
+    )
+    record = json.loads((tmp_path / "b" / "bench.json").read_text())
+    assert record["brax_kept_from_preset"] == {"learning_rate": {"brax": 3e-4, "ours": 0.001}}

@@ -6,7 +6,9 @@
 For every E in --envs, in this order: raw stepping of E envs (no policy, no learning; with and
 without the auto-reset, in the config's reset_mode: fresh, or `--set reset_mode=first` (Brax's) or
 pool; --no-raw leaves it out); with --vs-brax, Brax's own trainer on the same env and preset for
-T steps, once per seed 0..N-1 (--brax-seeds N, default 1), one after another; and this trainer
+T steps, once per seed 0..N-1 (--brax-seeds N, default 1), one after another (in the run's batch
+shape, with the Brax preset's other settings: the run names those its own --set or preset
+changes, which Brax's side does not share); and this trainer
 with each S in --seeds vmapped (E envs per seed, T env steps per seed, the first
 quarter a warm-up). The baselines come first, so that a run cut short keeps them. Brax evaluates
 at the same env steps as ours (after each quarter of the run). Prints a table (steps/s, ratios to
@@ -84,7 +86,7 @@ def plan_bench(args: argparse.Namespace) -> dict[str, Any]:
     brax_seeds = 1 if args.brax_seeds is None else args.brax_seeds
     if brax_seeds < 1:
         raise ConfigError(f"--brax-seeds {brax_seeds} is invalid; allowed: an integer >= 1")
-    configs = []
+    configs, brax_kept = [], []
     for envs_per_seed in env_counts:
         batch = envs_per_seed * base.steps_per_env
         iterations = max(1, -(-args.steps // batch)) if args.steps else 2 * CHUNKS
@@ -95,7 +97,7 @@ def plan_bench(args: argparse.Namespace) -> dict[str, Any]:
             from ppo_jax.run.bench import BraxSettings  # brax itself is imported only when it runs
 
             try:
-                BraxSettings.matching(config, env.max_episode_steps)
+                brax_kept = BraxSettings.kept_from_preset(config, env.max_episode_steps)
             except ValueError as error:
                 raise ConfigError(
                     f"--vs-brax: {error}; allowed: --envs E with E x {config.steps_per_env} "
@@ -112,6 +114,7 @@ def plan_bench(args: argparse.Namespace) -> dict[str, Any]:
         "preset": preset,
         "seeds": seeds,
         "brax_seeds": brax_seeds,
+        "brax_kept": brax_kept,  # the same for every env count: only the batch shape follows --envs
         "configs": configs,
         "out": out,
         "devices": devices,
@@ -130,6 +133,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
     configure_runtime()
     env, rows = plan["env"], []
     title = f"{plan['env_name']}, preset {plan['preset']}" if plan["preset"] else plan["env_name"]
+    if plan["brax_kept"]:
+        kept = ", ".join(f"{name}={brax!r} (this run's: {ours!r})" for name, brax, ours in plan["brax_kept"])
+        print(f"--vs-brax: Brax's trainer keeps the Brax preset's {kept}", file=sys.stderr, flush=True)
 
     def record() -> dict[str, Any]:
         table = bench.format_table(rows)
@@ -140,6 +146,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
             "versions": bench.versions(),
             "python": sys.version.split()[0],
             "configs": [c.to_dict() for c in plan["configs"]],
+            "brax_kept_from_preset": {name: {"brax": brax, "ours": ours} for name, brax, ours in plan["brax_kept"]},
             "results": rows,
             "table": [dict(zip(bench.TABLE_HEADER, r)) for r in table],
             "eval_at_equal_steps": [

@@ -279,6 +279,17 @@ class BraxSettings:
         shape = {name: getattr(config, name) for name in BATCH_SHAPE}
         return cls.from_config(PPOConfig(**PRESETS["brax"]).replace(**shape), episode_length)
 
+    @classmethod
+    def kept_from_preset(cls, config: PPOConfig, episode_length: int) -> list[tuple[str, Any, Any]]:
+        """(Brax's argument, the value `matching` gives Brax, the value `config` maps to) for each
+        argument where the two differ: what a side-by-side run does not share, for the plan to say."""
+        used, own = cls.matching(config, episode_length), cls.from_config(config, episode_length)
+        return [
+            (f.name, getattr(used, f.name), getattr(own, f.name))
+            for f in dataclasses.fields(cls)
+            if getattr(used, f.name) != getattr(own, f.name)
+        ]
+
 
 def brax_throughput(
     brax_env: Any, num_timesteps: int, settings: BraxSettings | None = None, num_evals: int = 6, seed: int = 0
