@@ -52,7 +52,7 @@ TRAIN = [
     "--set",
     f"env.episode_length={STEPS}",
     "--set",
-    "reset_mode=first",  # no MJX reset inside the training step: that program compiles ~20 s faster here
+    "reset_mode=first",  # no MJX reset inside the training step, which then compiles ~15 s faster here
 ]
 
 
