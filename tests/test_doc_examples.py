@@ -122,16 +122,15 @@ def test_every_python_block_of_the_document_runs(path, tmp_path, monkeypatch):
     assert run_document(path.read_text(), str(path.relative_to(ROOT)), tmp_path) >= 1
 
 
-def test_the_readme_examples_are_found_with_the_command_that_makes_their_folder():
-    """The parsing above, checked on the README: a parser that found no blocks, or no command,
-    would let the test above pass without running anything."""
-    text = (ROOT / "README.md").read_text()
-    blocks = python_blocks(text)
-    assert len(blocks) >= 3
-    assert any("runs/sp" in b.needs for b in blocks)
-    args = command_for(text, "runs/sp")
-    assert args[:2] == ["train", "single-peak"] and args[-2:] == ["--out", "runs/sp"]
-    assert ROOT / "README.md" in DOCUMENTS
+def test_the_examples_are_found_with_the_command_that_makes_their_folder():
+    """The parsing above, checked on the README and docs/files.md: a parser that found no blocks,
+    or no command, would let the test above pass without running anything."""
+    assert len(python_blocks((ROOT / "README.md").read_text())) >= 3
+    text = (ROOT / "docs" / "files.md").read_text()
+    assert sum("runs/db" in b.needs for b in python_blocks(text)) >= 2
+    args = command_for(text, "runs/db")
+    assert args[:2] == ["train", "discrete-bandit"] and args[-2:] == ["--out", "runs/db"]
+    assert {ROOT / "README.md", ROOT / "docs" / "files.md"} <= set(DOCUMENTS)
 
 
 def test_a_needs_comment_applies_only_to_the_block_right_below_it():

@@ -1,5 +1,6 @@
 """A tiny MJX scene trained on the CPU: the plumbing of envs.mjx through the trainer (two seeds vmapped),
-and the mjx_training notebook, which trains the same scene through `ppo-jax experiment`.
+the same run packed with another objective against it alone, and the mjx_training notebook, which
+trains the same scene through `ppo-jax experiment`.
 
 Slow on a CPU (XLA compiles MJX's physics: tens of seconds a program). The fixture trains exactly
 the Beta run of `ppo-jax experiment beta-vs-gaussian --quick` (its config, env and seeds, through
@@ -100,6 +101,36 @@ def test_solver_caps_reach_the_model_brax_steps_and_default_to_brax_own():
     assert (ant.iterations, ant.ls_iterations) == (1, 6)  # brax's own Ant iterations kept
     with pytest.raises(ConfigError, match="env.ls_iterations=0 is invalid"):
         envs.make("hopper", ls_iterations=0)
+
+
+def test_a_packed_mjx_program_gives_each_seed_what_it_gives_alone(run):
+    # The fixture's run (Beta, clip) packed with the same configuration under kl-reverse: one
+    # program of four runs. Per seed, the clip share equals the run alone at iteration 1 to float32
+    # rounding (the contract of tests/test_packing.py: XLA may fuse the larger vmapped batch and the
+    # per-run objective select otherwise). On this CPU today, over the quick run's three iterations,
+    # every metric is bit for bit the lone run's except the two KL diagnostics (a packed program
+    # computes every objective's terms), which differ by ~3e-8 on values of ~5e-6, and the final
+    # parameters differ by at most ~2e-10 (relative ~8e-6, on weights of ~1e-4).
+    from ppo_jax.run.packed import run_packed
+
+    _, config, state, metrics = run
+    env = envs.make(QUICK_TASK, **QUICK_ENV)
+    clip, reverse = run_packed([config, config.replace(objective="kl-reverse")], env, [SEEDS, SEEDS])
+    assert list(clip.seeds) == list(reverse.seeds) == SEEDS
+    assert sorted(clip.metrics) == sorted(metrics)
+    for name, alone in metrics.items():
+        packed = np.asarray(clip.metrics[name])
+        np.testing.assert_allclose(packed[:, :1], alone[:, :1], rtol=1e-6, atol=1e-7, err_msg=f"{name} @ 1")
+        if name.startswith("kl_"):
+            np.testing.assert_allclose(packed, alone, rtol=0, atol=1e-7, err_msg=name)
+        else:
+            np.testing.assert_array_equal(packed, alone, err_msg=name)
+    for p, a in zip(jax.tree_util.tree_leaves(clip.state.params), jax.tree_util.tree_leaves(state.params), strict=True):
+        np.testing.assert_allclose(np.asarray(p), np.asarray(a), rtol=1e-5, atol=1e-8)
+    # The other objective is not the same run: its update differs from the first iteration on,
+    # from the same first rollout (the initial policy's).
+    assert not np.allclose(reverse.metrics["kl_old_new"][:, 0], metrics["kl_old_new"][:, 0])
+    np.testing.assert_array_equal(reverse.metrics["episode_return"][:, 0], metrics["episode_return"][:, 0])
 
 
 def test_mjx_training_notebook_trains_beta_and_gaussian(run, tmp_path):
