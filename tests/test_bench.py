@@ -194,10 +194,11 @@ def test_brax_settings_take_the_batch_shape_of_the_config_and_the_rest_of_the_pr
         1e-2,
         10.0,
     )
-    # from_config maps every field of the config itself.
-    own = bench.BraxSettings.from_config(
-        paper.replace(gamma=0.9, lr=1e-3, entropy_coef=0.5, reward_scale=2.0, normalize_observations=False), 500
-    )
+    # from_config maps every field of the config itself; a reward scale only as the constant scheme's factor.
+    changed = paper.replace(gamma=0.9, lr=1e-3, entropy_coef=0.5, reward_scale=2.0, normalize_observations=False)
+    for scheme, factor in (("return-std", 1.0), ("none", 1.0)):
+        assert bench.BraxSettings.from_config(changed.replace(reward_scaling=scheme), 500).reward_scaling == factor
+    own = bench.BraxSettings.from_config(changed.replace(reward_scaling="constant"), 500)
     assert (own.discounting, own.learning_rate, own.entropy_cost, own.reward_scaling, own.normalize_observations) == (
         0.9,
         1e-3,
@@ -537,7 +538,11 @@ def test_vs_brax_names_the_settings_brax_keeps_from_its_preset(monkeypatch, tmp_
     assert bench.BraxSettings.kept_from_preset(PPOConfig(**PRESETS["brax"]), 1000) == []
     paper = PPOConfig(**PRESETS["paper"])
     kept = {name: (brax, ours) for name, brax, ours in bench.BraxSettings.kept_from_preset(paper, 500)}
-    assert kept == {"discounting": (0.97, 0.99), "entropy_cost": (0.01, 0.0), "reward_scaling": (10.0, 1.0)}
+    assert kept == {"discounting": (0.97, 0.99), "entropy_cost": (0.01, 0.0), "reward_scaling": (10.0, "return-std")}
+    constant = {
+        n: (b, o) for n, b, o in bench.BraxSettings.kept_from_preset(paper.replace(reward_scaling="constant"), 500)
+    }
+    assert constant["reward_scaling"] == (10.0, 1.0)
 
     seen = []
     monkeypatch.setattr(

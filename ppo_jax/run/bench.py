@@ -243,7 +243,9 @@ class BraxSettings:
         """Brax's arguments for `config` itself: the one mapping between the two trainers' names.
         An iteration of `config` (envs x steps per env) is Brax's minibatches x batch x unroll;
         ValueError if it does not split into whole unrolls. Brax's `reward_scaling` is a constant
-        factor: `config.reward_scale`, as the Brax preset's reward_scaling="constant" applies it."""
+        factor: `config.reward_scale` under reward_scaling="constant" (as the Brax preset applies
+        it), 1.0 under "none" and "return-std" (Brax has no return-std scaling: kept_from_preset
+        names it)."""
         unroll = config.unroll_length or config.steps_per_env
         batch, rest = divmod(config.batch_size, unroll * config.minibatches)
         if rest or config.steps_per_env % unroll:
@@ -261,7 +263,7 @@ class BraxSettings:
             discounting=config.gamma,
             learning_rate=config.lr,
             entropy_cost=config.entropy_coef,
-            reward_scaling=config.reward_scale,
+            reward_scaling=config.reward_scale if config.reward_scaling == "constant" else 1.0,
             normalize_observations=config.normalize_observations,
         )
 
@@ -282,13 +284,13 @@ class BraxSettings:
     @classmethod
     def kept_from_preset(cls, config: PPOConfig, episode_length: int) -> list[tuple[str, Any, Any]]:
         """(Brax's argument, the value `matching` gives Brax, the value `config` maps to) for each
-        argument where the two differ: what a side-by-side run does not share, for the plan to say."""
+        argument where the two differ: what a side-by-side run does not share, for the plan to say.
+        Under reward_scaling="return-std" ours is that scheme's name, which no factor of Brax's is."""
         used, own = cls.matching(config, episode_length), cls.from_config(config, episode_length)
-        return [
-            (f.name, getattr(used, f.name), getattr(own, f.name))
-            for f in dataclasses.fields(cls)
-            if getattr(used, f.name) != getattr(own, f.name)
-        ]
+        ours = {f.name: getattr(own, f.name) for f in dataclasses.fields(cls)}
+        if config.reward_scaling == "return-std":
+            ours["reward_scaling"] = "return-std"
+        return [(name, getattr(used, name), value) for name, value in ours.items() if getattr(used, name) != value]
 
 
 def brax_throughput(
