@@ -3,7 +3,8 @@
 Each pytest-xdist worker gets a persistent compilation cache of its own (PPO_JAX_CACHE, inherited
 by the notebook kernels and CLI subprocesses it starts), so that no two test processes read and
 write one cache folder at once (JAX writes cache entries in place; the library also turns on JAX's
-file lock for the cache). A PPO_JAX_CACHE set by the user is kept. pytest-timeout (`timeout` in
+file lock for the cache). The process that made a folder removes it when its session ends, so
+repeated runs do not fill the temp directory. A PPO_JAX_CACHE set by the user is kept. pytest-timeout (`timeout` in
 pyproject.toml) turns any hang into a failure.
 
 The test processes also use that cache themselves and run XLA's CPU computations inline in the
@@ -13,14 +14,16 @@ run inside it) is then loaded, not compiled, by the next test on that worker tha
 """
 
 import os
+import shutil
 import tempfile
 
 import pytest
 
 _OURS = "PPO_JAX_CACHE_BY_TESTS"  # marks a folder set here (the xdist controller runs this file too)
+_MADE_HERE = None  # the folder this process made, removed in pytest_unconfigure
 if "PPO_JAX_CACHE" not in os.environ or os.environ.get(_OURS):
     worker = os.environ.get("PYTEST_XDIST_WORKER", "main")
-    os.environ["PPO_JAX_CACHE"] = tempfile.mkdtemp(prefix=f"ppo-jax-xla-{worker}-")
+    _MADE_HERE = os.environ["PPO_JAX_CACHE"] = tempfile.mkdtemp(prefix=f"ppo-jax-xla-{worker}-")
     os.environ[_OURS] = "1"
 
 from ppo_jax.run.runtime import configure_runtime  # noqa: E402
@@ -65,3 +68,8 @@ def pytest_xdist_auto_num_workers(config):
 def pytest_configure(config):
     if hasattr(config.option, "loadscopereorder"):  # pytest-xdist's --loadscope-reorder, on by default
         config.option.loadscopereorder = False
+
+
+def pytest_unconfigure(config):
+    if _MADE_HERE is not None:
+        shutil.rmtree(_MADE_HERE, ignore_errors=True)
