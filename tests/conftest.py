@@ -4,8 +4,8 @@ Each pytest-xdist worker gets a persistent compilation cache of its own (PPO_JAX
 by the notebook kernels and CLI subprocesses it starts), so that no two test processes read and
 write one cache folder at once (JAX writes cache entries in place; the library also turns on JAX's
 file lock for the cache). The process that made a folder removes it when its session ends, so
-repeated runs do not fill the temp directory. A PPO_JAX_CACHE set by the user is kept. pytest-timeout (`timeout` in
-pyproject.toml) turns any hang into a failure.
+repeated runs do not fill the temp directory. A PPO_JAX_CACHE set by the user is kept.
+pytest-timeout (`timeout` in pyproject.toml) turns any hang into a failure.
 
 The test processes also use that cache themselves and run XLA's CPU computations inline in the
 calling thread (`configure_runtime`), as the CLI does: a program compiled by one test (or by a CLI
