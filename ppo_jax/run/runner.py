@@ -257,9 +257,7 @@ def place_run(
     layout = sharding.make_layout(int(keys.shape[0]), envs_per_seed, devices, env_shards)
     shardings, by_seed = layout.state_shardings(stored), layout.seeds_sharding()
     keys, hparams = layout.place(layout.pad(keys), by_seed), layout.place(layout.pad(hparams), by_seed)
-    # Traced again only when padding changed the shapes: tracing an MJX init takes seconds.
-    padded = stored if layout.padded_seeds == layout.num_seeds else jax.eval_shape(vinit, keys, hparams)
-    template = layout.abstract(padded, shardings)
+    template = layout.abstract(stored, shardings)  # from the unpadded shapes: an MJX init takes seconds to trace
     return Placement(layout, shardings, by_seed, keys, hparams, template, stored)
 
 

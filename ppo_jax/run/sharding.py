@@ -188,10 +188,15 @@ class Layout:
         )
 
     def abstract(self, tree: Any, shardings: Any) -> Any:
-        """`tree`'s shapes and dtypes with `shardings`, to lower a program for sharded inputs."""
+        """The abstract values of `tree` (of `num_seeds` seeds) once padded: each leaf's shape with
+        its leading (seeds) axis at `padded_seeds`, its dtype, and its sharding from `shardings`, to
+        lower a program for the placed inputs without tracing the padded ones."""
         import jax
 
-        return jax.tree_util.tree_map(lambda x, s: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=s), tree, shardings)
+        def padded(x, s):
+            return jax.ShapeDtypeStruct((self.padded_seeds, *x.shape[1:]), x.dtype, sharding=s)
+
+        return jax.tree_util.tree_map(padded, tree, shardings)
 
     # -- moving data
     def pad(self, tree: Any) -> Any:
