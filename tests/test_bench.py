@@ -289,7 +289,7 @@ def test_bench_times_the_trainer_on_each_device_count(tmp_path):
 
 
 def test_gae_recursion_bench_times_both_ways_and_restores_the_threshold(capsys):
-    """`python -m experiments.bench_gae_recursion` (the README's looped-vs-unrolled figure) runs both
+    """`python -m experiments.bench_gae_recursion` (docs/benchmarks.md's looped-vs-unrolled table) runs both
     variants of the same trainer and leaves `gae`'s threshold as it found it."""
     import re
 
