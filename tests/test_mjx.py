@@ -36,9 +36,11 @@ def run():
     env = envs.make(QUICK_TASK, **QUICK_ENV)
     config = envs.get_spec(QUICK_TASK).default_config("paper").replace(policy="beta", objective="clip", **QUICK_CONFIG)
     result = run_seeds(config, env, SEEDS)
-    # The initial parameters, from a program of the test's own (run_seeds keeps only the final state).
+    # The initial parameters, from a program of the test's own (run_seeds keeps only the final
+    # state); `init_params` leaves the physics out (tests/test_train.py checks it against `init`).
     keys = ppo_jax.seed_keys(SEEDS)
-    initial = jax.jit(jax.vmap(ppo_jax.make_trainer(config, env).init)).lower(keys).compile(compiler_options())(keys)
+    trainer = ppo_jax.make_trainer(config, env)
+    initial = jax.jit(jax.vmap(trainer.init_params)).lower(keys).compile(compiler_options())(keys)
     return initial, config, result.state, result.metrics
 
 
@@ -57,7 +59,7 @@ def test_metrics_have_seed_and_iteration_axes_and_are_finite(run):
 def test_training_changes_the_policy_and_episodes_end(run):
     initial, config, state, metrics = run
     moved = jax.tree_util.tree_map(
-        lambda a, b: float(np.max(np.abs(np.asarray(a) - np.asarray(b)))), initial.params, state.params
+        lambda a, b: float(np.max(np.abs(np.asarray(a) - np.asarray(b)))), initial, state.params
     )
     assert all(v > 0 for v in jax.tree_util.tree_leaves(moved))  # every layer, policy and value, learned
     assert np.max(np.abs(metrics["kl_old_new"])) > 1e-6

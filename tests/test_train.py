@@ -137,6 +137,19 @@ def test_same_key_same_result_different_keys_differ(vmapped, single_train):
         assert not np.allclose(metrics["p_optimal"][a], metrics["p_optimal"][b])
 
 
+@pytest.mark.parametrize("name", ["contextual-bandit", "discrete-bandit"])
+def test_init_params_are_the_parameters_init_starts_from(name):
+    """`Trainer.init_params` (what tests/test_mjx.py compiles instead of a whole MJX init) gives
+    `init(key).params` bit for bit: an MLP policy with its value net, and a tabular one."""
+    env = envs.make(name)
+    trainer = ppo_jax.make_trainer(envs.get_spec(name).default_config(), env)
+    keys = seed_keys([0, 1])
+    for key in keys:
+        assert bit_identical(trainer.init_params(key), trainer.init(key).params)
+    if name == "contextual-bandit":  # a tabular policy starts uniform whatever the key; an MLP does not
+        assert not bit_identical(trainer.init_params(keys[0]), trainer.init_params(keys[1]))
+
+
 @pytest.mark.slow
 def test_chunk_invariance(small, single_train):
     _, _, trainer = small

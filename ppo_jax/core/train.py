@@ -108,10 +108,20 @@ class Trainer:
         return tx
 
     # ---- state ------------------------------------------------------------------------------
+    @staticmethod
+    def _init_keys(key: jax.Array) -> jax.Array:
+        """`init`'s keys from a seed's: the state's own, the networks', the task's, the envs'."""
+        return jax.random.split(key, 4)
+
+    def init_params(self, key: jax.Array) -> Any:
+        """The network parameters `init(key)` starts from, without the environment: on MJX this
+        program has no physics in it and compiles in a fraction of an init's time."""
+        return self.networks.init(self._init_keys(key)[1], self.env.observation_size)
+
     def init(self, key: jax.Array, hparams: Hyperparams | None = None) -> TrainState:
         config, env = self.config, self.env
         hp = Hyperparams.from_config(config) if hparams is None else hparams
-        key, net_key, task_key, env_key = jax.random.split(key, 4)
+        key, net_key, task_key, env_key = self._init_keys(key)
         params = self.networks.init(net_key, env.observation_size)
         task = env.sample_task(task_key)
         env_keys = jax.random.split(env_key, config.envs_per_seed)
