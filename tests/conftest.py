@@ -35,7 +35,6 @@ configure_runtime()
 # reordering (by the number of tests in a file, which put the few-test notebook files last) is off,
 # so starting these first keeps a worker from picking up a two-minute file at the end.
 SLOWEST_FIRST = (
-    "test_appendix.py",
     "test_playground.py",
     "test_mjx.py",
     "test_bench.py",

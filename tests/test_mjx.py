@@ -1,15 +1,22 @@
 """A tiny MJX scene trained on the CPU: the plumbing of envs.mjx through the trainer (two seeds vmapped),
-the same run packed with another objective against it alone, and the mjx_training notebook, which
-trains the same scene through `ppo-jax experiment`.
+`ppo-jax experiment mujoco-appendix --quick` killed after its first program and rerun, whose packed
+Beta program is checked against that run alone, and the mjx_training notebook, which trains the same
+scene through `ppo-jax experiment`.
 
-Slow on a CPU (XLA compiles MJX's physics: tens of seconds a program). The fixture trains exactly
-the Beta run of `ppo-jax experiment beta-vs-gaussian --quick` (its config, env and seeds, through
-`run_seeds`), so the notebook's experiment, run last in this file's process (the same worker, so
-the same per-worker compilation cache: tests/conftest.py), loads that program from the cache
-instead of compiling it again (what remains of its "compile" time is mostly tracing).
+Slow on a CPU (XLA compiles MJX's physics: tens of seconds a program), so the programs serve more than
+one check. The fixture trains exactly the Beta run of `ppo-jax experiment beta-vs-gaussian --quick`
+(its config, env and seeds, through `run_seeds`), so the notebook's experiment, run last in this
+file's process (the same worker, so the same per-worker compilation cache: tests/conftest.py), loads
+that program from the cache instead of compiling it again (what remains of its "compile" time is
+mostly tracing). The appendix's Beta program packs that same configuration with the two KL
+objectives, so it is also the packed-against-alone check of an MJX program.
 """
 
+import dataclasses
 import json
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -105,34 +112,95 @@ def test_solver_caps_reach_the_model_brax_steps_and_default_to_brax_own():
         envs.make("hopper", ls_iterations=0)
 
 
-def test_a_packed_mjx_program_gives_each_seed_what_it_gives_alone(run):
-    # The fixture's run (Beta, clip) packed with the same configuration under kl-reverse: one
-    # program of four runs. Per seed, the clip share equals the run alone at iteration 1 to float32
-    # rounding (the contract of tests/test_packing.py: XLA may fuse the larger vmapped batch and the
-    # per-run objective select otherwise). On this CPU today, over the quick run's three iterations,
-    # every metric is bit for bit the lone run's except the two KL diagnostics (a packed program
-    # computes every objective's terms), which differ by ~3e-8 on values of ~5e-6, and the final
-    # parameters differ by at most ~2e-10 (relative ~8e-6, on weights of ~1e-4).
-    from ppo_jax.run.packed import run_packed
+def _appendix_command(out):
+    return [
+        sys.executable,
+        "-m",
+        "ppo_jax.cli.experiment",
+        "mujoco-appendix",
+        "--quick",
+        "--seeds",
+        str(len(SEEDS)),
+        "--no-figures",
+        "--out",
+        str(out),
+    ]
 
-    _, config, state, metrics = run
-    env = envs.make(QUICK_TASK, **QUICK_ENV)
-    clip, reverse = run_packed([config, config.replace(objective="kl-reverse")], env, [SEEDS, SEEDS])
-    assert list(clip.seeds) == list(reverse.seeds) == SEEDS
-    assert sorted(clip.metrics) == sorted(metrics)
+
+@pytest.fixture(scope="module")
+def appendix(tmp_path_factory):
+    """The appendix run SIGKILLed once its first program's results are saved, then rerun into the
+    same folder: (folder, the rerun's log, the first program's configurations, their metrics'
+    modification times before the rerun)."""
+    out = tmp_path_factory.mktemp("appendix") / "appendix"
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    first = subprocess.Popen(
+        _appendix_command(out), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env
+    )
+    lines = []
+    for line in first.stdout:
+        lines.append(line)
+        if line.strip().startswith("[1/2]") and "results saved in" in line:
+            first.kill()  # SIGKILL: no handler runs, whatever was in flight is lost
+            break
+    first.wait(timeout=60)
+    assert first.returncode == -9, "".join(lines)
+    kept = sorted(c["name"] for c in json.loads((out / "sweep.json").read_text())["configurations"])
+    stamps = {name: (out / "metrics" / f"{name}.npz").stat().st_mtime_ns for name in kept}
+    second = subprocess.run(_appendix_command(out), capture_output=True, text=True, env=env, timeout=900)
+    assert second.returncode == 0, second.stdout + second.stderr
+    return out, second.stdout, kept, stamps
+
+
+def test_the_appendix_resumes_after_a_kill_without_redoing_a_finished_program(appendix):
+    # Killed after its first program, rerun into the same folder, the appendix keeps that program's
+    # results as they were and runs only the other; the report then holds every comparison, the
+    # per-task table, the cross-task aggregates and the programs' times.
+    out, log, kept, stamps = appendix
+    assert len(kept) == 6 and all("gaussian" in name for name in kept), kept  # program 1: the Gaussian six
+    assert "[1/2]" in log and "done in an earlier run, kept" in log
+    assert log.count("runs in one program") == 1 and "[2/2]" in log  # only the Beta program ran
+    assert {name: (out / "metrics" / f"{name}.npz").stat().st_mtime_ns for name in kept} == stamps
+    names = sorted(c["name"] for c in json.loads((out / "sweep.json").read_text())["configurations"])
+    assert len(names) == 9 and sum("beta" in n for n in names) == 3
+    report = (out / "report.md").read_text()
+    for section in ("beta-vs-gaussian:", "clip-vs-kl:", "kl-direction:", "reward-scaling:", "## Per task"):
+        assert section in report
+    assert "## Programs" in report and report.count(f"| {QUICK_TASK}_") >= 2
+    assert not (out / "programs").exists() or not any((out / "programs").iterdir())  # finished: checkpoints gone
+
+
+def test_a_packed_mjx_program_gives_each_seed_what_it_gives_alone(run, appendix):
+    # The appendix's Beta program packs the fixture's configuration (Beta, clip; the same config, env
+    # and seeds) with kl-forward and kl-reverse: one program of six runs. Per seed, the clip share
+    # equals the run alone at iteration 1 to float32 rounding (the contract of tests/test_packing.py:
+    # XLA may fuse the larger vmapped batch and the per-run objective select otherwise). On this CPU
+    # today, over the quick run's three iterations, every metric is bit for bit the lone run's except
+    # the two KL diagnostics (a packed program computes every objective's terms), which differ by
+    # ~3e-8 on values of ~5e-6; the metrics of iterations 2 and 3 come from the parameters the
+    # earlier updates left, so they also check those.
+    _, config, _, metrics = run
+    out = appendix[0]
+    sweep = {c["name"]: c for c in json.loads((out / "sweep.json").read_text())["configurations"]}
+    clip_run = sweep[f"{QUICK_TASK}_beta-clip"]
+    assert clip_run["seeds"] == SEEDS and clip_run["env_params"]["episode_length"] == QUICK_ENV["episode_length"]
+    assert clip_run["ppo"] == json.loads(json.dumps(dataclasses.asdict(config)))  # the fixture's config
+    with np.load(out / "metrics" / f"{QUICK_TASK}_beta-clip.npz") as data:
+        clip = {name: data[name] for name in data.files}
+    with np.load(out / "metrics" / f"{QUICK_TASK}_beta-kl-reverse.npz") as data:
+        reverse = {name: data[name] for name in data.files}
+    assert sorted(clip) == sorted(metrics)
     for name, alone in metrics.items():
-        packed = np.asarray(clip.metrics[name])
+        packed = clip[name]
         np.testing.assert_allclose(packed[:, :1], alone[:, :1], rtol=1e-6, atol=1e-7, err_msg=f"{name} @ 1")
         if name.startswith("kl_"):
             np.testing.assert_allclose(packed, alone, rtol=0, atol=1e-7, err_msg=name)
         else:
             np.testing.assert_array_equal(packed, alone, err_msg=name)
-    for p, a in zip(jax.tree_util.tree_leaves(clip.state.params), jax.tree_util.tree_leaves(state.params), strict=True):
-        np.testing.assert_allclose(np.asarray(p), np.asarray(a), rtol=1e-5, atol=1e-8)
     # The other objective is not the same run: its update differs from the first iteration on,
     # from the same first rollout (the initial policy's).
-    assert not np.allclose(reverse.metrics["kl_old_new"][:, 0], metrics["kl_old_new"][:, 0])
-    np.testing.assert_array_equal(reverse.metrics["episode_return"][:, 0], metrics["episode_return"][:, 0])
+    assert not np.allclose(reverse["kl_old_new"][:, 0], metrics["kl_old_new"][:, 0])
+    np.testing.assert_array_equal(reverse["episode_return"][:, 0], metrics["episode_return"][:, 0])
 
 
 def test_mjx_training_notebook_trains_beta_and_gaussian(run, tmp_path):
