@@ -35,8 +35,8 @@ configure_runtime()
 # reordering (by the number of tests in a file, which put the few-test notebook files last) is off,
 # so starting these first keeps a worker from picking up a two-minute file at the end.
 SLOWEST_FIRST = (
-    "test_playground.py",
     "test_mjx.py",
+    "test_playground.py",
     "test_bench.py",
     "test_train.py",
     "test_packing.py",
