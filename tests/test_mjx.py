@@ -1,7 +1,7 @@
-"""A tiny MJX scene trained on the CPU: the plumbing of envs.mjx through the trainer (two seeds vmapped),
-`ppo-jax experiment mujoco-appendix --quick` killed after its first program and rerun, whose packed
-Beta program is checked against that run alone, and the mjx_training notebook, which trains the same
-scene through `ppo-jax experiment`.
+"""A tiny MJX scene trained on the CPU: the plumbing of envs.mjx through the trainer (two seeds vmapped);
+`ppo-jax experiment mujoco-appendix --quick`, killed after its first program and rerun, whose packed
+Beta program is checked against the trainer's run alone; and the mjx_training notebook, which trains
+the same scene through `ppo-jax experiment`.
 
 Slow on a CPU (XLA compiles MJX's physics: tens of seconds a program), so the programs serve more than
 one check. The fixture trains exactly the Beta run of `ppo-jax experiment beta-vs-gaussian --quick`
