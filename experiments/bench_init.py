@@ -18,15 +18,27 @@ import sys
 import time
 
 
+def run_counts(text: str) -> list[int]:
+    try:
+        counts = [int(r) for r in text.split(",")]
+    except ValueError:
+        counts = []
+    if len(counts) != 2 or min(counts) < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} is invalid; allowed: two positive integers, e.g. 12,6")
+    return counts
+
+
 def main(argv=None) -> int:
+    from envs.registry import ENVS
     from experiments.mjx_sweep import QUICK_CONFIG, QUICK_ENV, QUICK_TASK
 
+    mjx = [t for t, spec in ENVS.items() if spec.presets]
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--task", default=QUICK_TASK)
-    parser.add_argument("--runs", default="12,6", help="runs of the Gaussian and of the Beta program")
+    parser.add_argument("--task", default=QUICK_TASK, choices=mjx)
+    parser.add_argument("--runs", type=run_counts, default=[12, 6], help="runs of the Gaussian and the Beta program")
     parser.add_argument("--full", action="store_true", help="the paper preset, not the quick setting")
     opts = parser.parse_args(argv)
-    runs = [int(r) for r in opts.runs.split(",")]
+    runs = opts.runs
     os.environ.setdefault("PPO_JAX_CACHE", "0")  # a cold start, as a new user meets it
 
     begin = time.perf_counter()
