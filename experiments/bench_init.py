@@ -19,6 +19,7 @@ import time
 
 
 def run_counts(text: str) -> list[int]:
+    """`--runs`: the Gaussian and the Beta program's run counts, "G,B"."""
     try:
         counts = [int(r) for r in text.split(",")]
     except ValueError:
