@@ -30,16 +30,13 @@ def run_counts(text: str) -> list[int]:
 
 
 def main(argv=None) -> int:
-    from envs.registry import ENVS
-    from experiments.mjx_sweep import QUICK_CONFIG, QUICK_ENV, QUICK_TASK
+    from experiments.mjx_sweep import QUICK_CONFIG, QUICK_ENV, QUICK_TASK, mjx_tasks
 
-    mjx = [t for t, spec in ENVS.items() if spec.presets]
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--task", default=QUICK_TASK, choices=mjx)
+    parser.add_argument("--task", default=QUICK_TASK, choices=mjx_tasks())
     parser.add_argument("--runs", type=run_counts, default=[12, 6], help="runs of the Gaussian and the Beta program")
     parser.add_argument("--full", action="store_true", help="the paper preset, not the quick setting")
     opts = parser.parse_args(argv)
-    runs = opts.runs
     os.environ.setdefault("PPO_JAX_CACHE", "0")  # a cold start, as a new user meets it
 
     begin = time.perf_counter()
@@ -58,7 +55,7 @@ def main(argv=None) -> int:
     print(f"import jax and ppo_jax: {imported - begin:.1f} s; brax and mujoco.mjx: {physics - imported:.1f} s")
     env = envs.make(opts.task, **({} if opts.full else QUICK_ENV))
     quick = {} if opts.full else QUICK_CONFIG
-    for policy, n in zip(("gaussian", "beta"), runs):
+    for policy, n in zip(("gaussian", "beta"), opts.runs):
         config = envs.get_spec(opts.task).default_config("paper").replace(policy=policy, **quick)
         trainer = ppo_jax.make_trainer(config, env)
         keys = ppo_jax.seed_keys(list(range(n)))

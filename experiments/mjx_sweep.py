@@ -42,14 +42,19 @@ QUICK_ENV = {"episode_length": 8}
 QUICK_CONFIG = dict(iterations=3, batch_size=32, num_envs=4, minibatches=2, epochs=2, eval_envs=0, reset_mode="first")
 
 
+def mjx_tasks() -> list[str]:
+    """The registry's MJX tasks (those with presets), in its order."""
+    from envs.registry import ENVS
+
+    return [t for t, spec in ENVS.items() if spec.presets]
+
+
 def plan_tasks(
     name: str, options: Options, variants: Sequence[tuple[Mapping[str, Any], Mapping[str, Any]]], swept: tuple[str, ...]
 ) -> Sweep:
     """tasks x variants; each variant is (labels, config changes). Validated, nothing compiled."""
-    from envs.registry import ENVS
-
     tasks = options.tasks or ((QUICK_TASK,) if options.quick else PAPER_TASKS)
-    mjx = [t for t, spec in ENVS.items() if spec.presets]
+    mjx = mjx_tasks()
     for task in tasks:
         if task not in mjx:
             raise ConfigError(f"--tasks {task!r} is not an MJX task; allowed: {', '.join(mjx)}")
