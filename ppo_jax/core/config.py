@@ -39,6 +39,12 @@ KERNEL_INITS = ("orthogonal", "lecun_uniform")
 # "pool", from a fresh reset drawn for each env once per unroll; "first", from the state the env
 # was first reset to (Brax's AutoResetWrapper).
 RESET_MODES = ("fresh", "pool", "first")
+# When an iteration's observations enter the running statistics (normalize_observations):
+# "after-sgd", the SGD trains on the observations as the rollout normalised them and the statistics
+# take them afterwards; "before-sgd", Brax's, the statistics take them first and the SGD trains on
+# them normalised with the updated statistics (the rollout's log-probs came from the old ones, so
+# the first minibatch's ratio is not 1).
+OBS_STATS_UPDATES = ("after-sgd", "before-sgd")
 
 # Names of the fields that a `Hyperparams` pytree carries and that `jax.vmap` may map over.
 SWEEPABLE = ("lr", "clip_eps", "kl_beta", "entropy_coef", "reward_scale")
@@ -49,8 +55,9 @@ SWEEPABLE = ("lr", "clip_eps", "kl_beta", "entropy_coef", "reward_scale")
 # 2048 = 32 envs x 64 steps in 32 minibatches (2000 does not divide into 64s), 489 iterations
 # ~ 1M steps. `brax`: Brax's PPO defaults, for side-by-side runs: 4096 envs x 80 steps (Brax's
 # 16 unrolls of 5) = 327,680 samples in 32 minibatches, 4 epochs, its network sizes, swish
-# activations and lecun_uniform initialisation, its advantage estimator, its restart of a finished
-# episode from the env's first state (reset_mode="first"), and its Gaussian:
+# activations and lecun_uniform initialisation, its advantage estimator, its order of the
+# observation statistics' update and the SGD, its restart of a finished episode from the env's
+# first state (reset_mode="first"), and its Gaussian:
 # tanh-squashed into the box, std = softplus(raw) + 1e-3 from a head of the policy net (about 0.69
 # on average at the start). Ant's control cost 0.5 sum a^2 is ~2.06 per step under a clipped
 # N(0, 1) and ~1.07 under this one, against a survival bonus of 1: with the former, ending
@@ -105,6 +112,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         activation="swish",
         kernel_init="lecun_uniform",
         normalize_observations=True,
+        obs_stats_update="before-sgd",
         reward_scaling="constant",
         reward_scale=10.0,
         normalize_advantages=True,
@@ -168,6 +176,7 @@ class PPOConfig:
     # Normalisation of inputs and rewards.
     normalize_observations: bool = False
     obs_clip: float = 10.0
+    obs_stats_update: str = "after-sgd"  # one of OBS_STATS_UPDATES
     reward_scaling: str = "none"
     reward_scale: float = 1.0
     reward_clip: float = 10.0
@@ -251,6 +260,7 @@ class PPOConfig:
         _choice("advantage_estimator", self.advantage_estimator, ADVANTAGE_ESTIMATORS)
         _choice("kernel_init", self.kernel_init, KERNEL_INITS)
         _choice("reset_mode", self.reset_mode, RESET_MODES)
+        _choice("obs_stats_update", self.obs_stats_update, OBS_STATS_UPDATES)
         for name in ("iterations", "batch_size", "epochs", "minibatches", "discrete_bins"):
             _at_least(name, getattr(self, name), 1)
         if self.discrete_bins < 2:

@@ -3,8 +3,10 @@
 The policy acts through `ppo_jax.core.acting.decide`, as evaluation and saved policies do; each
 step keeps the normalised observation, dist params and sample it returns, with the sample's
 log-prob. The observations are normalised with the statistics in force at the start of the
-iteration; those same normalised observations are what the update trains on, so the stored
-log-probabilities and the recomputed ones agree exactly at the first minibatch step.
+iteration. Under `obs_stats_update="after-sgd"` those same normalised observations are what the
+update trains on, so the stored log-probabilities and the recomputed ones agree exactly at the
+first minibatch step; under "before-sgd" (Brax's) `next_obs` stays raw and the iteration
+normalises both with the statistics updated by this rollout (ppo_jax.core.train).
 """
 
 from __future__ import annotations
@@ -34,7 +36,7 @@ class Transition(NamedTuple):
     raw_reward: jax.Array  # reward as the environment gave it
     terminated: jax.Array
     truncated: jax.Array
-    next_obs: jax.Array  # normalised observation the step reached (before auto-reset)
+    next_obs: jax.Array  # observation the step reached (before auto-reset): normalised, raw under "before-sgd"
     done: jax.Array
     completed_return: jax.Array  # return of the episode that ended at this step (0 if none)
 
@@ -56,6 +58,8 @@ def unroll(
     batch of transitions [T, N, ...]. Rewards are scaled by the scheme of `reward_scalings` (the
     program's: one, fixed at trace time, or several, selected by `hp.reward_scaling`)."""
 
+    renormalized = config.normalize_observations and config.obs_stats_update == "before-sgd"
+
     def step(carry, step_key):
         env_state, scaler = carry
         acted = decide(
@@ -75,7 +79,7 @@ def unroll(
             raw_reward=raw_reward,
             terminated=next_state.terminated,
             truncated=next_state.truncated,
-            next_obs=normalized(config, obs_stats, next_state.final_obs),
+            next_obs=next_state.final_obs if renormalized else normalized(config, obs_stats, next_state.final_obs),
             done=next_state.done,
             completed_return=next_state.completed_return,
         )

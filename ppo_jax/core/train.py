@@ -1,10 +1,12 @@
 """`make_train(config, env) -> train(key)`: the whole PPO loop as scans over iterations, epochs, minibatches.
 
-Read top to bottom, one iteration is: unroll the seed's envs -> the update's batch and its
-advantages (`ppo_jax.core.advantage_modes`: GAE or the batch-mean baseline once over the rollout,
-or per minibatch over whole unrolls as Brax's PPO) -> `epochs` passes of shuffled minibatch
-updates at the rate `learning_rate(config, lr)` -> KL both ways between the old and the new
-policy -> update the observation statistics -> metrics.
+Read top to bottom, one iteration is: unroll the seed's envs -> merge its observations into the
+running statistics (the update trains on them as the rollout normalised them, or, under
+`obs_stats_update="before-sgd"` as Brax's, normalised again with the merged statistics) -> the
+update's batch and its advantages (`ppo_jax.core.advantage_modes`: GAE or the batch-mean baseline
+once over the rollout, or per minibatch over whole unrolls as Brax's PPO) -> `epochs` passes of
+shuffled minibatch updates at the rate `learning_rate(config, lr)` -> KL both ways between the old
+and the new policy -> metrics.
 
 Everything is a pure function of explicit state (`TrainState`: params, optimiser state, env state,
 normaliser, keys), so `jax.vmap(train)(keys)` runs many seeds in one program, and the per-run
@@ -29,6 +31,7 @@ from flax import struct
 
 from envs.base import AutoReset, State, run_task
 from ppo_jax.core import distributions as D
+from ppo_jax.core.acting import normalized
 from ppo_jax.core.advantage_modes import AdvantageMode, advantage_mode
 from ppo_jax.core.advantages import normalize
 from ppo_jax.core.config import OBJECTIVES, PPOConfig
@@ -230,6 +233,14 @@ class Trainer:
             self.packing.reward_scalings,
         )
         tr: Transition
+        obs_stats = state.obs_stats
+        if config.normalize_observations:
+            obs_stats = update_stats(obs_stats, tr.raw_obs)
+            if config.obs_stats_update == "before-sgd":
+                # The log-probs and dist params stay the rollout's, from the old statistics (as Brax's).
+                tr = tr._replace(
+                    obs=normalized(config, obs_stats, tr.raw_obs), next_obs=normalized(config, obs_stats, tr.next_obs)
+                )
 
         batch, advantage_metrics = self.advantages.batch(params.get("value"), tr)
         new_params, opt_state, losses = self._update(params, state.opt_state, batch, hp, update_key)
@@ -253,7 +264,6 @@ class Trainer:
         if config.network == "tabular":
             metrics.update(self.policy_diagnostics(new_params["policy"], env_state))
 
-        obs_stats = update_stats(state.obs_stats, tr.raw_obs) if config.normalize_observations else state.obs_stats
         new_state = TrainState(
             params=new_params,
             opt_state=opt_state,
