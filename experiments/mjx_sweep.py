@@ -10,6 +10,7 @@ returns, which the paper plots, are noisy from one iteration to the next.
 
 from __future__ import annotations
 
+import textwrap
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -148,5 +149,6 @@ def figures_by_task(
         r, col = divmod(j, cols)
         for row in range(rows):
             axes[r * rows + row][col].axis("off")
-    fig.suptitle(title + " (mean and 95% CI over seeds)", fontsize=10)
+    # Wrapped to the figure's width (about 11 characters per inch at this size): one panel is narrow.
+    fig.suptitle(textwrap.fill(title + " (mean and 95% CI over seeds)", int(11 * 4.2 * cols)), fontsize=10)
     return [save(fig, Path(out) / filename)]

@@ -281,6 +281,8 @@ def run_sweep(
         if stop():
             return None
         part = _run_program(index, program, len(programs), log, stop, out, checkpoints_per_run)
+        if part is None:
+            return None
         if all(_finished(c, part[1][c.name]) for c in program.configurations):
             finished(program, part)
             if held is not None:
@@ -362,8 +364,9 @@ def _run_program(
     should_stop: Callable[[], bool],
     out: Path | None = None,
     checkpoints_per_run: int | None = None,
-) -> tuple[dict[str, dict[str, np.ndarray]], dict[str, dict[str, Any]]]:
-    """One program through run_packed; its metrics and timing split back per configuration."""
+) -> tuple[dict[str, dict[str, np.ndarray]], dict[str, dict[str, Any]]] | None:
+    """One program through run_packed; its metrics and timing split back per configuration (None if it
+    was stopped before its first iteration)."""
     from envs.registry import make
     from ppo_jax.run import checkpoint as ckpt
     from ppo_jax.run.packed import run_packed
@@ -429,6 +432,9 @@ def _run_program(
             "stop_reason": result.stop_reason,
         }
     first = results[0]
+    if first.done == 0:  # stopped while compiling: nothing to report or keep
+        log(f"  [{index + 1}/{count}] {label}: stopped before its first iteration")
+        return None
     returns = np.concatenate([np.asarray(r.metrics["episode_return"])[:, -1] for r in results])
     stopped = "" if first.done == config.iterations else f" (stopped at iteration {first.done} of {config.iterations})"
     log(

@@ -235,6 +235,23 @@ def test_a_stopped_sweep_keeps_what_ran_and_skips_the_rest():
         assert np.asarray(result.metrics[c.name]["episode_return"]).shape == (len(c.seeds), done)
 
 
+def test_a_program_stopped_while_compiling_is_left_out_without_an_error():
+    # The stop comes after the first program has started (asked before it) and before its first
+    # chunk (asked before each dispatch): that program has no iteration to summarise or keep.
+    from experiments import sweep as sweeps
+
+    sweep = registry.get("failure-double-peak").plan(registry.Options(quick=True))
+    asked, lines = [], []
+
+    def should_stop():
+        asked.append(1)
+        return len(asked) > 1
+
+    result = sweeps.run_sweep(sweep, log=lines.append, should_stop=should_stop)
+    assert result.sweep.configurations == () and result.metrics == {}
+    assert any("stopped before its first iteration" in line for line in lines), lines
+
+
 def test_an_experiment_stopped_before_anything_ran_writes_nothing(tmp_path, monkeypatch, capsys):
     import contextlib
     import signal
