@@ -124,7 +124,12 @@ def report_text(
         module.DESCRIPTION,
         "",
         f"- command: `{result.command}`" if result.command else "- command: (not recorded)",
-        f"- device: {result.device}; wall time {result.wall_seconds:.0f} s (compilation included)",
+        f"- device: {result.device}; "
+        + (
+            f"wall time {result.wall_seconds:.0f} s (compilation included)"
+            if result.wall_seconds
+            else "wall time not recorded (the results were saved as each program ended)"
+        ),
         f"- configurations: {len(result.sweep.configurations)}, seeds each: "
         f"{sorted({len(c.seeds) for c in result.sweep.configurations})}",
         "",
