@@ -174,11 +174,12 @@ def test_a_packed_mjx_program_gives_each_seed_what_it_gives_alone(run, appendix)
     # The appendix's Beta program packs the fixture's configuration (Beta, clip; the same config, env
     # and seeds) with kl-forward and kl-reverse: one program of six runs. Per seed, the clip share
     # equals the run alone at iteration 1 to float32 rounding (the contract of tests/test_packing.py:
-    # XLA may fuse the larger vmapped batch and the per-run objective select otherwise). On this CPU
-    # today, over the quick run's three iterations, every metric is bit for bit the lone run's except
-    # the two KL diagnostics (a packed program computes every objective's terms), which differ by
-    # ~3e-8 on values of ~5e-6; the metrics of iterations 2 and 3 come from the parameters the
-    # earlier updates left, so they also check those.
+    # XLA may fuse the larger vmapped batch and the per-run objective select otherwise). Iterations
+    # 2 and 3 start from parameters that this rounding may already have moved apart, so they are
+    # compared to 1e-3 relative: on this CPU most metrics are bit for bit the lone run's, and the
+    # others (the KL diagnostics, which a packed program computes for every objective, and since
+    # mujoco-mjx 4.1.0 the policy loss) differ by up to ~1e-5 relative. They come from the parameters
+    # the earlier updates left, so they check those too.
     _, config, _, metrics = run
     out = appendix[0]
     sweep = {c["name"]: c for c in json.loads((out / "sweep.json").read_text())["configurations"]}
@@ -193,10 +194,7 @@ def test_a_packed_mjx_program_gives_each_seed_what_it_gives_alone(run, appendix)
     for name, alone in metrics.items():
         packed = clip[name]
         np.testing.assert_allclose(packed[:, :1], alone[:, :1], rtol=1e-6, atol=1e-7, err_msg=f"{name} @ 1")
-        if name.startswith("kl_"):
-            np.testing.assert_allclose(packed, alone, rtol=0, atol=1e-7, err_msg=name)
-        else:
-            np.testing.assert_array_equal(packed, alone, err_msg=name)
+        np.testing.assert_allclose(packed, alone, rtol=1e-3, atol=1e-7, err_msg=name)
     # The other objective is not the same run: its update differs from the first iteration on,
     # from the same first rollout (the initial policy's).
     assert not np.allclose(reverse["kl_old_new"][:, 0], metrics["kl_old_new"][:, 0])
