@@ -417,6 +417,9 @@ def _run_program(
         should_stop=should_stop,
         checkpoints=checkpoints,
     )
+    if results[0].done == 0:  # stopped while compiling: nothing to report or keep
+        log(f"  [{index + 1}/{count}] {label}: stopped before its first iteration")
+        return None
     metrics, timing = {}, {}
     for c, result in zip(program.configurations, results, strict=True):
         metrics[c.name] = {k: np.asarray(v) for k, v in result.metrics.items()}
@@ -432,9 +435,6 @@ def _run_program(
             "stop_reason": result.stop_reason,
         }
     first = results[0]
-    if first.done == 0:  # stopped while compiling: nothing to report or keep
-        log(f"  [{index + 1}/{count}] {label}: stopped before its first iteration")
-        return None
     returns = np.concatenate([np.asarray(r.metrics["episode_return"])[:, -1] for r in results])
     stopped = "" if first.done == config.iterations else f" (stopped at iteration {first.done} of {config.iterations})"
     log(

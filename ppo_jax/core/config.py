@@ -209,6 +209,12 @@ class PPOConfig:
         return self.batch_size if self.num_envs is None else self.num_envs
 
     @property
+    def trains_on_merged_stats(self) -> bool:
+        """Whether the update trains on the rollout normalised again with the statistics that include
+        it (obs_stats_update="before-sgd" with normalize_observations), not as the rollout normalised it."""
+        return self.normalize_observations and self.obs_stats_update == "before-sgd"
+
+    @property
     def steps_per_env(self) -> int:
         return self.batch_size // self.envs_per_seed
 

@@ -58,8 +58,6 @@ def unroll(
     batch of transitions [T, N, ...]. Rewards are scaled by the scheme of `reward_scalings` (the
     program's: one, fixed at trace time, or several, selected by `hp.reward_scaling`)."""
 
-    renormalized = config.normalize_observations and config.obs_stats_update == "before-sgd"
-
     def step(carry, step_key):
         env_state, scaler = carry
         acted = decide(
@@ -79,7 +77,11 @@ def unroll(
             raw_reward=raw_reward,
             terminated=next_state.terminated,
             truncated=next_state.truncated,
-            next_obs=next_state.final_obs if renormalized else normalized(config, obs_stats, next_state.final_obs),
+            next_obs=(
+                next_state.final_obs
+                if config.trains_on_merged_stats
+                else normalized(config, obs_stats, next_state.final_obs)
+            ),
             done=next_state.done,
             completed_return=next_state.completed_return,
         )

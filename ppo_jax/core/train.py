@@ -236,7 +236,7 @@ class Trainer:
         obs_stats = state.obs_stats
         if config.normalize_observations:
             obs_stats = update_stats(obs_stats, tr.raw_obs)
-            if config.obs_stats_update == "before-sgd":
+            if config.trains_on_merged_stats:
                 # The log-probs and dist params stay the rollout's, from the old statistics (as Brax's).
                 tr = tr._replace(
                     obs=normalized(config, obs_stats, tr.raw_obs), next_obs=normalized(config, obs_stats, tr.next_obs)
