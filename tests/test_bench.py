@@ -572,3 +572,59 @@ def test_vs_brax_names_the_settings_brax_keeps_from_its_preset(monkeypatch, tmp_
     )
     record = json.loads((tmp_path / "b" / "bench.json").read_text())
     assert record["brax_kept_from_preset"] == {"learning_rate": {"brax": 3e-4, "ours": 0.001}}
+
+
+def test_a_rerun_into_the_same_out_keeps_the_measured_rows_and_measures_the_rest(monkeypatch, tmp_path, capsys):
+    """A call stopped after Brax's seeds (here: our trainer's row raises, as a kill would end it)
+    leaves bench.json with Brax's rows; the same command again runs only our rows, and the file
+    then holds every row once, in the command's order, each naming its device. Another command
+    into that folder is refused before anything runs."""
+    out = tmp_path / "resumed"
+    calls, cut_off = [], [True]
+
+    def brax(brax_env, env_steps, settings, num_evals=6, seed=0):
+        calls.append(f"brax seed {seed}")
+        return {"what": "brax.training.agents.ppo", "seed": seed, "envs": settings.num_envs, "steps_per_second": 1.0}
+
+    def ours(config, env, seeds, chunks, eval_envs):
+        calls.append(f"ours x{seeds}")
+        if seeds == 4 and cut_off:
+            cut_off.pop()
+            raise KeyboardInterrupt  # the first call is cut off here
+        return {
+            "what": "ppo-jax trainer",
+            "seeds": seeds,
+            "envs_per_seed": config.envs_per_seed,
+            "steps_per_second": 2.0,
+        }
+
+    monkeypatch.setattr(bench, "brax_throughput", brax)
+    monkeypatch.setattr(bench, "trainer_throughput", ours)
+    monkeypatch.setattr(type(envs.make("inverted-pendulum")), "brax_env", None)  # never built here
+    argv = ["bench", "inverted-pendulum", "--seeds", "1", "4", "--envs", "64", "--steps", "64000", "--no-raw"]
+    argv += ["--vs-brax", "--brax-seeds", "2", "--out", str(out)]
+    assert main(argv) == 130  # the CLI's exit code for an interrupted run
+    assert calls == ["brax seed 0", "brax seed 1", "ours x1", "ours x4"]
+    cut = json.loads((out / "bench.json").read_text())
+    assert cut["complete"] is False and len(cut["results"]) == 3
+
+    calls.clear()
+    assert main(argv) == 0
+    assert calls == ["ours x4"]
+    record = json.loads((out / "bench.json").read_text())
+    assert record["complete"] is True
+    assert [(r["what"], r.get("seed"), r.get("seeds")) for r in record["results"]] == [
+        ("brax.training.agents.ppo", 0, None),
+        ("brax.training.agents.ppo", 1, None),
+        ("ppo-jax trainer", None, 1),
+        ("ppo-jax trainer", None, 4),
+    ]
+    assert {r["device"] for r in record["results"]} == {bench.device_info()["device_kind"]}
+    assert "kept from" in capsys.readouterr().err
+
+    # A third run with another step count would mix two runs' rows: one line, exit 2, nothing run.
+    calls.clear()
+    other = [a if a != "64000" else "128000" for a in argv]
+    assert main(other) == 2
+    assert calls == [] and "holds the bench.json of another run (configs differs)" in capsys.readouterr().err
+    assert json.loads((out / "bench.json").read_text()) == record

@@ -10,7 +10,9 @@ T steps, once per seed 0..N-1 (--brax-seeds N, default 1), one after another (in
 shape, with the Brax preset's other settings: the run names those its own --set or preset
 changes, which Brax's side does not share); and this trainer
 with each S in --seeds vmapped (E envs per seed, T env steps per seed, the first
-quarter a warm-up). The baselines come first, so that a run cut short keeps them. Brax evaluates
+quarter a warm-up). The baselines come first, so that a run cut short keeps them; a rerun with
+the same command and --out keeps the rows its bench.json holds and measures only the missing ones
+(each row names the device it ran on). Brax evaluates
 at the same env steps as ours (after each quarter of the run). Prints a table (steps/s, ratios to
 raw stepping and to Brax) and the eval return at equal steps (ours: mean and 95% CI over seeds;
 Brax: mean and [min, max] over its seeds), and writes DIR/bench.json (device, versions, batch
@@ -22,12 +24,14 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import json
 import sys
 from pathlib import Path
 from typing import Any
 
 from ppo_jax.cli.common import print_table, split_sets
 from ppo_jax.core.config import ConfigError
+from ppo_jax.io.atomic import jsonable
 
 CHUNKS = 4  # the trainer's run is split into 4 equal chunks: 1 warm-up, 3 timed
 CURVES = "eval_curves.png"  # the figure of eval return against env steps (and .svg beside it)
@@ -53,6 +57,40 @@ def _counts(values: list[str] | None, default: list[int], flag: str) -> list[int
     if not out:
         raise ConfigError(f"{flag} is empty; allowed: integers >= 1")
     return list(dict.fromkeys(out))
+
+
+def _row_key(row: dict[str, Any]) -> tuple[Any, ...] | None:
+    """What a bench.json row measured, as the key a rerun looks it up by; None for rows a rerun
+    measures again (the device-scaling rows, whose device counts can change between calls)."""
+    what = row.get("what")
+    if what == "brax.training.agents.ppo":
+        return ("brax", row.get("envs"), row.get("seed", 0))
+    if what == "ppo-jax trainer":
+        return ("ours", row.get("envs_per_seed"), row.get("seeds"))
+    if isinstance(what, str) and what.startswith("raw stepping") and "devices" not in row:
+        return (what, row.get("envs"))
+    return None
+
+
+def _measured_rows(out: Path, record_head: dict[str, Any]) -> dict[tuple[Any, ...], dict[str, Any]]:
+    """The rows of an earlier run of the same command in `out`, by key; raises ConfigError if `out`
+    holds a bench.json of another run (another env, preset or configuration)."""
+    path = out / "bench.json"
+    if not path.exists():
+        return {}
+    try:
+        saved = json.loads(path.read_text())
+        head = {key: saved[key] for key in record_head}
+        rows = list(saved["results"])
+    except (OSError, ValueError, KeyError, TypeError):
+        raise ConfigError(f"--out {str(out)!r} holds a bench.json that cannot be read; allowed: a new --out") from None
+    for key, value in record_head.items():
+        if head[key] != value:
+            raise ConfigError(
+                f"--out {str(out)!r} holds the bench.json of another run ({key} differs); allowed: a new "
+                "--out, or the same command to measure what that run did not"
+            )
+    return {k: row for row in rows if (k := _row_key(row)) is not None}
 
 
 def plan_bench(args: argparse.Namespace) -> dict[str, Any]:
@@ -108,6 +146,9 @@ def plan_bench(args: argparse.Namespace) -> dict[str, Any]:
     out = Path(args.out) if args.out else Path("runs") / f"bench-{args.env}-{datetime.datetime.now():%Y%m%d-%H%M%S}"
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out {str(out)!r} exists and is not a folder; allowed: a folder path")
+    # What must match for an earlier bench.json's rows to be kept (compared as JSON holds them).
+    head = jsonable({"env": args.env, "preset": preset, "configs": [c.to_dict() for c in configs]})
+    measured = _measured_rows(out, json.loads(json.dumps(head)))
     return {
         "env_name": args.env,
         "env": env,
@@ -118,6 +159,7 @@ def plan_bench(args: argparse.Namespace) -> dict[str, Any]:
         "configs": configs,
         "out": out,
         "devices": devices,
+        "measured": measured,
     }
 
 
@@ -154,7 +196,18 @@ def cmd_bench(args: argparse.Namespace) -> int:
             ],
         }
 
+    device = bench.device_info()["device_kind"]
+    kept_from = sorted({str(r.get("device")) for r in plan["measured"].values()} - {device})
+    if kept_from:
+        print(
+            f"bench.json's rows kept from an earlier call ran on {', '.join(kept_from)}, this call on {device}: "
+            "compare speeds only between rows of one device",
+            file=sys.stderr,
+            flush=True,
+        )
+
     def report(row: dict[str, Any]) -> None:
+        row = dict(row, device=device) if "device" not in row else row
         rows.append(row)
         seed = f" (seed {row['seed']})" if "seed" in row else ""
         reset = f", reset_mode={row['reset_mode']}" if row.get("reset_mode") else ""
@@ -164,13 +217,26 @@ def cmd_bench(args: argparse.Namespace) -> int:
         if row.get("eval_steps"):
             bench.plot_eval_curves(rows, plan["out"] / CURVES, title=title)
 
+    def measure(key: tuple[Any, ...], run: Any) -> None:
+        """Report the row of `key` from the earlier bench.json in --out, or else measure it."""
+        if key in plan["measured"]:
+            row = plan["measured"][key]
+            rows.append(row)
+            seed = f" (seed {row['seed']})" if "seed" in row else ""
+            print(f"  {row['what']}{seed}: kept from {plan['out'] / 'bench.json'}", file=sys.stderr, flush=True)
+        else:
+            report(run())
+
     for config in plan["configs"]:
         envs_per_seed = config.envs_per_seed
         print(f"{plan['env_name']}: {envs_per_seed} envs per seed", file=sys.stderr, flush=True)
         if not args.no_raw:
-            report(bench.raw_stepping(env, envs_per_seed, RAW_STEPS, args.repeats))
-            report(
-                bench.raw_stepping(
+            measure(
+                ("raw stepping", envs_per_seed), lambda: bench.raw_stepping(env, envs_per_seed, RAW_STEPS, args.repeats)
+            )
+            measure(
+                ("raw stepping + auto-reset", envs_per_seed),
+                lambda: bench.raw_stepping(
                     env,
                     envs_per_seed,
                     RAW_STEPS,
@@ -178,7 +244,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
                     auto_reset=True,
                     episode_steps=config.max_episode_steps,
                     reset_mode=config.reset_mode,
-                )
+                ),
             )
         # The baselines before our rows: a call cut off by a device time limit keeps what ours is
         # measured against (bench.json is rewritten after every row).
@@ -187,9 +253,15 @@ def cmd_bench(args: argparse.Namespace) -> int:
             for seed in range(plan["brax_seeds"]):
                 # num_evals: step 0 and after each of CHUNKS epochs of iterations / CHUNKS, the steps
                 # at which our trainer is evaluated (iterations is a multiple of CHUNKS).
-                report(bench.brax_throughput(env.brax_env, config.env_steps, settings, CHUNKS + 1, seed))
+                measure(
+                    ("brax", settings.num_envs, seed),
+                    lambda: bench.brax_throughput(env.brax_env, config.env_steps, settings, CHUNKS + 1, seed),
+                )
         for seeds in plan["seeds"]:
-            report(bench.trainer_throughput(config, env, seeds, CHUNKS, eval_envs=args.eval_envs))
+            measure(
+                ("ours", envs_per_seed, seeds),
+                lambda: bench.trainer_throughput(config, env, seeds, CHUNKS, eval_envs=args.eval_envs),
+            )
         if plan["devices"]:
             for seeds in plan["seeds"]:
                 rows_k = bench.device_scaling(config, env, range(seeds), plan["devices"])
