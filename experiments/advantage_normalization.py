@@ -1,14 +1,17 @@
 """advantage-normalization: PPO with and without per-minibatch advantage normalisation (MJX, Gaussian, clip).
 
 The paper: it helps on some tasks and hurts on others; the advantages' std (before normalising)
-decays or grows depending on the task. The figure's second row shows that std.
+decays or grows depending on the task. The figure's second row shows that std. No direction is
+checkable per task; across tasks the statement agrees once a task is resolved each way (on > off
+on one, off > on on another), and differs only once all eight are measured and one way is ruled
+out on each (experiments.mjx_sweep.some_each_way).
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from experiments.mjx_sweep import compare_claims, figures_by_task, plan_tasks
+from experiments.mjx_sweep import EITHER, compare_claims, figures_by_task, plan_tasks
 from experiments.registry import Options
 from experiments.sweep import Sweep, SweepResult
 
@@ -26,7 +29,7 @@ def plan(options: Options) -> Sweep:
 
 
 def claims(result: SweepResult):
-    return compare_claims(result, "normalized", "on", "off", "helps some tasks, hurts others")
+    return compare_claims(result, "normalized", "on", "off", "helps some tasks, hurts others", EITHER)
 
 
 def figures(result: SweepResult, out: Path):

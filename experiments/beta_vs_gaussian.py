@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from experiments.mjx_sweep import compare_claims, figures_by_task, plan_tasks
+from experiments.mjx_sweep import AT_LEAST, BETTER, compare_claims, figures_by_task, plan_tasks
 from experiments.registry import Options
 from experiments.sweep import Sweep, SweepResult
 
@@ -32,7 +32,9 @@ def claims(result: SweepResult):
         "beta",
         "gaussian",
         "Beta >= Gaussian on most tasks",
-        {"humanoid": "Beta ~1500 vs Gaussian ~750 at 1M steps (ref figure)"},
+        AT_LEAST,
+        # About 2x on Humanoid: a gain, not only "as well".
+        {"humanoid": ("Beta ~1500 vs Gaussian ~750 at 1M steps (ref figure)", BETTER)},
     )
 
 

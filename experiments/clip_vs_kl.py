@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from experiments.mjx_sweep import compare_claims, figures_by_task, plan_tasks
+from experiments.mjx_sweep import AT_LEAST, WORSE, compare_claims, figures_by_task, plan_tasks
 from experiments.registry import Options
 from experiments.sweep import Sweep, SweepResult
 
@@ -32,7 +32,8 @@ def claims(result: SweepResult):
         "kl-reverse",
         "clip",
         "KL comparable or better, except Humanoid",
-        {"humanoid": "clip better (KL not tuned for Humanoid)"},
+        AT_LEAST,
+        {"humanoid": ("clip better (KL not tuned for Humanoid)", WORSE)},
     )
 
 

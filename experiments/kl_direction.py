@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from experiments.mjx_sweep import compare_claims, figures_by_task, plan_tasks
+from experiments.mjx_sweep import COMPARABLE, compare_claims, figures_by_task, plan_tasks
 from experiments.registry import Options
 from experiments.sweep import Sweep, SweepResult
 
@@ -27,8 +27,8 @@ def plan(options: Options) -> Sweep:
 
 def claims(result: SweepResult):
     return compare_claims(
-        result, "variant", "gaussian-kl-reverse", "gaussian-kl-forward", "little difference"
-    ) + compare_claims(result, "variant", "beta-kl-reverse", "beta-kl-forward", "little difference")
+        result, "variant", "gaussian-kl-reverse", "gaussian-kl-forward", "little difference", COMPARABLE
+    ) + compare_claims(result, "variant", "beta-kl-reverse", "beta-kl-forward", "little difference", COMPARABLE)
 
 
 def figures(result: SweepResult, out: Path):

@@ -15,8 +15,9 @@ subset of configurations it needs), the paper's tasks not yet run marked "not me
 the final training return (ppo_jax.io.results.final_return over the last FINAL_WINDOW = 10
 iterations, what the paper plots) and the deterministic eval return (the last evaluation, 128
 envs), each as mean [95% CI] over seeds; across tasks, rliable's IQM and mean of min-max
-normalised scores and the probability of improvement (experiments.aggregate); and every
-program's compile and run time.
+normalised scores and the probability of improvement (experiments.aggregate), whose readings
+("> 0.5", "~0.5") are checked against its 95% CI (`probability_verdict`); and every program's
+compile and run time.
 """
 
 from __future__ import annotations
@@ -82,6 +83,12 @@ PAIRS = (
     ("beta-kl-reverse", "beta-clip"),
     ("gaussian-kl-reverse", "gaussian-clip"),
 )
+# The paper's reading of each pair, (relation, as the report shows it), and what each relation tests.
+PAIR_READINGS = (("> 0.5", "> 0.5 (Beta >= Gaussian)"), ("~0.5", "~0.5 (comparable)"), ("~0.5", "~0.5 (comparable)"))
+PROBABILITY_RULES = {
+    "> 0.5": "agrees if the 95% CI lies above 0.5, differs if below; - if it holds 0.5",
+    "~0.5": "agrees if the 95% CI holds 0.5",
+}
 BOOTSTRAP_REPS = 1000
 
 
@@ -194,19 +201,29 @@ def _aggregate_claims(result: SweepResult) -> list[Claim]:
         ]
     probability = table["probability_of_improvement"]
     out = []
-    for (x, y), paper in zip(
-        PAIRS, ("> 0.5 (Beta >= Gaussian)", "~0.5 (comparable)", "~0.5 (comparable)"), strict=True
-    ):
+    for (x, y), (relation, paper) in zip(PAIRS, PAIR_READINGS, strict=True):
         p = probability[f"{x} vs {y}"]
         out.append(
             Claim(
                 f"P({x} > {y}) across {len(table['tasks'])} task(s), final return",
                 paper,
                 fmt_ci(p["p"], p["ci95"]),
-                None,
+                probability_verdict(*p["ci95"], relation),
+                PROBABILITY_RULES[relation],
             )
         )
     return out
+
+
+def probability_verdict(low: float, high: float, relation: str) -> bool | None:
+    """Whether the 95% CI [low, high] of P(X > Y) bears out the paper's reading: for "> 0.5" it agrees
+    if the CI lies wholly above 0.5, differs if wholly below, and is None (not resolved) if it holds
+    0.5; for "~0.5" it agrees if the CI holds 0.5 and differs otherwise."""
+    if relation == "> 0.5":
+        return True if low > 0.5 else False if high < 0.5 else None
+    if relation == "~0.5":
+        return low <= 0.5 <= high
+    raise ValueError(f"relation {relation!r} is invalid; allowed: {', '.join(PROBABILITY_RULES)}")
 
 
 def report_sections(result: SweepResult, out: Path) -> str:

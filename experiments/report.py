@@ -24,7 +24,7 @@ class Claim:
     what: str  # e.g. "P(converge) at n = 100, clip"
     paper: str  # the paper's figure as text; "(ref)": from the authors' code
     measured: str  # this run's number, with its 95% interval
-    agrees: bool | None  # within the stated tolerance; None: nothing to compare numerically
+    agrees: bool | None  # within the stated tolerance; None (shown "-"): not measured, not resolved, or nothing to test
     tolerance: str = ""  # what "agrees" was tested against
     note: str = ""  # why it differs, where known (shown when it does)
 
@@ -137,13 +137,7 @@ def report_text(
         "|---|---|---|---|---|",
     ]
     lines += [f"| {c.what} | {c.paper} | {c.measured} | {mark[c.agrees]} | {c.tolerance} |" for c in claims]
-    differ = [c for c in claims if c.agrees is False]
-    lines += ["", "## Where the numbers differ", ""]
-    if not differ:
-        lines.append("Nowhere beyond the stated tolerances.")
-    for c in differ:
-        lines.append(f"- **{c.what}**: paper {c.paper}, measured {c.measured}. {c.note or 'Reason not known.'}")
-    lines += ["", "## Figures", ""]
+    lines += ["", "## Where the numbers differ", "", *differ_lines(claims), "", "## Figures", ""]
     if missing:
         lines.append(f"Not drawn: {missing}.")
     for path in figures:
@@ -151,3 +145,31 @@ def report_text(
         lines.append(f"![{rel.stem}]({rel.as_posix()})")
     lines.append("")
     return "\n".join(lines)
+
+
+def differ_lines(claims: list[Claim]) -> list[str]:
+    """The report's "Where the numbers differ": each claim that differs, and how many claims have no
+    verdict at all, so that a table of "-" does not read as one in which everything agreed."""
+    differ = [c for c in claims if c.agrees is False]
+    lines = [f"- **{c.what}**: paper {c.paper}, measured {c.measured}. {c.note or 'Reason not known.'}" for c in differ]
+    unchecked = [c for c in claims if c.agrees is None]
+    if not unchecked:
+        return lines or ["Nowhere beyond the stated tolerances."]
+    not_measured = sum(c.measured.startswith("not measured") for c in unchecked)
+    no_figure = sum(c.paper in ("", "-") and not c.measured.startswith("not measured") for c in unchecked)
+    reasons = [
+        f"{n} {why}"
+        for n, why in (
+            (not_measured, "not measured"),
+            (no_figure, "with no paper figure to test"),
+            (len(unchecked) - not_measured - no_figure, "not resolved by these runs or not checkable yet"),
+        )
+        if n
+    ]
+    tally = f"{len(unchecked)} of the {len(claims)} claims have no verdict (-): {', '.join(reasons)}."
+    checked = len(claims) - len(unchecked)
+    if differ:
+        return lines + [f"- {tally}"]
+    if checked:
+        return [f"None of the {checked} claims checked differs beyond its tolerance; {tally}"]
+    return [f"Nothing was checked: {tally}"]

@@ -3,13 +3,16 @@
 The paper: a constant scale does as well as the return-std scaling; scaling matters most on
 Humanoid, Walker and Hopper. The paper does not state its constant; 0.1 is used here (MuJoCo's
 per-step rewards of about 1-10 brought near the unit scale of the initial value network).
+Checked: constant ~ return-std on every task; return-std > none (a gain) on the three tasks where
+the paper says scaling matters most, and return-std >= none (no worse) on the others, where it
+says less.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from experiments.mjx_sweep import compare_claims, figures_by_task, plan_tasks
+from experiments.mjx_sweep import AT_LEAST, BETTER, COMPARABLE, compare_claims, figures_by_task, plan_tasks
 from experiments.registry import Options
 from experiments.sweep import Sweep, SweepResult
 
@@ -17,6 +20,7 @@ NAME = "reward-scaling"
 KIND = "mjx"
 DESCRIPTION = "MuJoCo on MJX: return-std reward scaling vs a constant scale (0.1) vs none; constant matches return-std."
 CONSTANT = 0.1
+SCALING_MATTERS_MOST = ("humanoid", "walker2d", "hopper")
 VARIANTS = [
     ({"scaling": "return-std"}, {"reward_scaling": "return-std"}),
     ({"scaling": "constant"}, {"reward_scaling": "constant", "reward_scale": CONSTANT}),
@@ -29,9 +33,11 @@ def plan(options: Options) -> Sweep:
 
 
 def claims(result: SweepResult):
-    return compare_claims(result, "scaling", "constant", "return-std", "constant matches return-std") + compare_claims(
-        result, "scaling", "return-std", "none", "scaling helps; most on humanoid, walker2d, hopper"
-    )
+    helps = "scaling helps; most on " + ", ".join(SCALING_MATTERS_MOST)
+    most = {task: ("scaling helps, most on this task", BETTER) for task in SCALING_MATTERS_MOST}
+    return compare_claims(
+        result, "scaling", "constant", "return-std", "constant matches return-std", COMPARABLE
+    ) + compare_claims(result, "scaling", "return-std", "none", helps, AT_LEAST, most)
 
 
 def figures(result: SweepResult, out: Path):

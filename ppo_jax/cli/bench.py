@@ -31,7 +31,6 @@ from typing import Any
 
 from ppo_jax.cli.common import print_table, split_sets
 from ppo_jax.core.config import ConfigError
-from ppo_jax.io.atomic import jsonable
 
 CHUNKS = 4  # the trainer's run is split into 4 equal chunks: 1 warm-up, 3 timed
 CURVES = "eval_curves.png"  # the figure of eval return against env steps (and .svg beside it)
@@ -146,6 +145,8 @@ def plan_bench(args: argparse.Namespace) -> dict[str, Any]:
     out = Path(args.out) if args.out else Path("runs") / f"bench-{args.env}-{datetime.datetime.now():%Y%m%d-%H%M%S}"
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out {str(out)!r} exists and is not a folder; allowed: a folder path")
+    from ppo_jax.io.atomic import jsonable
+
     # What must match for an earlier bench.json's rows to be kept (compared as JSON holds them).
     head = jsonable({"env": args.env, "preset": preset, "configs": [c.to_dict() for c in configs]})
     measured = _measured_rows(out, json.loads(json.dumps(head)))

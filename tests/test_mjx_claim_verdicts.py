@@ -1,0 +1,312 @@
+"""The MuJoCo claims' verdicts (experiments.mjx_sweep, mujoco_appendix) and report.md's "Where the numbers differ".
+
+Every sweep here is built by hand: fixed per-seed returns, nothing compiled. A curve starts at 0
+and holds its final value over the last FINAL_WINDOW iterations, so a task's score range is its
+best mean final return and the margin is 5% of that.
+"""
+
+from __future__ import annotations
+
+import types
+
+import numpy as np
+import pytest
+
+from experiments import advantage_normalization, beta_vs_gaussian, clip_vs_kl, kl_direction, mujoco_appendix
+from experiments.mjx_sweep import (
+    AT_LEAST,
+    BETTER,
+    COMPARABLE,
+    EITHER,
+    FINAL_WINDOW,
+    PAPER_TASKS,
+    WORSE,
+    compare_claims,
+    difference_ci,
+    most_tasks,
+    score_range,
+    some_each_way,
+    verdict,
+)
+from experiments.report import Claim, differ_lines, report_text
+from experiments.sweep import Configuration, Sweep, SweepResult
+from ppo_jax.core.config import PPOConfig
+
+ITERATIONS = 100  # >= 50: not a quick run, so no "budget" row
+CEILING = [1000.0, 1000.0000061, 1000.0, 1000.0, 1000.0000061]  # float32 noise at inverted-pendulum's cap
+
+
+def curves(finals, iterations: int = ITERATIONS) -> np.ndarray:
+    """[seeds, iterations] returns: 0 at first, each seed's final value over the last FINAL_WINDOW."""
+    finals = np.asarray(finals, np.float64)
+    out = np.zeros((finals.size, iterations))
+    out[:, -FINAL_WINDOW:] = finals[:, None]
+    return out
+
+
+def sweep_result(runs, label: str = "policy", done: dict | None = None) -> SweepResult:
+    """{(task, value of `label`): per-seed final returns} -> a SweepResult; `done`: iterations run
+    for the runs cut short."""
+    configurations, metrics = [], {}
+    for (task, value), finals in runs.items():
+        name = f"{task}_{value}"
+        seeds = tuple(range(len(finals)))
+        configurations.append(
+            Configuration(name, {"task": task, label: value}, task, {}, PPOConfig(iterations=ITERATIONS), seeds)
+        )
+        metrics[name] = {"episode_return": curves(finals, (done or {}).get((task, value), ITERATIONS))}
+    return SweepResult(Sweep("test", tuple(configurations), final_window=FINAL_WINDOW), metrics, {})
+
+
+def pair(a_finals, b_finals, task: str = "inverted-pendulum") -> SweepResult:
+    return sweep_result({(task, "a"): a_finals, (task, "b"): b_finals})
+
+
+def rows(result: SweepResult, relation: str, paper=None) -> list[Claim]:
+    return compare_claims(result, "policy", "a", "b", "the paper's statement", relation, paper)
+
+
+# ---- one task ------------------------------------------------------------------------------------
+
+
+def test_a_tie_at_a_ceiling_is_comparable_and_at_least_but_not_a_gain():
+    # Both at 1000 up to float noise: >= of the means would be decided by that noise.
+    tie = pair(CEILING, CEILING[::-1])
+    assert score_range(tie, "inverted-pendulum") == pytest.approx(1000.0)  # from the curve, not the spread
+    for relation, expected in ((COMPARABLE, True), (AT_LEAST, True), (BETTER, False), (WORSE, False)):
+        task, count = rows(tie, relation)
+        assert task.agrees is expected, (relation, task)
+        assert "m = 50 (5% of the score range 1000)" in task.tolerance
+        assert task.measured.endswith("a - b 0 [0, 0]")  # no "-0"
+        assert count.measured == ("1 of 1" if expected else "0 of 1 (1 differ, 0 not resolved)")
+        assert count.agrees is expected
+    # a ahead by float noise alone: the CI lies above 0, yet within the margin: no gain.
+    assert rows(pair([1000.0000061] * 5, CEILING), BETTER)[0].agrees is False
+
+
+def test_a_clearly_worse_a_differs_from_at_least_and_comparable():
+    worse = pair([600.0, 620.0, 640.0, 610.0, 630.0], [1000.0, 990.0, 1010.0, 1000.0, 995.0])
+    for relation in (AT_LEAST, COMPARABLE, BETTER):
+        assert rows(worse, relation)[0].agrees is False, relation
+    assert rows(worse, WORSE)[0].agrees is True  # b better: the mirror holds
+
+
+def test_overlapping_noisy_runs_are_at_least_and_comparable_but_no_resolved_gain():
+    noisy = pair([800.0, 900.0, 1000.0, 700.0, 950.0], [850.0, 950.0, 900.0, 1000.0, 750.0])
+    low, high = difference_ci([800.0, 900.0, 1000.0, 700.0, 950.0], [850.0, 950.0, 900.0, 1000.0, 750.0])[1:]
+    assert low < -50 < 50 < high  # spans both margins
+    assert rows(noisy, AT_LEAST)[0].agrees is True
+    assert rows(noisy, COMPARABLE)[0].agrees is True
+    assert rows(noisy, BETTER)[0].agrees is None  # not resolved by these seeds
+    assert rows(noisy, BETTER)[1].measured == "0 of 1 (0 differ, 1 not resolved)"
+    assert rows(noisy, BETTER)[1].agrees is None
+
+
+def test_a_clear_gain_is_better_and_not_comparable():
+    gain = pair([900.0, 920.0, 880.0, 910.0, 890.0], [500.0, 520.0, 480.0, 510.0, 490.0])
+    assert rows(gain, BETTER)[0].agrees is True and rows(gain, AT_LEAST)[0].agrees is True
+    assert rows(gain, COMPARABLE)[0].agrees is False
+
+
+def test_verdict_rules_on_fixed_intervals():
+    m = 50.0
+    assert verdict(-60, -55, AT_LEAST, m) is False and verdict(-60, -40, AT_LEAST, m) is True
+    assert verdict(51, 80, COMPARABLE, m) is False and verdict(49, 80, COMPARABLE, m) is True
+    assert verdict(-80, -51, COMPARABLE, m) is False
+    assert verdict(10, 40, BETTER, m) is False  # resolved, but below the margin: no gain that matters
+    assert verdict(10, 60, BETTER, m) is True and verdict(-10, 60, BETTER, m) is None
+    assert verdict(-80, -10, WORSE, m) is True and verdict(-40, -10, WORSE, m) is False
+    assert verdict(-60, 10, WORSE, m) is None
+    assert verdict(float("nan"), 1.0, AT_LEAST, m) is None and verdict(-1000, 1000, EITHER, m) is None
+    with pytest.raises(ValueError, match="relation '=>' is invalid"):
+        verdict(0, 0, "=>", m)
+
+
+def test_the_difference_ci_is_reproducible_and_exact_for_ties():
+    a, b = [1.0, 2.0, 3.0, 4.0], [0.0, 5.0, 1.0]
+    assert difference_ci(a, b) == difference_ci(a, b)
+    assert difference_ci([7.0, 7.0], [7.0, 7.0, 7.0]) == (0.0, 0.0, 0.0)
+    mean, low, high = difference_ci(a, b)
+    assert mean == pytest.approx(2.5 - 2.0) and low < mean < high
+
+
+def test_a_run_cut_short_keeps_its_verdict_at_the_iterations_done():
+    # a stopped after 60 iterations, at 5 then; b's curve holds 1 until it jumps to 900 in its last 10.
+    cut = sweep_result({("hopper", "a"): [5.0, 5.0], ("hopper", "b"): [900.0, 900.0]}, done={("hopper", "a"): 60})
+    b = cut.metrics["hopper_b"]["episode_return"]
+    b[:, :-FINAL_WINDOW] = 1.0
+    task = rows(cut, AT_LEAST)[0]
+    assert task.what.endswith("(at iteration 60 of 100: cut short)") and "verdict at iteration 60" in task.tolerance
+    assert task.agrees is True and task.measured.endswith("a - b 4 [4, 4]")  # b at iteration 60: 1, not 900
+
+
+def test_a_seed_that_is_not_finite_gives_no_verdict():
+    task = rows(pair([1000.0, float("nan")], [1000.0, 1000.0]), COMPARABLE)[0]
+    assert task.agrees is None and "not finite" in task.tolerance
+
+
+# ---- across tasks --------------------------------------------------------------------------------
+
+
+def test_most_tasks_counts_agreeing_tasks_and_waits_for_unresolved_ones():
+    assert most_tasks([True, True, False]) is True
+    assert most_tasks([True, False]) is False  # half is not most
+    assert most_tasks([True, None, False]) is None  # the unresolved one could make it 2 of 3
+    assert most_tasks([True, False, False, None]) is False  # at best 2 of 4
+    assert most_tasks([]) is None
+
+
+def test_some_each_way_needs_one_resolved_task_each_way():
+    assert some_each_way([True, False], [False, True], every_task=False) is True
+    assert some_each_way([False] * 8, [True] + [False] * 7, every_task=True) is False  # never helps
+    assert some_each_way([False] * 8, [True] + [False] * 7, every_task=False) is None  # tasks still to run
+    assert some_each_way([None] + [False] * 7, [True] + [False] * 7, every_task=True) is None
+
+
+def test_the_count_claim_counts_per_task_verdicts_not_raw_means():
+    # kl-direction on a ceiling where reverse's mean is below forward's by float noise: "0 of 1" before.
+    result = sweep_result(
+        {
+            ("inverted-pendulum", f"{p}-{o}"): CEILING[::-1] if o == "kl-reverse" else [1000.0000061] * 5
+            for p in ("gaussian", "beta")
+            for o in ("kl-forward", "kl-reverse")
+        },
+        label="variant",
+    )
+    claims = kl_direction.claims(result)
+    assert [c.measured for c in claims if c.what.startswith("tasks where")] == ["1 of 1", "1 of 1"]
+    assert all(c.agrees is True for c in claims)
+    assert "more than half of the 1 task(s) measured so far (of the paper's 8)" in claims[1].tolerance
+
+
+def test_a_paper_exception_is_checked_with_its_own_relation():
+    # clip-vs-kl: KL >= clip except on Humanoid, where clip is better.
+    result = sweep_result(
+        {
+            ("inverted-pendulum", "kl-reverse"): CEILING,
+            ("inverted-pendulum", "clip"): CEILING,
+            ("humanoid", "kl-reverse"): [300.0, 320.0, 310.0],
+            ("humanoid", "clip"): [600.0, 620.0, 610.0],
+        },
+        label="objective",
+    )
+    pendulum, humanoid, count = clip_vs_kl.claims(result)
+    assert pendulum.agrees is True and humanoid.agrees is True and "kl-reverse < clip" in humanoid.tolerance
+    assert count.what == "tasks where kl-reverse >= clip (humanoid: kl-reverse < clip), per-task verdicts"
+    assert count.measured == "2 of 2" and count.agrees is True
+
+
+def test_a_tie_on_humanoid_differs_from_the_papers_gain_for_beta():
+    # The paper reads Humanoid as a gain (~2x): a tie there differs, while a tie elsewhere agrees.
+    tie = [400.0, 410.0, 390.0]
+    result = sweep_result({(t, p): tie for t in ("humanoid", "hopper") for p in ("beta", "gaussian")})
+    humanoid, hopper, count = beta_vs_gaussian.claims(result)
+    assert humanoid.agrees is False and hopper.agrees is True
+    assert count.measured == "1 of 2 (1 differ, 0 not resolved)" and count.agrees is False
+
+
+def test_reward_scaling_must_help_where_the_paper_says_it_matters_most():
+    from experiments import reward_scaling
+
+    tie = [400.0, 410.0, 390.0]
+    result = sweep_result(
+        {(t, s): tie for t in ("hopper", "swimmer") for s in ("return-std", "constant", "none")}, "scaling"
+    )
+    claims = {c.what: c for c in reward_scaling.claims(result)}
+    assert claims["hopper: final return, return-std vs none"].agrees is False  # a tie is no help
+    assert claims["swimmer: final return, return-std vs none"].agrees is True  # no worse is enough there
+    assert claims["hopper: final return, constant vs return-std"].agrees is True
+
+
+def test_helps_some_tasks_hurts_others_is_checked_across_tasks():
+    def claims(helps: list[str], hurts: list[str], ties: list[str]):
+        runs = {}
+        for task in helps + hurts + ties:
+            on, off = ([900.0, 910.0], [500.0, 510.0]) if task in helps else ([500.0, 510.0], [900.0, 910.0])
+            runs[(task, "on")], runs[(task, "off")] = (on, off) if task not in ties else (CEILING, CEILING)
+        return advantage_normalization.claims(sweep_result(runs, label="normalized"))
+
+    *per_task, count = claims(["hopper"], ["walker2d"], [])
+    assert [c.agrees for c in per_task] == [None, None] and per_task[0].measured.endswith(": helps")
+    assert count.measured == "helps on 1, hurts on 1 of 2" and count.agrees is True
+    assert claims(["hopper"], [], ["walker2d"])[-1].agrees is None  # six tasks still to run
+    everywhere = claims(["hopper"], [], [t for t in PAPER_TASKS if t != "hopper"])
+    assert everywhere[1].measured.endswith(": no gain of m either way") and everywhere[-1].agrees is False
+
+
+# ---- the appendix's probabilities of improvement -------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "reading, ci, expected",
+    [
+        ("> 0.5", (0.55, 0.8), True),
+        ("> 0.5", (0.2, 0.45), False),
+        ("> 0.5", (0.35, 0.7), None),
+        ("~0.5", (0.35, 0.65), True),
+        ("~0.5", (0.55, 0.9), False),
+        ("~0.5", (0.1, 0.49), False),
+    ],
+)
+def test_probability_of_improvement_verdicts(reading, ci, expected):
+    assert mujoco_appendix.probability_verdict(*ci, reading) is expected
+
+
+def test_the_appendix_gives_its_probability_claims_verdicts(monkeypatch):
+    table = {
+        "tasks": ["hopper", "walker2d"],
+        "probability_of_improvement": {
+            "beta-clip vs gaussian-clip": {"p": 0.7, "ci95": [0.6, 0.8]},
+            "beta-kl-reverse vs beta-clip": {"p": 0.3, "ci95": [0.2, 0.4]},
+            "gaussian-kl-reverse vs gaussian-clip": {"p": 0.5, "ci95": [0.4, 0.6]},
+        },
+    }
+    monkeypatch.setattr(mujoco_appendix, "aggregate_scores_table", lambda result: table)
+    claims = mujoco_appendix._aggregate_claims(None)
+    assert [c.agrees for c in claims] == [True, False, True]
+    assert claims[0].tolerance.startswith("agrees if the 95% CI lies above 0.5")
+    assert claims[1].tolerance == "agrees if the 95% CI holds 0.5"
+
+
+def test_the_appendix_over_tied_runs_agrees_where_a_tie_bears_the_paper_out(monkeypatch):
+    monkeypatch.setattr(mujoco_appendix, "aggregate_scores_table", lambda result: None)
+    variants = [labels["variant"] for labels, _ in mujoco_appendix.VARIANTS]
+    result = sweep_result({("inverted-pendulum", v): CEILING for v in variants}, label="variant")
+    claims = mujoco_appendix.claims(result)
+    unchecked = [c.what for c in claims if c.agrees is None]
+    assert all(c.agrees is not False for c in claims), [c for c in claims if c.agrees is False]
+    assert unchecked == [
+        "advantage-normalization: inverted-pendulum: final return, on vs off",
+        "advantage-normalization: tasks where on helps / hurts against off",
+        "tasks not run yet: " + ", ".join(t for t in PAPER_TASKS if t != "inverted-pendulum"),
+        "across tasks (rliable)",
+    ]
+
+
+# ---- report.md's "Where the numbers differ" ------------------------------------------------------
+
+
+def claim(agrees, measured: str = "1 [0, 2]", paper: str = "1") -> Claim:
+    return Claim(f"claim {agrees} {measured}", paper, measured, agrees, "tolerance")
+
+
+def test_differ_lines_say_what_was_checked():
+    assert differ_lines([claim(True), claim(True)]) == ["Nowhere beyond the stated tolerances."]
+    assert differ_lines([claim(True), claim(None, "not measured"), claim(None)]) == [
+        "None of the 1 claims checked differs beyond its tolerance; 2 of the 3 claims have no verdict (-): "
+        "1 not measured, 1 not resolved by these runs or not checkable yet."
+    ]
+    assert differ_lines([claim(None), claim(None, paper="-")]) == [
+        "Nothing was checked: 2 of the 2 claims have no verdict (-): 1 with no paper figure to test, "
+        "1 not resolved by these runs or not checkable yet."
+    ]
+    lines = differ_lines([claim(False), claim(True), claim(None, "not measured")])
+    assert lines[0].startswith("- **claim False 1 [0, 2]**: paper 1, measured 1 [0, 2]. Reason not known.")
+    assert lines[1] == "- 1 of the 3 claims have no verdict (-): 1 not measured."
+
+
+def test_the_report_no_longer_reads_as_all_agreed_when_nothing_was_checked(tmp_path):
+    module = types.SimpleNamespace(DESCRIPTION="d", claims=lambda result: [claim(None), claim(None, "not measured")])
+    text = report_text(module, pair(CEILING, CEILING), [], tmp_path)
+    section = text.split("## Where the numbers differ")[1].split("## Figures")[0]
+    assert "Nowhere beyond" not in section and "Nothing was checked: 2 of the 2 claims have no verdict" in section
