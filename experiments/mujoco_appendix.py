@@ -168,7 +168,9 @@ def aggregate_scores_table(result: SweepResult, metric: str = "final_return") ->
     ]
     if not tasks or len({len(values[t][variants[0]][metric]) for t in tasks}) != 1:
         return None
-    raw = {v: np.stack([values[t][v][metric] for t in tasks], axis=1).astype(np.float64) for v in variants}
+    # Rounded to a thousandth of a return unit: float32 sums of 1000 rewards of 1 come out as
+    # 1000.0000061 on some seeds, which would count as wins over 1000.0 instead of ties.
+    raw = {v: np.round(np.stack([values[t][v][metric] for t in tasks], axis=1).astype(np.float64), 3) for v in variants}
     key = (tuple(tasks), tuple((v, x.shape, x.tobytes()) for v, x in raw.items()))
     try:
         return _aggregate_table(key)

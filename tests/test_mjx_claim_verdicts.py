@@ -283,6 +283,19 @@ def test_the_appendix_over_tied_runs_agrees_where_a_tie_bears_the_paper_out(monk
     ]
 
 
+def test_runs_tied_at_a_ceiling_up_to_float_noise_tie_in_the_probability_of_improvement():
+    """P(X > Y) counts a tie as half: seeds at 1000.0000061 against 1000.0 are ties, not wins, so
+    every pair of variants tied at inverted-pendulum's cap has P = 0.5 with no spread at all."""
+    pytest.importorskip("rliable")
+    variants = [labels["variant"] for labels, _ in mujoco_appendix.VARIANTS]
+    noisy = {v: CEILING if i % 2 else CEILING[::-1] for i, v in enumerate(variants)}
+    table = mujoco_appendix.aggregate_scores_table(
+        sweep_result({("inverted-pendulum", v): noisy[v] for v in variants}, label="variant")
+    )
+    for pair_name, value in table["probability_of_improvement"].items():
+        assert value["p"] == 0.5 and list(value["ci95"]) == [0.5, 0.5], pair_name
+
+
 # ---- report.md's "Where the numbers differ" ------------------------------------------------------
 
 
