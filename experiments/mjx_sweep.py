@@ -28,7 +28,7 @@ from experiments.registry import Options, configure, seeds_of
 from experiments.report import Claim, fmt_ci
 from experiments.sweep import Configuration, Sweep, SweepResult, final_values
 from ppo_jax.core.config import ConfigError
-from ppo_jax.io.stats import bootstrap_ci, mean_ci_along
+from ppo_jax.io.stats import bootstrap_ci, bootstrap_difference_ci, mean_ci_along
 
 PAPER_TASKS = (
     "walker2d",
@@ -90,11 +90,6 @@ def final_returns(result: SweepResult, c: Configuration, upto: int | None = None
     metrics = {k: np.asarray(v) for k, v in result.metrics[c.name].items()}
     metrics = {k: v[:, :upto] if v.ndim >= 2 else v for k, v in metrics.items()}
     return final_values(metrics, result.sweep.final_window)["final_return"]
-
-
-def final_ci(result: SweepResult, c: Configuration, upto: int | None = None) -> tuple[float, float, float]:
-    """Mean final return with its 95% CI; `upto`: as it stood after that many iterations."""
-    return bootstrap_ci(final_returns(result, c, upto))
 
 
 def iterations_done(result: SweepResult, c: Configuration) -> int:
@@ -170,23 +165,6 @@ def some_each_way(helps: Sequence[bool | None], hurts: Sequence[bool | None], ev
     return False if every_task and helps and ruled_out else None
 
 
-def difference_ci(
-    a: Sequence[float], b: Sequence[float], level: float = 0.95, resamples: int = 10_000, seed: int = 0
-) -> tuple[float, float, float]:
-    """(mean(a) - mean(b), low, high): a two-sample percentile bootstrap, each sample resampled on
-    its own (seeds are independent runs: nothing pairs seed i of a with seed i of b); fixed seed, so
-    a report is the same every time it is drawn."""
-    x, y = np.asarray(a, np.float64), np.asarray(b, np.float64)
-    difference = float(np.mean(x) - np.mean(y))
-    if x.size < 2 and y.size < 2:
-        return difference, difference, difference
-    rng = np.random.default_rng(seed)
-    means_x = rng.choice(x, size=(resamples, x.size), replace=True).mean(axis=1)
-    means_y = rng.choice(y, size=(resamples, y.size), replace=True).mean(axis=1)
-    low, high = np.quantile(means_x - means_y, [0.5 - level / 2, 0.5 + level / 2])
-    return difference, float(low), float(high)
-
-
 def score_range(result: SweepResult, task: str, upto: int | None = None) -> float:
     """The task's score scale: how far training moved its return, the best mean final return of the
     task's variants (those of `result`: the comparison's) minus the lowest mean return on any of
@@ -218,8 +196,8 @@ def compare_claims(
 ) -> list[Claim]:
     """Per task: variant `a` against `b` (values of `label`) by final return, checked against
     `relation` (the paper's `claim`; `verdict` gives the rules) with the 95% CI of the difference of
-    the means (`difference_ci`) and a margin of MARGIN_SHARE of the task's `score_range`; then the
-    tasks' verdicts counted (`most_tasks`, or `some_each_way` for EITHER). `paper`: task -> (the
+    the means (ppo_jax.io.stats.bootstrap_difference_ci) and a margin of MARGIN_SHARE of the task's
+    `score_range`; then the tasks' verdicts counted (`most_tasks`, or `some_each_way` for EITHER). `paper`: task -> (the
     paper's reading, its relation) where the paper says something of that task alone."""
     out, verdicts, directions, tasks = [], {}, {}, tasks_of(result)
     for task in tasks:
@@ -241,8 +219,8 @@ def _task_claim(
     """One task's claim, and whether a helps and whether it hurts there (the BETTER and WORSE rules)."""
     # A run cut short (SIGTERM) is compared at the iterations both runs did, and says so.
     upto = min(iterations_done(result, ca), iterations_done(result, cb))
-    ma, mb = final_ci(result, ca, upto), final_ci(result, cb, upto)
-    d = difference_ci(final_returns(result, ca, upto), final_returns(result, cb, upto))
+    ra, rb = final_returns(result, ca, upto), final_returns(result, cb, upto)
+    ma, mb, d = bootstrap_ci(ra), bootstrap_ci(rb), bootstrap_difference_ci(ra, rb)
     scale = score_range(result, task, upto)
     margin = MARGIN_SHARE * scale
     directions = (verdict(d[1], d[2], BETTER, margin), verdict(d[1], d[2], WORSE, margin))

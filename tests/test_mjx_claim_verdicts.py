@@ -22,7 +22,6 @@ from experiments.mjx_sweep import (
     PAPER_TASKS,
     WORSE,
     compare_claims,
-    difference_ci,
     most_tasks,
     score_range,
     some_each_way,
@@ -31,6 +30,7 @@ from experiments.mjx_sweep import (
 from experiments.report import Claim, differ_lines, report_text
 from experiments.sweep import Configuration, Sweep, SweepResult
 from ppo_jax.core.config import PPOConfig
+from ppo_jax.io.stats import bootstrap_difference_ci as difference_ci
 
 ITERATIONS = 100  # >= 50: not a quick run, so no "budget" row
 CEILING = [1000.0, 1000.0000061, 1000.0, 1000.0, 1000.0000061]  # float32 noise at inverted-pendulum's cap

@@ -1,4 +1,5 @@
-"""Summaries over seeds: mean with a Student-t 95% interval, a bootstrap interval, and Wilson's for rates."""
+"""Summaries over seeds: mean with a Student-t 95% interval, bootstrap intervals (of a mean, of a
+difference of two means), and Wilson's for rates."""
 
 from __future__ import annotations
 
@@ -39,9 +40,29 @@ def bootstrap_ci(
     if x.size < 2:
         return mean, mean, mean
     rng = np.random.default_rng(seed)
-    means = rng.choice(x, size=(resamples, x.size), replace=True).mean(axis=1)
-    low, high = np.quantile(means, [0.5 - level / 2, 0.5 + level / 2])
+    low, high = np.quantile(_resampled_means(x, resamples, rng), [0.5 - level / 2, 0.5 + level / 2])
     return mean, float(low), float(high)
+
+
+def bootstrap_difference_ci(
+    a: Sequence[float], b: Sequence[float], level: float = 0.95, resamples: int = 10_000, seed: int = 0
+) -> tuple[float, float, float]:
+    """(mean(a) - mean(b), low, high): the two-sample percentile bootstrap interval of the difference
+    of the means, each sample resampled on its own (seeds are independent runs: nothing pairs seed i
+    of a with seed i of b); fixed seed, reproducible."""
+    x, y = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    difference = float(np.mean(x) - np.mean(y))
+    if x.size < 2 and y.size < 2:
+        return difference, difference, difference
+    rng = np.random.default_rng(seed)
+    differences = _resampled_means(x, resamples, rng) - _resampled_means(y, resamples, rng)
+    low, high = np.quantile(differences, [0.5 - level / 2, 0.5 + level / 2])
+    return difference, float(low), float(high)
+
+
+def _resampled_means(x: np.ndarray, resamples: int, rng: np.random.Generator) -> np.ndarray:
+    """[resamples] means of `x` resampled with replacement."""
+    return rng.choice(x, size=(resamples, x.size), replace=True).mean(axis=1)
 
 
 def wilson_ci(successes: int, trials: int, level: float = 0.95) -> tuple[float, float, float]:
