@@ -197,8 +197,9 @@ def compare_claims(
     """Per task: variant `a` against `b` (values of `label`) by final return, checked against
     `relation` (the paper's `claim`; `verdict` gives the rules) with the 95% CI of the difference of
     the means (ppo_jax.io.stats.bootstrap_difference_ci) and a margin of MARGIN_SHARE of the task's
-    `score_range`; then the tasks' verdicts counted (`most_tasks`, or `some_each_way` for EITHER). `paper`: task -> (the
-    paper's reading, its relation) where the paper says something of that task alone."""
+    `score_range`; then the tasks' verdicts counted (`most_tasks`, or `some_each_way` for EITHER).
+    `paper`: task -> (the paper's reading, its relation) where the paper says something of that task
+    alone."""
     out, verdicts, directions, tasks = [], {}, {}, tasks_of(result)
     for task in tasks:
         statement, rel = (paper or {}).get(task, (claim, relation))
