@@ -176,12 +176,23 @@ def test_stop_then_resume_in_process_is_bit_identical(small, reference, tmp_path
         checkpoints=plan,
         progress=lambda done, m: seen.append(done),
         should_stop=lambda: 2 in seen,
+        while_compiling=lambda: seen.append("host work"),
     )
+    assert seen[:2] == ["host work", 0]  # once, before the run starts
     assert stopped.stop_reason == "interrupted" and not stopped.completed
     assert stopped.iterations_done == 4
     assert [it for it, _ in ckpt.complete_checkpoints(plan.directory)] == [4]
     assert stopped.metrics["loss"].shape == (2, 4)
-    resumed = run_seeds(config, env, SEEDS, checkpoints=dataclasses.replace(plan, resume=True))
+    seen.clear()
+    resumed = run_seeds(
+        config,
+        env,
+        SEEDS,
+        checkpoints=dataclasses.replace(plan, resume=True),
+        progress=lambda done, m: seen.append(done),
+        while_compiling=lambda: seen.append("host work"),
+    )
+    assert seen[:2] == ["host work", 4] and seen.count("host work") == 1
     assert resumed.completed and resumed.resumed_from == 4 and resumed.iterations_done == ITERATIONS
     assert_same_run(resumed, reference)
 

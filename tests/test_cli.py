@@ -137,6 +137,42 @@ def test_console_script_error_is_one_line():
     assert_one_line_error(proc.stderr, "'softmax'")
 
 
+def test_help_into_a_closed_pipe_exits_1_without_a_traceback():
+    read, write = os.pipe()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "ppo_jax.cli.main", "train", "--help"],
+        stdout=write,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=ENV,
+    )
+    os.close(write)
+    os.close(read)  # the reader (`| head`) is gone before the command has started writing
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 1
+    assert "Traceback" not in err, err
+
+
+@pytest.mark.slow
+def test_a_finished_command_flushes_its_output_before_the_fast_exit(tmp_path):
+    out = tmp_path / "out"
+    argv = DB + ["--objective", "clip,kl-forward", "--seeds", "2", "--iterations", "2", "--set", "env.num_actions=5"]
+    proc = subprocess.run(
+        [sys.executable, "-m", "ppo_jax.cli.main", *argv, "--out", str(out), "--no-progress"],
+        capture_output=True,
+        text=True,
+        env=ENV,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr
+    # The process ends in os._exit (cli.main.console) with stdout a pipe, so block-buffered: an exit
+    # taken before Python's own flush of stdout would lose the table and this last line.
+    assert proc.stdout.rstrip().endswith(f"figure: {out / 'curves.png'}"), proc.stdout
+    assert "kl-forward" in proc.stdout
+    summaries = [json.loads((out / f"{o}_softmax" / "summary.json").read_text()) for o in ("clip", "kl-forward")]
+    assert [s["objective"] for s in summaries] == ["clip", "kl-forward"]
+
+
 # ---- planning without running ---------------------------------------------------------------
 
 

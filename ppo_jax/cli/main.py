@@ -14,8 +14,10 @@ command module imports anything heavy at its top, so that `ppo-jax --help` and b
 from __future__ import annotations
 
 import argparse
+import atexit
 import dataclasses
 import importlib
+import os
 import sys
 from collections.abc import Sequence
 
@@ -68,5 +70,35 @@ def main(argv: Sequence[str] | None = None) -> int:
     return run_parser(build_parser(), argv)
 
 
+def console() -> None:
+    """The `ppo-jax` executable: main(), then an exit that skips unloading the modules.
+
+    Unloading JAX, TensorFlow Probability's JAX substrate (distrax's) and matplotlib module by
+    module takes 0.3-0.5 s on a 2-core CPU, and a finished command gains nothing from it. At exit
+    Python first joins the non-daemon threads, then runs the atexit handlers, the last registered
+    first; `leave` is registered before JAX or any other library is imported, so it runs after every other
+    handler (JAX's included), when every file is closed, and only ends the process. After an
+    uncaught exception or a SystemExit from inside (`--help`) Python exits as usual."""
+    finished: list[int] = []
+
+    def leave() -> None:
+        if finished:
+            for stream in (sys.stdout, sys.stderr):  # what the other atexit handlers printed
+                try:
+                    stream.flush()
+                except (OSError, ValueError):  # a closed pipe or stream: nowhere left to write
+                    pass
+            os._exit(finished[0])
+
+    atexit.register(leave)
+    try:
+        code = main()
+    except BrokenPipeError:  # the reader went away (`ppo-jax train --help | head`): nothing left to say
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # so the exit's flush cannot fail again
+        sys.exit(1)
+    finished.append(code)
+    sys.exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    console()

@@ -291,7 +291,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     plan = dataclasses.replace(plan, tensorboard=bool(getattr(args, "tensorboard", False)))
 
     from ppo_jax.io import atomic, parts, results
-    from ppo_jax.io.plotting import plot_curves
+    from ppo_jax.io.plotting import plot_curves, preload
     from ppo_jax.run import runner, runtime, sharding
 
     runtime.configure_runtime()
@@ -344,6 +344,7 @@ def cmd_train(args: argparse.Namespace) -> int:
                 checkpoints=None if distributed or len(configs) > 1 else checkpoints,
                 should_stop=lambda: bool(received),
                 devices=plan.devices,
+                while_compiling=preload if lead else None,
             )
             exit_code = None
             for config, result in zip(configs, results_of_program, strict=True):

@@ -36,6 +36,11 @@ def _pyplot():
     return plt
 
 
+def preload() -> None:
+    """Imports matplotlib ahead of the first figure (0.3-0.4 s on a CPU), e.g. while a program compiles."""
+    _pyplot()
+
+
 def plot_curves(
     runs: Sequence[tuple[str, Mapping[str, np.ndarray], int]],
     path: Path,

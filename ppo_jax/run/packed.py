@@ -50,7 +50,8 @@ def run_packed(
 ) -> list[RunResult]:
     """Trains every configuration's seeds in one program (ppo_jax.run.runner.run_seeds with
     `packing` and `groups`); `run_options` go to run_seeds (progress, chunk, checkpoints,
-    should_stop, devices, setup). One configuration alone runs exactly as run_seeds would run it."""
+    should_stop, devices, setup, while_compiling). One configuration alone runs exactly as run_seeds
+    would run it; packed, each configuration's final state comes back on the default device."""
     configs = list(configs)
     seeds_per_config = [[int(s) for s in seeds] for seeds in seeds_per_config]
     if len(configs) != len(seeds_per_config) or not configs:
@@ -75,10 +76,11 @@ def run_packed(
         groups=groups,
         **run_options,
     )
-    # Every configuration's share of the final state in one compiled program: slicing leaf by
-    # leaf would dispatch (and compile) a gather per leaf and shape.
-    shares = jax.jit(lambda s: [jax.tree_util.tree_map(lambda x: x[g[0] : g[-1] + 1], s) for g in groups])
-    states = shares(program.state)
+    # Every configuration's share of the final state, sliced on the host from one transfer: on the
+    # devices, slicing leaf by leaf would compile a gather per leaf and shape, and one program doing
+    # all of them took 0.3 s to compile for the quick start's 60 runs, more than the transfers.
+    host = jax.device_get(program.state)
+    states = [jax.device_put(jax.tree_util.tree_map(lambda x: x[g[0] : g[-1] + 1], host)) for g in groups]
     return [_part(program, configs[i], seeds_per_config[i], i, groups[i], states[i]) for i in range(len(configs))]
 
 

@@ -536,6 +536,7 @@ def run_seeds(
     setup: Callable[[TrainState], TrainState] | None = None,
     packing: Packing | None = None,
     groups: Sequence[Sequence[int]] | None = None,
+    while_compiling: Callable[[], None] | None = None,
 ) -> RunResult:
     """Trains every seed in one vmapped program; `hparams` (optional) has a leading seeds axis.
 
@@ -551,29 +552,44 @@ def run_seeds(
     `packing` and `groups` make a packed program (ppo_jax.run.packed builds them): the choices
     its runs select by their `hparams`, and which runs belong to one configuration; `seeds` may
     then repeat (each run's key is its seed's), and `RunResult.diverged` and `stopped_groups`
-    name runs by position."""
+    name runs by position. `while_compiling()` (optional) is host work, such as importing the
+    plotting library, done once before the first chunk: in a fresh run once the init is done, while
+    the chunk program still compiles in another thread and the host's second core is idle."""
     trainer = make_trainer(config, env, packing)
     seeds = [int(s) for s in seeds]
     keys = seed_keys(seeds)
     options = compiler_options()
 
-    begin = time.perf_counter()  # compile time: everything up to the first chunk's dispatch
+    # Compile time: everything up to the first chunk's dispatch, less what `while_compiling` took
+    # once the programs and the initial state were ready.
+    begin = time.perf_counter()
     vinit = vmapped_init(trainer, hparams, setup)
     placement = place_run(vinit, keys, hparams, config.envs_per_seed, devices, env_shards)
     if checkpoints is not None and checkpoints.resume:
         start = restored_start(checkpoints.directory, placement, config.iterations)
         programs = compile_programs(config, trainer, placement, start.chunk, options)
+        jax.block_until_ready(start.state)
+        ready = time.perf_counter()
+        if while_compiling is not None:
+            while_compiling()
     else:
         every = None if checkpoints is None else checkpoints.every
         length = chunk or chunk_length(config.iterations, dividing=every)
+
+        def compile_and_time() -> tuple[Programs, float]:
+            return compile_programs(config, trainer, placement, length, options), time.perf_counter()
+
         # The chunk compiles in another thread while this one compiles and runs the init: both are
         # lowered from abstract values, and XLA compiles each module on one core.
         with concurrent.futures.ThreadPoolExecutor(1) as pool:
-            compiling = pool.submit(compile_programs, config, trainer, placement, length, options)
-            start = fresh_start(vinit, placement, length, options)
-            programs = compiling.result()
-    jax.block_until_ready(start.state)
-    compile_seconds = time.perf_counter() - begin
+            compiling = pool.submit(compile_and_time)
+            start = fresh_start(vinit, placement, length, options)  # returns once the state is ready
+            initialized = time.perf_counter()
+            if while_compiling is not None:
+                while_compiling()
+            programs, compiled = compiling.result()
+        ready = max(initialized, compiled)
+    compile_seconds = ready - begin
 
     if progress is not None:
         progress(start.done, None)
