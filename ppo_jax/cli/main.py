@@ -76,9 +76,10 @@ def console() -> None:
     Unloading JAX, TensorFlow Probability's JAX substrate (distrax's) and matplotlib module by
     module takes 0.3-0.5 s on a 2-core CPU, and a finished command gains nothing from it. At exit
     Python first joins the non-daemon threads, then runs the atexit handlers, the last registered
-    first; `leave` is registered before JAX or any other library is imported, so it runs after every other
-    handler (JAX's included), when every file is closed, and only ends the process. After an
-    uncaught exception or a SystemExit from inside (`--help`) Python exits as usual."""
+    first; `leave` is registered before JAX or any other library is imported, so it runs after
+    every other handler (JAX's included, which shuts down a multi-process run's client), when
+    every file is closed, and only ends the process. After an uncaught exception or a SystemExit
+    from inside (`--help`) Python exits as usual."""
     finished: list[int] = []
 
     def leave() -> None:

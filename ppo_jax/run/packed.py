@@ -76,9 +76,10 @@ def run_packed(
         groups=groups,
         **run_options,
     )
-    # Every configuration's share of the final state, sliced on the host from one transfer: on the
-    # devices, slicing leaf by leaf would compile a gather per leaf and shape, and one program doing
-    # all of them took 0.3 s to compile for the quick start's 60 runs, more than the transfers.
+    # Every configuration's share of the final state, sliced on the host from one transfer (PRNG key
+    # arrays, which device_get leaves on the devices, by one slice each): on the devices, slicing
+    # leaf by leaf would compile a gather per leaf and shape, and one program doing all of them took
+    # 0.3 s to compile for the quick start's 60 runs, more than the transfers.
     host = jax.device_get(program.state)
     states = [jax.device_put(jax.tree_util.tree_map(lambda x: x[g[0] : g[-1] + 1], host)) for g in groups]
     return [_part(program, configs[i], seeds_per_config[i], i, groups[i], states[i]) for i in range(len(configs))]
