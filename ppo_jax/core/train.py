@@ -42,6 +42,7 @@ from ppo_jax.core.objectives import SurrogateInputs, clip_fraction, surrogate_lo
 from ppo_jax.core.packing import Packing
 from ppo_jax.core.rollout import Transition, unroll
 from ppo_jax.core.scan import scan
+from ppo_jax.core.shuffle import permutation
 
 __all__ = ["Hyperparams", "TrainState", "Trainer", "annealed_lr", "learning_rate", "make_train", "make_trainer"]
 
@@ -205,7 +206,7 @@ class Trainer:
             return (params, opt_state), dict(aux, loss=loss, grad_norm=optax.tree.norm(grads))
 
         def epoch(carry, epoch_key):
-            order = jax.random.permutation(epoch_key, size)
+            order = permutation(epoch_key, size)
             shuffled = jax.tree_util.tree_map(
                 lambda x: x[order].reshape((config.minibatches, size // config.minibatches) + x.shape[1:]), batch
             )
