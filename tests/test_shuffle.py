@@ -9,7 +9,7 @@ from ppo_jax.core.shuffle import MAX_RADIX_SIZE, permutation, sorting_rounds, st
 
 
 def test_sorting_rounds_switch_from_one_to_two_where_jax_does():
-    # (2^32 - 1)^(1/3) = 1625.5: above it three collisions-per-round factors need a second round.
+    # JAX's rule, ceil(3 ln n / ln(2^32 - 1)), needs a second round above the cube root of 2^32 - 1 (1625.5).
     assert [sorting_rounds(n) for n in (0, 1, 2, 1625, 1626, 2**16)] == [0, 0, 1, 1, 2, 2]
 
 

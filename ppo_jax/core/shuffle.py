@@ -1,12 +1,12 @@
 """`permutation(key, n)`: the integers `jax.random.permutation(key, n)` gives, sorted faster on the CPU.
 
 JAX's permutation draws 32 random bits per element and sorts (bits, index) pairs: a sort of two
-operands, which XLA's CPU backend runs through its generic comparator. Over the bandits' 512
-samples, redrawn every epoch, that sort is most of a Gaussian PPO iteration on a CPU. Its result is
-the stable argsort of the bits. Two sorts of one operand each give the same argsort, and XLA's CPU
-sort runs those on its fast path. They form a least-significant-digit radix sort: by the bits' low
-16 bits, then stably by their high 16 bits, with each element's position packed into the low half of
-every sorted word. No library offers this sort, so it is written here.
+operands, which XLA's CPU backend runs through its generic comparator. Over the single-peak bandit's
+512 samples, redrawn every epoch, that sort is most of a Gaussian PPO iteration on a CPU. Its result
+is the stable argsort of the bits. Two sorts of one operand each give the same argsort, and XLA's
+CPU sort runs those on its fast path. They form a least-significant-digit radix sort: by the bits'
+low 16 bits, then stably by their high 16 bits, with each element's position packed into the low
+half of every sorted word. No library offers this sort, so it is written here.
 
 `lax.platform_dependent` keeps JAX's own sort on every other backend. Sizes above 2^16, whose
 positions need more than 16 bits, use JAX's sort everywhere.
