@@ -22,6 +22,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--epochs", type=int, default=100, help="permutations per run in one call")
     parser.add_argument("--repeats", type=int, default=7, help="timed calls after the warm-up")
     args = parser.parse_args(argv)
+    for name in ("runs", "sizes", "epochs", "repeats"):
+        values = getattr(args, name)
+        bad = [v for v in (values if isinstance(values, list) else [values]) if v < 1]
+        if bad:
+            parser.error(f"--{name} {bad[0]} is invalid; allowed: an integer >= 1")
 
     import jax
     import jax.numpy as jnp

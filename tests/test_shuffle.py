@@ -40,3 +40,13 @@ def test_the_shuffle_bench_times_both_and_finds_them_equal(capsys):
     rows = [line.split() for line in capsys.readouterr().out.splitlines()[2:]]
     assert [row[0] for row in rows] == ["8", "700"]
     assert all(float(row[1]) > 0 and float(row[3]) > 0 and row[-1] == "True" for row in rows)
+
+
+@pytest.mark.parametrize("argv", [["--sizes", "8", "0"], ["--runs", "0"], ["--repeats", "-1"]])
+def test_the_shuffle_bench_refuses_a_count_below_one_before_compiling(argv, capsys):
+    from experiments import bench_shuffle
+
+    with pytest.raises(SystemExit) as exit_info:
+        bench_shuffle.main(argv)
+    assert exit_info.value.code == 2
+    assert "is invalid; allowed: an integer >= 1" in capsys.readouterr().err
