@@ -15,18 +15,21 @@ import statistics
 import time
 
 
+def count(text: str) -> int:
+    """An argparse type: an integer >= 1."""
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} is invalid; allowed: an integer >= 1")
+    return value
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--runs", type=int, default=60, help="vmapped runs (the bandit experiments' packed 3 x 20)")
-    parser.add_argument("--sizes", type=int, nargs="+", default=[32, 512, 2048], help="elements per permutation")
-    parser.add_argument("--epochs", type=int, default=100, help="permutations per run in one call")
-    parser.add_argument("--repeats", type=int, default=7, help="timed calls after the warm-up")
+    parser.add_argument("--runs", type=count, default=60, help="vmapped runs (the bandit experiments' packed 3 x 20)")
+    parser.add_argument("--sizes", type=count, nargs="+", default=[32, 512, 2048], help="elements per permutation")
+    parser.add_argument("--epochs", type=count, default=100, help="permutations per run in one call")
+    parser.add_argument("--repeats", type=count, default=7, help="timed calls after the warm-up")
     args = parser.parse_args(argv)
-    for name in ("runs", "sizes", "epochs", "repeats"):
-        values = getattr(args, name)
-        bad = [v for v in (values if isinstance(values, list) else [values]) if v < 1]
-        if bad:
-            parser.error(f"--{name} {bad[0]} is invalid; allowed: an integer >= 1")
 
     import jax
     import jax.numpy as jnp
@@ -39,11 +42,11 @@ def main(argv: list[str] | None = None) -> None:
 
     def program(shuffle, n):
         def epochs(keys):
-            def epoch(total, i):
+            def epoch(_, i):
                 orders = jax.vmap(lambda k: shuffle(jax.random.fold_in(k, i), n))(keys)
-                return total, orders[:, 0]  # one element each keeps the whole sort in the program
+                return None, orders[:, 0]  # one element each keeps the whole sort in the program
 
-            return jax.lax.scan(epoch, jnp.zeros(()), jnp.arange(args.epochs))[1]
+            return jax.lax.scan(epoch, None, jnp.arange(args.epochs))[1]
 
         return jax.jit(epochs).lower(keys).compile()
 
