@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import shutil
 import time
 from collections.abc import Callable, Mapping
@@ -34,7 +35,7 @@ from ppo_jax.core.config import PPOConfig
 
 SWEEP_VERSION = 1
 PROGRESS_SECONDS = 30.0
-PROGRAM_WORKERS = 2  # programs in flight at once on a GPU (see run_sweep); one at a time on a CPU
+PROGRAM_WORKERS = 2  # programs in flight at once (see run_sweep); one on a single-core CPU
 
 
 @dataclasses.dataclass(frozen=True)
@@ -226,9 +227,12 @@ def run_sweep(
     saved (save_sweep) as soon as it ends. The folder's configurations of other set-ups (a run with
     other --tasks) stay and are part of the result.
 
-    On a GPU two workers overlap one program's compilation on the host with another's run
-    on the device. On a CPU the default is one, in the calling thread: two programs would only
-    share its cores. A program's results do not depend on what runs beside it."""
+    By default two programs are in flight: on a GPU one compiles on the host while another runs
+    on the device; on a CPU of two or more cores one compiles while another runs, as a small
+    program's run (a loop of small steps) and its compilation each keep about one core busy
+    (failure-single-peak's three programs on two cores: 28 s against 32 s one at a time). On a
+    single core, one, in the calling thread. A program's results do not depend on what runs
+    beside it."""
     import threading
     from concurrent.futures import ThreadPoolExecutor
 
@@ -238,7 +242,8 @@ def run_sweep(
     from ppo_jax.run.runtime import device_description
 
     if workers is None:
-        workers = 1 if jax.default_backend() == "cpu" else PROGRAM_WORKERS
+        single_core = jax.default_backend() == "cpu" and (os.cpu_count() or 1) < 2
+        workers = 1 if single_core else PROGRAM_WORKERS
     start = time.perf_counter()
     programs = group_programs(sweep)
     stop = should_stop or (lambda: False)

@@ -524,3 +524,107 @@ def test_recomputed_advantages_match_the_rollouts_until_the_value_net_moves(mini
         assert max(gaps) > 1e-4
         # Later minibatches' advantages come from a value net already fitted to the earlier ones.
         assert np.abs(stats[True] - stats[False]).max() > 1e-3 and stats[True][1] > 0.1
+
+
+# ---- a state-independent (tabular) policy: its distribution, KLs and entropy once per run ----
+
+
+def per_sample(trainer):
+    """The same Trainer evaluating its tabular policy once per sample, as for any network."""
+    import dataclasses
+
+    return dataclasses.replace(trainer, networks=dataclasses.replace(trainer.networks, state_independent=False))
+
+
+def first_minibatch(trainer, config):
+    """One rollout's update batch, and parameters moved off the rollout's so that new != old."""
+    from ppo_jax.core.rollout import unroll
+
+    state = trainer.init(seed_keys([0])[0])
+    _, _, transitions = unroll(
+        config,
+        trainer.env,
+        trainer.family,
+        trainer.networks.policy.apply,
+        state.params["policy"],
+        state.env_state,
+        state.obs_stats,
+        state.return_scaler,
+        jax.random.PRNGKey(1),
+        state.hparams,
+        trainer.packing.reward_scalings,
+    )
+    batch, _ = trainer.advantages.batch(None, transitions)
+    noise = jax.random.PRNGKey(2)
+    params = jax.tree_util.tree_map(lambda x: x + 0.3 * jax.random.normal(noise, x.shape), state.params)
+    return params, batch, state.hparams
+
+
+TABULAR_FAMILIES = [
+    ("single-peak", "gaussian"),
+    ("single-peak", "beta"),
+    ("single-peak", "discretized"),
+    ("discrete-bandit", "softmax"),
+]
+
+
+@pytest.mark.parametrize("env_name, policy", TABULAR_FAMILIES)
+@pytest.mark.parametrize("objective", ["clip", "kl-forward", "kl-reverse"])
+def test_a_tabular_policy_evaluated_once_gives_the_per_sample_loss_and_gradient(env_name, policy, objective):
+    """The loss, its metrics and its gradient with the policy's one distribution (the rollout's
+    dist params reduced to one) equal those computed sample by sample, to float32 rounding."""
+    env = envs.make(env_name)
+    config = envs.get_spec(env_name).default_config().replace(policy=policy, objective=objective)
+    trainer = ppo_jax.make_trainer(config, env)
+    assert trainer.networks.state_independent
+    params, batch, hp = first_minibatch(trainer, config)
+    once = {**batch, "dist_params": trainer._one_distribution(batch["dist_params"])}
+    assert all(x.ndim == len(s) for x, s in zip(once["dist_params"].values(), trainer.family.param_shapes().values()))
+    grad = lambda t, mb: jax.jit(jax.value_and_grad(t._loss, has_aux=True))(params, mb, hp)  # noqa: E731
+    (loss, aux), grads = grad(trainer, once)
+    (ref_loss, ref_aux), ref_grads = grad(per_sample(trainer), batch)
+    # atol: the Beta KL is a difference of lgamma and digamma terms of order 1, so float32 leaves
+    # ~1e-6 of it to how XLA fuses the one evaluation and the per-sample ones (kl_beta 3 scales it).
+    np.testing.assert_allclose(loss, ref_loss, rtol=1e-5, atol=5e-6)
+    assert_trees_close(aux, ref_aux, rtol=1e-5, atol=5e-6)
+    scale = max(float(np.max(np.abs(g))) for g in jax.tree_util.tree_leaves(ref_grads))
+    assert scale > 1e-3  # a gradient a wrong loss could get wrong
+    assert_trees_close(grads, ref_grads, rtol=1e-5, atol=1e-6 * scale)
+
+
+@pytest.mark.parametrize("policy", ["gaussian", "beta", "discretized"])
+def test_a_tabular_policys_update_and_kl_metrics_over_one_update(policy):
+    """One iteration of one minibatch update, packed over the three objectives (so both KLs enter
+    the loss): the parameters the per-sample computation gives, and the iteration's KL metrics
+    equal to the closed-form KLs between the tables before and after, each in its direction. One
+    update only: Adam at lr 0.1 turns rounding differences in gradients near 0 into lr-sized
+    steps (BATCH above says why)."""
+    from ppo_jax.core import distributions as D
+    from ppo_jax.core.packing import Packing
+    from ppo_jax.run.packed import packed_hparams
+
+    env = envs.make("single-peak")
+    base = envs.get_spec("single-peak").default_config().replace(policy=policy, epochs=1, minibatches=1)
+    configs = [base.replace(objective=o) for o in ("clip", "kl-forward", "kl-reverse")]
+    trainer = ppo_jax.make_trainer(configs[0], env, Packing.of(configs))
+    hp = packed_hparams(configs, [[0, 1]] * 3)
+    keys = seed_keys([0, 1] * 3)
+    start = compile_(jax.vmap(trainer.init), keys, hp)(keys, hp)
+    state, metrics = compile_(jax.vmap(lambda s: trainer.run(s, 1)), start)(start)
+    reference = per_sample(trainer)
+    ref_state, _ = compile_(jax.vmap(lambda s: reference.run(s, 1)), start)(start)
+    assert_trees_close(state.params, ref_state.params, rtol=1e-5, atol=1e-6)
+
+    obs = jnp.zeros((1, env.observation_size))
+    table = lambda params: trainer._policy_at(params["policy"], obs)  # noqa: E731
+    old, new = jax.vmap(table)(start.params), jax.vmap(table)(state.params)
+    forward, reverse = (
+        jax.vmap(lambda p, q: D.kl(trainer.family, p, q))(old, new),
+        jax.vmap(lambda p, q: D.kl(trainer.family, p, q))(new, old),
+    )
+    # The Beta KL's float32 cancellation (see above) is ~5e-7 here, a tenth of its value after one update.
+    atol = 1e-6 if policy == "beta" else 1e-7
+    np.testing.assert_allclose(metrics["kl_old_new"][:, 0], forward, rtol=1e-3, atol=atol)
+    np.testing.assert_allclose(metrics["kl_new_old"][:, 0], reverse, rtol=1e-3, atol=atol)
+    if policy == "gaussian":  # its std moves too, so the two directions differ beyond the tolerance
+        assert float(np.max(np.abs(forward - reverse) / reverse)) > 1e-2

@@ -133,6 +133,9 @@ class ValueMLP(nn.Module):
 class Networks:
     policy: nn.Module
     value: nn.Module | None  # None when the baseline is the batch mean (no critic)
+    # The policy is one distribution whatever the observation (the tabular policy): the update
+    # evaluates it, its KLs and its entropy once per run instead of once per sample.
+    state_independent: bool = False
 
     def init(self, key: jax.Array, obs_size: int) -> dict[str, Any]:
         def init_one(key: jax.Array) -> dict[str, Any]:
@@ -192,4 +195,4 @@ def make_networks(config: PPOConfig, family: Family) -> Networks:
         )
     value_sizes = config.hidden_sizes if config.value_hidden_sizes is None else config.value_hidden_sizes
     value = ValueMLP(tuple(value_sizes), config.activation, config.kernel_init) if config.baseline == "value" else None
-    return Networks(policy, value)
+    return Networks(policy, value, state_independent=config.network == "tabular")

@@ -21,8 +21,9 @@ import jax.numpy as jnp
 class SurrogateInputs(NamedTuple):
     log_ratio: jax.Array  # [B] log pi_theta(a|s) - log pi_old(a|s)
     advantages: jax.Array  # [B]
-    kl_old_new: jax.Array  # [B] KL(pi_old(.|s) || pi_theta(.|s))  (forward)
-    kl_new_old: jax.Array  # [B] KL(pi_theta(.|s) || pi_old(.|s))  (reverse)
+    # [B], or [] for a state-independent policy (one distribution, so one KL for every state)
+    kl_old_new: jax.Array  # KL(pi_old(.|s) || pi_theta(.|s))  (forward)
+    kl_new_old: jax.Array  # KL(pi_theta(.|s) || pi_old(.|s))  (reverse)
 
 
 def _clip(x: SurrogateInputs, clip_eps: jax.Array, kl_beta: jax.Array) -> jax.Array:

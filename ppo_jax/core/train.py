@@ -148,9 +148,23 @@ class Trainer:
         """Where advantages come from (config.recompute_advantages), fixed at trace time."""
         return advantage_mode(self.config, self.networks)
 
+    def _policy_at(self, policy_params: Any, obs: jax.Array) -> D.Params:
+        """The policy's parameters at the observations [..., obs_size]; a state-independent policy's
+        once, unbatched: they broadcast against any batch of samples, so its log-probs stay per
+        sample while its KLs and entropy are computed once, not once per sample."""
+        if self.networks.state_independent:
+            obs = obs.reshape(-1, obs.shape[-1])[0]
+        return self.networks.policy.apply(policy_params, obs)
+
+    def _one_distribution(self, dist_params: D.Params) -> D.Params:
+        """A state-independent policy's per-sample parameters (the rollout's) as the one distribution
+        every sample repeats, unbatched as `_policy_at` gives it."""
+        shapes = self.family.param_shapes()
+        return {name: x.reshape((-1,) + tuple(shapes[name]))[0] for name, x in dist_params.items()}
+
     def _loss(self, params: Any, mb: dict[str, Any], hp: Hyperparams):
         config, family = self.config, self.family
-        new = self.networks.policy.apply(params["policy"], mb["obs"])
+        new = self._policy_at(params["policy"], mb["obs"])
         log_ratio = family.log_prob(new, mb["sample"]) - mb["log_prob"]
         values = None if self.networks.value is None else self.networks.value.apply(params["value"], mb["obs"])
         advantages, returns, advantage_metrics = self.advantages.targets(params.get("value"), values, mb)
@@ -197,9 +211,15 @@ class Trainer:
         config = self.config
         tx = self.optimizer(hp)
         size = jax.tree_util.tree_leaves(batch)[0].shape[0]  # samples, or unrolls
+        old_policy = None
+        if self.networks.state_independent:  # one old distribution, not a copy per sample to shuffle
+            batch = dict(batch)
+            old_policy = self._one_distribution(batch.pop("dist_params"))
 
         def minibatch_step(carry, mb):
             params, opt_state = carry
+            if old_policy is not None:
+                mb = {**mb, "dist_params": old_policy}
             (loss, aux), grads = jax.value_and_grad(self._loss, has_aux=True)(params, mb, hp)
             updates, opt_state = tx.update(grads, opt_state, params)
             params = optax.apply_updates(params, updates)
@@ -247,7 +267,8 @@ class Trainer:
         new_params, opt_state, losses = self._update(params, state.opt_state, batch, hp, update_key)
         losses.update(advantage_metrics)  # the mode's metrics come from the batch or from the losses
 
-        new_dist = nets.policy.apply(new_params["policy"], batch["obs"])
+        new_dist = self._policy_at(new_params["policy"], batch["obs"])
+        old_dist = self._one_distribution(batch["dist_params"]) if nets.state_independent else batch["dist_params"]
         episodes = jnp.sum(tr.done)
         mean_return = jnp.where(
             episodes > 0, jnp.sum(tr.completed_return) / jnp.maximum(episodes, 1), state.last_return
@@ -257,8 +278,8 @@ class Trainer:
             "episodes": episodes.astype(jnp.int32),
             "reward": jnp.mean(tr.raw_reward),
             **losses,
-            "kl_old_new": jnp.mean(D.kl(family, batch["dist_params"], new_dist)),
-            "kl_new_old": jnp.mean(D.kl(family, new_dist, batch["dist_params"])),
+            "kl_old_new": jnp.mean(D.kl(family, old_dist, new_dist)),
+            "kl_new_old": jnp.mean(D.kl(family, new_dist, old_dist)),
             # The policy's rate after this iteration's updates (what the next one starts at).
             "lr": annealed_lr(config, hp.lr, state.iteration + 1, config.iterations),
         }
