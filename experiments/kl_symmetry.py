@@ -3,8 +3,11 @@
 Set-up: clip (the objective that constrains neither KL), 20 seeds, the paper's bandit set-ups:
 single-peak with a Gaussian and with a Beta policy, and the 100-armed discrete bandit. Both KLs
 are the closed-form per-state KLs of the policy before and after each iteration's update. Measured:
-the Pearson correlation of the two over all (seed, iteration) pairs, per configuration. (The
-paper measures it on MuJoCo; the MJX experiments' results hold the same two metrics.)
+the Pearson correlation of the two KLs' logarithms over all (seed, iteration) pairs, per
+configuration: the figure's log-log axes. The KLs span many orders of magnitude (a clipped
+Gaussian that drifts to the action bounds shrinks its std until one update's KL reaches 1e13), so
+the correlation of the raw values is that of the few largest pairs; the report gives it beside.
+(The paper measures it on MuJoCo; the MJX experiments' results hold the same two metrics.)
 """
 
 from __future__ import annotations
@@ -53,11 +56,18 @@ def pearson(x: np.ndarray, y: np.ndarray) -> float:
     return float(np.corrcoef(x[keep], y[keep])[0, 1])
 
 
+def log_pearson(x: np.ndarray, y: np.ndarray) -> float:
+    """The Pearson correlation of log x and log y over the pairs where both are positive and finite."""
+    x, y = np.asarray(x, np.float64).ravel(), np.asarray(y, np.float64).ravel()
+    keep = np.isfinite(x) & np.isfinite(y) & (x > 0) & (y > 0)
+    return pearson(np.log(x[keep]), np.log(y[keep]))
+
+
 def seed_values(result: SweepResult, configuration: Configuration) -> dict[str, np.ndarray]:
     m = result.metrics[configuration.name]
     forward, reverse = np.asarray(m["kl_old_new"]), np.asarray(m["kl_new_old"])
     return {
-        "kl_correlation": np.array([pearson(forward[s], reverse[s]) for s in range(forward.shape[0])]),
+        "kl_correlation": np.array([log_pearson(forward[s], reverse[s]) for s in range(forward.shape[0])]),
         "kl_ratio_median": np.median(reverse / np.maximum(forward, 1e-12), axis=1),
     }
 
@@ -66,15 +76,16 @@ def claims(result: SweepResult) -> list[Claim]:
     out = []
     for c in result.sweep.configurations:
         m = result.metrics[c.name]
-        pooled = pearson(m["kl_old_new"], m["kl_new_old"])
+        pooled = log_pearson(m["kl_old_new"], m["kl_new_old"])
+        raw = pearson(m["kl_old_new"], m["kl_new_old"])
         ratio = bootstrap_ci(seed_values(result, c)["kl_ratio_median"])
         out.append(
             Claim(
-                f"corr(KL(old||new), KL(new||old)), {c.labels['env']} / {c.labels['policy']}",
+                f"corr(log KL(old||new), log KL(new||old)), {c.labels['env']} / {c.labels['policy']}",
                 "~1 (MuJoCo)",
-                f"{pooled:.3f} (all seeds x iterations); median ratio {ratio[0]:.2f}",
+                f"{pooled:.3f} (all seeds x iterations; raw values {raw:.3f}); median ratio {ratio[0]:.2f}",
                 pooled >= 0.9,
-                "correlation >= 0.9",
+                "correlation of the logs >= 0.9",
             )
         )
     return out
@@ -98,7 +109,7 @@ def figures(result: SweepResult, out: Path) -> list[Path]:
             yscale="log",
             xlabel="KL(pi_old || pi_new)",
             ylabel="KL(pi_new || pi_old)",
-            title=f"{c.labels['env']} / {c.labels['policy']}: r = {pearson(x, y):.3f}",
+            title=f"{c.labels['env']} / {c.labels['policy']}: r(log) = {log_pearson(x, y):.3f}",
         )
         ax.legend(frameon=False, fontsize=8, loc="upper left")
     fig.suptitle(
