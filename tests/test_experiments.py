@@ -226,7 +226,8 @@ def test_a_stopped_sweep_keeps_what_ran_and_skips_the_rest():
         asked.append(1)
         return len(asked) > 2  # the first program runs one chunk; the others never start
 
-    result = sweeps.run_sweep(sweep, log=lambda line: None, should_stop=should_stop)
+    # One program at a time (a CPU of one core's default), so that the stop's count is this order's.
+    result = sweeps.run_sweep(sweep, log=lambda line: None, should_stop=should_stop, workers=1)
     assert len(programs) > 1
     assert [c.name for c in result.sweep.configurations] == [c.name for c in programs[0].configurations]
     for c in result.sweep.configurations:
@@ -247,7 +248,7 @@ def test_a_program_stopped_while_compiling_is_left_out_without_an_error():
         asked.append(1)
         return len(asked) > 1
 
-    result = sweeps.run_sweep(sweep, log=lines.append, should_stop=should_stop)
+    result = sweeps.run_sweep(sweep, log=lines.append, should_stop=should_stop, workers=1)
     assert result.sweep.configurations == () and result.metrics == {}
     assert any("stopped before its first iteration" in line for line in lines), lines
 

@@ -67,7 +67,7 @@ SETUPS = {
     "beta": lambda: continuous_setup("beta"),
 }
 # Whether packed equals alone bit for bit over every iteration (on the CPU, today).
-EXACT = {"discrete": True, "gaussian": False, "beta": True}
+EXACT = {"discrete": False, "gaussian": False, "beta": True}
 
 
 @pytest.fixture(scope="module")
@@ -393,7 +393,10 @@ def sweep_runs(tmp_path_factory):
     stopped_out = tmp_path_factory.mktemp("stopped") / "out"
     first_log, second_log = [], []
     # sweep.json is first written when the first program has finished.
-    first = run_sweep(sweep, log=first_log.append, out=stopped_out, should_stop=(stopped_out / "sweep.json").exists)
+    # The stopped and cut runs go one program at a time, so that where they stop is this order's.
+    first = run_sweep(
+        sweep, log=first_log.append, out=stopped_out, should_stop=(stopped_out / "sweep.json").exists, workers=1
+    )
     files = {c.name: stopped_out / "metrics" / f"{c.name}.npz" for c in sweep.configurations}
     before = {name: (f.stat().st_mtime_ns, f.read_bytes()) for name, f in files.items() if f.exists()}
     second = run_sweep(sweep, log=second_log.append, out=stopped_out)
@@ -406,7 +409,9 @@ def sweep_runs(tmp_path_factory):
         asked.append(1)
         return len(asked) > 2
 
-    cut = run_sweep(sweep, log=lambda line: None, out=cut_out, should_stop=after_one_chunk, checkpoints_per_run=2)
+    cut = run_sweep(
+        sweep, log=lambda line: None, out=cut_out, should_stop=after_one_chunk, checkpoints_per_run=2, workers=1
+    )
     cut_copy = tmp_path_factory.mktemp("cut-copy") / "out"
     shutil.copytree(cut_out, cut_copy)
     cut_log = []
