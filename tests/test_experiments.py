@@ -226,7 +226,7 @@ def test_a_stopped_sweep_keeps_what_ran_and_skips_the_rest():
         asked.append(1)
         return len(asked) > 2  # the first program runs one chunk; the others never start
 
-    # One program at a time (a CPU of one core's default), so that the stop's count is this order's.
+    # One program at a time (the default on a single-core CPU), so that the stops count in this order.
     result = sweeps.run_sweep(sweep, log=lambda line: None, should_stop=should_stop, workers=1)
     assert len(programs) > 1
     assert [c.name for c in result.sweep.configurations] == [c.name for c in programs[0].configurations]

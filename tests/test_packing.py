@@ -393,7 +393,7 @@ def sweep_runs(tmp_path_factory):
     stopped_out = tmp_path_factory.mktemp("stopped") / "out"
     first_log, second_log = [], []
     # sweep.json is first written when the first program has finished.
-    # The stopped and cut runs go one program at a time, so that where they stop is this order's.
+    # The stopped and cut runs go one program at a time, so that they stop where this order puts them.
     first = run_sweep(
         sweep, log=first_log.append, out=stopped_out, should_stop=(stopped_out / "sweep.json").exists, workers=1
     )
