@@ -21,7 +21,6 @@ import envs
 from envs.base import Box, Env, initial_state
 from ppo_jax.core.config import PPOConfig
 from ppo_jax.core.normalization import normalize_obs, update_stats
-from ppo_jax.core.rollout import unroll
 from ppo_jax.core.train import make_trainer
 
 
@@ -80,21 +79,10 @@ def _first_iteration(config):
 
 def _rollout(trainer, state):
     """The first iteration's rollout, with its next observations normalised (by the starting statistics)."""
-    config = trainer.config
     _, unroll_key, _ = jax.random.split(state.key, 3)
-    _, _, tr = unroll(
-        config.replace(obs_stats_update="after-sgd"),  # next_obs normalised, with the starting statistics
-        trainer.env,
-        trainer.family,
-        trainer.networks.policy.apply,
-        state.params["policy"],
-        state.env_state,
-        state.obs_stats,
-        state.return_scaler,
-        unroll_key,
-        state.hparams,
-        trainer.packing.reward_scalings,
-    )
+    # next_obs normalised, with the starting statistics
+    after_sgd = dataclasses.replace(trainer, config=trainer.config.replace(obs_stats_update="after-sgd"))
+    _, _, tr = after_sgd.rollout(state, unroll_key)
     return tr
 
 

@@ -536,24 +536,10 @@ def per_sample(trainer):
     return dataclasses.replace(trainer, networks=dataclasses.replace(trainer.networks, state_independent=False))
 
 
-def first_minibatch(trainer, config):
+def first_minibatch(trainer):
     """One rollout's update batch, and parameters moved off the rollout's so that new != old."""
-    from ppo_jax.core.rollout import unroll
-
     state = trainer.init(seed_keys([0])[0])
-    _, _, transitions = unroll(
-        config,
-        trainer.env,
-        trainer.family,
-        trainer.networks.policy.apply,
-        state.params["policy"],
-        state.env_state,
-        state.obs_stats,
-        state.return_scaler,
-        jax.random.PRNGKey(1),
-        state.hparams,
-        trainer.packing.reward_scalings,
-    )
+    _, _, transitions = trainer.rollout(state, jax.random.PRNGKey(1))
     batch, _ = trainer.advantages.batch(None, transitions)
     noise = jax.random.PRNGKey(2)
     params = jax.tree_util.tree_map(lambda x: x + 0.3 * jax.random.normal(noise, x.shape), state.params)
@@ -577,7 +563,7 @@ def test_a_tabular_policy_evaluated_once_gives_the_per_sample_loss_and_gradient(
     config = envs.get_spec(env_name).default_config().replace(policy=policy, objective=objective)
     trainer = ppo_jax.make_trainer(config, env)
     assert trainer.networks.state_independent
-    params, batch, hp = first_minibatch(trainer, config)
+    params, batch, hp = first_minibatch(trainer)
     once = {**batch, "dist_params": trainer._one_distribution(batch["dist_params"])}
     assert all(x.ndim == len(s) for x, s in zip(once["dist_params"].values(), trainer.family.param_shapes().values()))
     grad = lambda t, mb: jax.jit(jax.value_and_grad(t._loss, has_aux=True))(params, mb, hp)  # noqa: E731

@@ -207,19 +207,25 @@ class Trainer:
         chosen = [hp.objective == OBJECTIVES.index(o) for o in objectives[:-1]]
         return jnp.select(chosen, losses[:-1], losses[-1])
 
-    def _update(self, params, opt_state, batch: dict[str, Any], hp: Hyperparams, key: jax.Array):
+    def _update(
+        self,
+        params,
+        opt_state,
+        batch: dict[str, Any],
+        hp: Hyperparams,
+        key: jax.Array,
+        shared_old: D.Params | None = None,
+    ):
+        """`epochs` passes of shuffled minibatch updates; `shared_old` (a state-independent policy's
+        one old distribution, which `batch` then leaves out) joins every minibatch unshuffled."""
         config = self.config
         tx = self.optimizer(hp)
         size = jax.tree_util.tree_leaves(batch)[0].shape[0]  # samples, or unrolls
-        old_policy = None
-        if self.networks.state_independent:  # one old distribution, not a copy per sample to shuffle
-            batch = dict(batch)
-            old_policy = self._one_distribution(batch.pop("dist_params"))
 
         def minibatch_step(carry, mb):
             params, opt_state = carry
-            if old_policy is not None:
-                mb = {**mb, "dist_params": old_policy}
+            if shared_old is not None:
+                mb = {**mb, "dist_params": shared_old}
             (loss, aux), grads = jax.value_and_grad(self._loss, has_aux=True)(params, mb, hp)
             updates, opt_state = tx.update(grads, opt_state, params)
             params = optax.apply_updates(params, updates)
@@ -235,25 +241,29 @@ class Trainer:
         (params, opt_state), aux = scan(epoch, (params, opt_state), jax.random.split(key, config.epochs))
         return params, opt_state, jax.tree_util.tree_map(jnp.mean, aux)
 
-    def _iteration(self, state: TrainState, _: Any) -> tuple[TrainState, dict[str, jax.Array]]:
-        config, env, family, nets = self.config, self.env, self.family, self.networks
-        key, unroll_key, update_key = jax.random.split(state.key, 3)
-        params, hp = state.params, state.hparams
-
-        env_state, scaler, tr = unroll(
-            config,
-            env,
-            family,
-            nets.policy.apply,
-            params["policy"],
+    def rollout(self, state: TrainState, key: jax.Array) -> tuple[State, ReturnScaler, Transition]:
+        """One unroll of the seed's envs from `state` under its policy (ppo_jax.core.rollout.unroll):
+        the envs' next state, the return scaler's, and the transitions [T, N]."""
+        return unroll(
+            self.config,
+            self.env,
+            self.family,
+            self.networks.policy.apply,
+            state.params["policy"],
             state.env_state,
             state.obs_stats,
             state.return_scaler,
-            unroll_key,
-            hp,
+            key,
+            state.hparams,
             self.packing.reward_scalings,
         )
-        tr: Transition
+
+    def _iteration(self, state: TrainState, _: Any) -> tuple[TrainState, dict[str, jax.Array]]:
+        config, family, nets = self.config, self.family, self.networks
+        key, unroll_key, update_key = jax.random.split(state.key, 3)
+        params, hp = state.params, state.hparams
+
+        env_state, scaler, tr = self.rollout(state, unroll_key)
         obs_stats = state.obs_stats
         if config.normalize_observations:
             obs_stats = update_stats(obs_stats, tr.raw_obs)
@@ -264,11 +274,14 @@ class Trainer:
                 )
 
         batch, advantage_metrics = self.advantages.batch(params.get("value"), tr)
-        new_params, opt_state, losses = self._update(params, state.opt_state, batch, hp, update_key)
+        old_dist, shared_old = batch["dist_params"], None
+        if nets.state_independent:  # one old distribution, not a copy per sample to shuffle
+            batch = {name: x for name, x in batch.items() if name != "dist_params"}
+            old_dist = shared_old = self._one_distribution(old_dist)
+        new_params, opt_state, losses = self._update(params, state.opt_state, batch, hp, update_key, shared_old)
         losses.update(advantage_metrics)  # the mode's metrics come from the batch or from the losses
 
         new_dist = self._policy_at(new_params["policy"], batch["obs"])
-        old_dist = self._one_distribution(batch["dist_params"]) if nets.state_independent else batch["dist_params"]
         episodes = jnp.sum(tr.done)
         mean_return = jnp.where(
             episodes > 0, jnp.sum(tr.completed_return) / jnp.maximum(episodes, 1), state.last_return
