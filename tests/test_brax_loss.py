@@ -13,6 +13,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from brax.training import types as brax_types
+from brax.training.agents.ppo import losses as ppo_losses
+from brax.training.agents.ppo import networks as ppo_networks
 
 from envs.base import Box
 from ppo_jax.core.config import PRESETS, PPOConfig
@@ -24,10 +27,6 @@ B, L, OBS, ACT = 16, 5, 7, 3  # unrolls in the minibatch, unroll length, observa
 TOLERANCE = dict(rtol=2e-5, atol=2e-6)
 
 pytestmark = pytest.mark.slow  # compiles Brax's loss and ours with the preset's 256 x 5 value net: about a minute
-
-ppo_losses = pytest.importorskip("brax.training.agents.ppo.losses")
-ppo_networks = pytest.importorskip("brax.training.agents.ppo.networks")
-brax_types = pytest.importorskip("brax.training.types")
 
 
 class _Env:
