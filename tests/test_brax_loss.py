@@ -160,8 +160,8 @@ def test_loss_and_gradient_equal_braxs_without_the_entropy_term(seed):
 
     np.testing.assert_allclose(loss, brax_loss, **TOLERANCE)
     jax.tree_util.tree_map(lambda a, b: np.testing.assert_allclose(a, b, **TOLERANCE), grads, brax_grads)
-    # The weights really were moved between the two layouts (not just differentiated through
-    # `_to_brax`): Brax's own gradient, taken in its layout, maps back to ours.
+    # The two layouts map both ways: Brax's gradient taken in its own layout, mapped back by
+    # `_from_brax`, is the same gradient.
     direct = jax.jit(jax.grad(lambda bp: _brax_loss(trainer, bp, brax_data, jax.random.PRNGKey(0), 0.0)))(
         _to_brax(params)
     )
@@ -176,7 +176,10 @@ def test_the_loss_tells_a_wrong_estimator_apart():
     trainer = _trainer(advantage_estimator="gae")
     params = trainer.init_params(jax.random.PRNGKey(0))
     ours_mb, brax_data = _minibatch(trainer, params, 0)
-    ours_mb = dict(ours_mb, next_obs=jnp.broadcast_to(ours_mb["bootstrap_obs"][:, None], ours_mb["obs"].shape))
+    # GAE reads V(next_obs) at every step: give it the observations Brax's estimator reads there
+    # (the next step's, the bootstrap one at the end), so that only the estimator differs.
+    next_obs = jnp.concatenate([ours_mb["obs"][:, 1:], ours_mb["bootstrap_obs"][:, None]], axis=1)
+    ours_mb = dict(ours_mb, next_obs=next_obs)
     hp = Hyperparams.from_config(trainer.config, entropy_coef=0.0)
     loss, _ = jax.jit(trainer._loss)(params, ours_mb, hp)
     brax_loss = jax.jit(lambda p: _brax_loss(trainer, _to_brax(p), brax_data, jax.random.PRNGKey(0), 0.0))(params)
@@ -206,4 +209,5 @@ def test_entropy_term_is_the_expectation_of_braxs_sampled_one():
     assert abs(float(value) - float(np.mean(values))) < 5 * error
     head = grad["policy"]["params"]["loc"]["bias"]  # d entropy / d loc: the Jacobian term alone moves it
     sampled = grads["policy"]["params"]["loc"]["bias"]
-    np.testing.assert_allclose(head, np.mean(sampled, axis=0), atol=5 * float(np.max(np.std(sampled, axis=0))) / 64)
+    sampled_error = float(np.max(np.std(sampled, axis=0))) / np.sqrt(len(keys))
+    np.testing.assert_allclose(head, np.mean(sampled, axis=0), atol=5 * sampled_error)
