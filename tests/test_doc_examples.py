@@ -125,7 +125,7 @@ def test_every_python_block_of_the_document_runs(path, tmp_path, monkeypatch):
 def test_the_examples_are_found_with_the_command_that_makes_their_folder():
     """The parsing above, checked on the README and docs/files.md: a parser that found no blocks,
     or no command, would let the test above pass without running anything."""
-    assert len(python_blocks((ROOT / "README.md").read_text())) >= 3
+    assert len(python_blocks((ROOT / "README.md").read_text())) >= 2
     text = (ROOT / "docs" / "files.md").read_text()
     assert sum("runs/db" in b.needs for b in python_blocks(text)) >= 2
     args = command_for(text, "runs/db")

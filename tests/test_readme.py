@@ -1,5 +1,5 @@
 """The README: its quick start is what CI runs (the test command appears verbatim in .ci/run), it
-stays a guide of at most 300 lines, and no relative link of it or of docs/*.md is broken."""
+stays a guide of at most 122 lines (the length of Brax's), and no relative link of it or of docs/*.md is broken."""
 
 import re
 from pathlib import Path
@@ -26,7 +26,7 @@ def test_ci_runs_the_readme_test_command_verbatim():
     assert quick_start_commands()[1] in ci_lines
 
 
-MAX_README_LINES = 300
+MAX_README_LINES = 122
 LINK = re.compile(r"!?\[[^\]]*\]\(\s*<?([^)\s>]+)>?(?:\s+\"[^\"]*\")?\s*\)")
 
 
@@ -52,7 +52,7 @@ def anchors(path: Path) -> set[str]:
     return {re.sub(r"[^\w\- ]", "", h.lower()).replace(" ", "-") for h in headings}
 
 
-def test_readme_is_a_guide_of_at_most_300_lines():
+def test_readme_is_a_guide_of_at_most_122_lines():
     lines = (ROOT / "README.md").read_text().splitlines()
     assert len(lines) <= MAX_README_LINES, f"README.md has {len(lines)} lines; at most {MAX_README_LINES}"
 
