@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import typing
+
 import jax.numpy as jnp
 import numpy as np
 
@@ -83,3 +85,43 @@ def test_scale_by_return_std_matches_numpy():
     assert np.abs(no_restart - ref).max() > 1e-2
     # and the clip binds somewhere in this sequence
     assert np.any(np.abs(ref) == clip)
+
+
+def test_unclipped_normalize_obs_equals_braxs_running_statistics():
+    # The Brax preset's normaliser (obs_clip=None) against brax's own, over three batches: features
+    # from 1e-2 to 1e3 in scale, and observations 50 and 1000 standard deviations out, which Brax
+    # passes through and a clip at 10 would not. The two differ only in the std's floor (ours
+    # sqrt(var + 1e-8), Brax's sqrt(var) clipped to [1e-6, 1e6]): below 5e-5 relative at these scales.
+    from brax.training.acme import running_statistics
+
+    rng = np.random.default_rng(3)
+    scale = np.array([1e-2, 1.0, 30.0, 1e3])
+    batches = [rng.normal(loc=[0.5, -2.0, 10.0, 0.0], scale=scale, size=(n, 4)) for n in (64, 256, 32)]
+    ours = nz.init_stats((4,))
+    theirs = running_statistics.init_state(jnp.zeros((4,), jnp.float32))
+    for b in batches:
+        ours = nz.update_stats(ours, jnp.asarray(b, jnp.float32))
+        theirs = running_statistics.update(theirs, jnp.asarray(b, jnp.float32))
+    mean = np.concatenate(batches).mean(0)
+    obs = np.stack([batches[-1][0], mean + 50 * scale, mean - 1000 * scale]).astype(np.float32)
+    got = np.asarray(nz.normalize_obs(ours, jnp.asarray(obs), clip=None))
+    want = np.asarray(running_statistics.normalize(jnp.asarray(obs), theirs))
+    np.testing.assert_allclose(got, want, rtol=2e-4, atol=1e-4)
+    assert np.abs(got[1:]).min() > 40 and np.abs(got[2]).min() > 800  # unclipped (in sample stds)
+    clipped = np.asarray(nz.normalize_obs(ours, jnp.asarray(obs), clip=10.0))
+    assert np.abs(clipped[1:]).max() == 10.0
+
+
+def test_obs_clip_none_is_the_brax_preset_and_a_set_value():
+    from ppo_jax.core.config import PRESETS, ConfigError, PPOConfig, parse_value
+
+    assert PRESETS["brax"]["obs_clip"] is None and PRESETS["paper"]["obs_clip"] == 10.0
+    hint = typing.get_type_hints(PPOConfig)["obs_clip"]
+    assert parse_value("obs_clip", "none", hint) is None and parse_value("obs_clip", "5", hint) == 5.0
+    for bad in (0.0, -1.0, float("nan")):
+        try:
+            PPOConfig(normalize_observations=True, obs_clip=bad).validate()
+        except ConfigError as e:
+            assert f"obs_clip={bad} is invalid; allowed: a finite number > 0, or none" in str(e)
+        else:
+            raise AssertionError(f"obs_clip={bad} was accepted")

@@ -39,7 +39,7 @@ class Decision(NamedTuple):
 
 def normalized(config: PPOConfig, obs_stats: RunningStats, obs: jax.Array) -> jax.Array:
     """The observation as the policy sees it: z-scored with `obs_stats` and clipped to
-    +-config.obs_clip when config.normalize_observations, else unchanged."""
+    +-config.obs_clip (unless None) when config.normalize_observations, else unchanged."""
     return normalize_obs(obs_stats, obs, config.obs_clip) if config.normalize_observations else obs
 
 

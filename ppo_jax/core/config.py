@@ -55,9 +55,9 @@ SWEEPABLE = ("lr", "clip_eps", "kl_beta", "entropy_coef", "reward_scale")
 # 2048 = 32 envs x 64 steps in 32 minibatches (2000 does not divide into 64s), 489 iterations
 # ~ 1M steps. `brax`: Brax's PPO defaults, for side-by-side runs: 4096 envs x 80 steps (Brax's
 # 16 unrolls of 5) = 327,680 samples in 32 minibatches, 4 epochs, its network sizes, swish
-# activations and lecun_uniform initialisation, its advantage estimator, its order of the
-# observation statistics' update and the SGD, its restart of a finished episode from the env's
-# first state (reset_mode="first"), and its Gaussian:
+# activations and lecun_uniform initialisation, its advantage estimator, its unclipped observation
+# z-scores and their statistics' update before the SGD, its restart of a finished episode from
+# the env's first state (reset_mode="first"), and its Gaussian:
 # tanh-squashed into the box, std = softplus(raw) + 1e-3 from a head of the policy net (about 0.69
 # on average at the start). Ant's control cost 0.5 sum a^2 is ~2.06 per step under a clipped
 # N(0, 1) and ~1.07 under this one, against a survival bonus of 1: with the former, ending
@@ -112,6 +112,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         activation="swish",
         kernel_init="lecun_uniform",
         normalize_observations=True,
+        obs_clip=None,
         obs_stats_update="before-sgd",
         reward_scaling="constant",
         reward_scale=10.0,
@@ -175,7 +176,7 @@ class PPOConfig:
     adam_eps: float = 1e-8
     # Normalisation of inputs and rewards.
     normalize_observations: bool = False
-    obs_clip: float = 10.0
+    obs_clip: float | None = 10.0  # None: no clip (Brax's running_statistics.normalize)
     obs_stats_update: str = "after-sgd"  # one of OBS_STATS_UPDATES
     reward_scaling: str = "none"
     reward_scale: float = 1.0
@@ -304,11 +305,11 @@ class PPOConfig:
         if self.max_episode_steps is not None:
             _at_least("max_episode_steps", self.max_episode_steps, 1)
         _at_least("eval_envs", self.eval_envs, 0)
-        for name in ("lr", "adam_eps", "clip_eps", "value_clip_eps", "obs_clip", "reward_clip", "reward_scale"):
+        for name in ("lr", "adam_eps", "clip_eps", "value_clip_eps", "reward_clip", "reward_scale"):
             _positive(name, getattr(self, name))
-        for name in ("value_lr", "max_grad_norm"):
+        for name in ("value_lr", "max_grad_norm", "obs_clip"):
             if getattr(self, name) is not None:
-                _positive(name, getattr(self, name))
+                _positive(name, getattr(self, name), or_none=True)
         for name in ("kl_beta", "entropy_coef", "value_coef"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
@@ -341,9 +342,9 @@ def _at_least(name: str, value: int, low: int) -> None:
         raise ConfigError(f"{name}={value} is invalid; allowed: an integer >= {low}")
 
 
-def _positive(name: str, value: float) -> None:
+def _positive(name: str, value: float, or_none: bool = False) -> None:
     if not (math.isfinite(value) and value > 0):
-        raise ConfigError(f"{name}={value} is invalid; allowed: a finite number > 0")
+        raise ConfigError(f"{name}={value} is invalid; allowed: a finite number > 0{', or none' if or_none else ''}")
 
 
 def _check_types(config: Any) -> None:

@@ -41,10 +41,12 @@ def update_stats(stats: RunningStats, batch: jax.Array) -> RunningStats:
     return RunningStats(total, mean, m2)
 
 
-def normalize_obs(stats: RunningStats, obs: jax.Array, clip: float, eps: float = 1e-8) -> jax.Array:
-    """z-score with the running statistics, clipped to +-clip; the identity before any update."""
+def normalize_obs(stats: RunningStats, obs: jax.Array, clip: float | None, eps: float = 1e-8) -> jax.Array:
+    """z-score with the running statistics, clipped to +-clip (None: unclipped); the identity before
+    any update."""
     std = jnp.where(stats.count > 0, jnp.sqrt(stats.var + eps), 1.0)
-    return jnp.clip((obs - stats.mean) / std, -clip, clip)
+    z = (obs - stats.mean) / std
+    return z if clip is None else jnp.clip(z, -clip, clip)
 
 
 class ReturnScaler(NamedTuple):
