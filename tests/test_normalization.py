@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import re
 import typing
 
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from ppo_jax.core import normalization as nz
 
@@ -119,9 +121,6 @@ def test_obs_clip_none_is_the_brax_preset_and_a_set_value():
     hint = typing.get_type_hints(PPOConfig)["obs_clip"]
     assert parse_value("obs_clip", "none", hint) is None and parse_value("obs_clip", "5", hint) == 5.0
     for bad in (0.0, -1.0, float("nan")):
-        try:
+        line = f"obs_clip={bad} is invalid; allowed: a finite number > 0, or none"
+        with pytest.raises(ConfigError, match=re.escape(line)):
             PPOConfig(normalize_observations=True, obs_clip=bad).validate()
-        except ConfigError as e:
-            assert f"obs_clip={bad} is invalid; allowed: a finite number > 0, or none" in str(e)
-        else:
-            raise AssertionError(f"obs_clip={bad} was accepted")
