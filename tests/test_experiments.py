@@ -193,6 +193,11 @@ def test_every_experiment_plans_its_paper_set_up():
         (["failure-discrete", "--set", "env.num_actions=many"], "env.num_actions"),
         (["failure-single-peak", "--set", "lr=-1"], "lr=-1.0 is invalid"),
         (["failure-single-peak", "--seeds", "0"], "--seeds 0"),
+        # The same bound as `ppo-jax train --seeds` (ppo_jax.core.config.MAX_SEEDS), named in the message.
+        (
+            ["failure-single-peak", "--seeds", "1048577"],
+            "--seeds 1048577 is invalid; allowed: an integer in [1, 1048576]",
+        ),
         (["beta-vs-gaussian", "--tasks", "pong"], "not an MJX task"),
         (["score-weighting", "--set", "tanh_squash=true"], "changes what this experiment sweeps"),
         (["--replot", "/nonexistent/folder"], "no readable experiment results"),

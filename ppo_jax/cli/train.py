@@ -35,6 +35,7 @@ from typing import Any
 
 from ppo_jax.cli.common import EXIT_DIVERGED, print_table, split_sets, stop_on_signals
 from ppo_jax.core.config import (
+    MAX_SEEDS,
     OBJECTIVES,
     POLICIES,
     SWEEPABLE,
@@ -48,7 +49,6 @@ from ppo_jax.core.config import (
 from ppo_jax.io import run_folder
 
 MAX_ITERATIONS = 2**31 - 1  # the iteration counter in TrainState is int32
-MAX_SEEDS = 2**20
 ALL_OBJECTIVES = ("clip", "kl-forward", "kl-reverse")  # what `--objective all` means (the paper's three)
 
 

@@ -32,6 +32,9 @@ GAUSSIAN_SCALES = ("exp", "softplus")  # std = exp(log_scale), or softplus(scale
 # "brax", what Brax's PPO loss computes (its compute_gae: truncated steps dropped, a one-step
 # advantage on the lambda-return of the next step).
 ADVANTAGE_ESTIMATORS = ("gae", "brax")
+# Seeds one command accepts, `ppo-jax train` and `ppo-jax experiment` alike (a key each, in one
+# vmapped batch per program).
+MAX_SEEDS = 2**20
 # Weight initialisers of the MLPs (ppo_jax.core.networks): "orthogonal" (the paper's code: gain
 # sqrt 2, policy heads 0.01, value head 1), or "lecun_uniform" (Brax's MLP, every layer).
 KERNEL_INITS = ("orthogonal", "lecun_uniform")
