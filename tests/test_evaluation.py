@@ -52,6 +52,46 @@ def test_evaluation_does_not_change_training(gaussian_runs):
         np.testing.assert_array_equal(with_eval.metrics[name], value, err_msg=name)
 
 
+def test_an_evaluation_compiled_beside_the_first_chunks_gives_the_same_run(gaussian_runs, monkeypatch):
+    # The GPU's order (the chunks start before the evaluation's program is ready; the first
+    # evaluation waits for it), forced on the CPU: the same programs, so the same numbers, bit for bit.
+    # Its compile held back until 1 s after the first evaluation is asked for, so that the run waits
+    # for it with the chunk done: that wait counts as compile time, not run time (six bandit
+    # iterations run in milliseconds).
+    import threading
+
+    from ppo_jax.run import runner
+
+    monkeypatch.setattr(runner, "_evaluation_compiles_beside_the_run", lambda: True)
+    compile_evaluation, release = runner._compile_evaluation, threading.Event()
+
+    def held_back(*args):
+        release.wait(timeout=120)
+        return compile_evaluation(*args)
+
+    monkeypatch.setattr(runner, "_compile_evaluation", held_back)
+    deferrals = []
+
+    class Recorded(runner._Deferred):
+        def __call__(self, *args):
+            deferrals.append(args)
+            if len(deferrals) == 1:
+                threading.Timer(1.0, release.set).start()
+            return super().__call__(*args)
+
+    monkeypatch.setattr(runner, "_Deferred", Recorded)
+    env = envs.make("double-peak", noise=0.0)
+    config = _config("double-peak", iterations=6, batch_size=64, minibatches=4, epochs=2, eval_envs=4)
+    deferred = run_seeds(config, env, SEEDS, chunk=3)
+    expected, _ = gaussian_runs
+    assert set(deferred.metrics) == set(expected.metrics)
+    for name, value in expected.metrics.items():
+        np.testing.assert_array_equal(deferred.metrics[name], value, err_msg=name)
+    assert len(deferrals) == 2  # two evaluations, deferred
+    waited = deferred.compile_breakdown["eval_wait"]
+    assert waited >= 1.0 and deferred.run_seconds < waited and deferred.compile_seconds > waited
+
+
 def test_discrete_eval_pays_the_mean_of_the_arm_ranked_first():
     env = envs.make("discrete-bandit", num_actions=10, noise=0.0)
     config = _config("discrete-bandit", iterations=4, eval_envs=3)

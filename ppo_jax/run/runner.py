@@ -6,8 +6,9 @@ run time), then calls the compiled chunk until the run is done, pulling metrics 
 between chunks for the progress bar. A chunk's length divides the number of iterations, so one
 program serves every chunk. With `config.eval_envs > 0`, each chunk's end also evaluates every
 seed's policy on envs of its own (a third compiled program; metrics `eval_return`, `eval_length`,
-NaN at the iterations in between). On a GPU that program compiles on the host while the first
-chunks run, so the first iteration does not wait for it.
+NaN at the iterations in between). That program compiles in a thread of its own from the start,
+beside the chunk and the init; on a GPU the first chunks run before it is ready (the first
+evaluation waits for it), so the first iteration does not wait for it.
 
 Between chunks the host also guards the run: a NaN or Inf in a seed's losses, returns or
 parameters stops every seed at the end of that chunk (the healthy seeds' results so far are kept,
@@ -322,17 +323,8 @@ def compile_programs(
     """A chunk of `chunk` iterations, the divergence guard and (with `config.eval_envs`) the
     evaluation, compiled for `placement.template`."""
     template = placement.template
-    begin = time.perf_counter()
-    step = (
-        jax.jit(jax.vmap(lambda s: trainer.run(s, chunk)), out_shardings=(placement.shardings, placement.by_seed))
-        .lower(template)
-        .compile(options)
-    )
-    seconds = {"step_compile": time.perf_counter() - begin}
-    # A program of its own (rather than another output of `step`), so that the guard cannot
-    # change how XLA fuses the training computation.
-    finite = jax.jit(jax.vmap(_all_finite)).lower(template.params).compile(options)
-    evaluate = None
+    seconds: dict[str, float] = {}
+    evaluating = None
     if config.eval_envs:
 
         def compile_evaluation() -> Callable:
@@ -341,22 +333,51 @@ def compile_programs(
             seconds["eval_compile"] = time.perf_counter() - begin
             return program
 
-        if jax.default_backend() == "cpu":
-            evaluate = compile_evaluation()
-        else:
-            # Off the critical path: the host compiles it while the device runs the first chunks
-            # (the first evaluation waits for it). Not on a CPU, whose cores would share the two.
-            evaluate = _Deferred(concurrent.futures.ThreadPoolExecutor(1).submit(compile_evaluation))
+        # Started first, in a thread of its own: XLA compiles a module on one core, so the
+        # evaluation compiles beside the chunk (and the caller's init) instead of after it.
+        evaluating = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="eval-compile").submit(
+            compile_evaluation
+        )
+    begin = time.perf_counter()
+    step = (
+        jax.jit(jax.vmap(lambda s: trainer.run(s, chunk)), out_shardings=(placement.shardings, placement.by_seed))
+        .lower(template)
+        .compile(options)
+    )
+    seconds["step_compile"] = time.perf_counter() - begin
+    # A program of its own (rather than another output of `step`), so that the guard cannot
+    # change how XLA fuses the training computation.
+    finite = jax.jit(jax.vmap(_all_finite)).lower(template.params).compile(options)
+    evaluate = None
+    if evaluating is not None:
+        evaluate = _Deferred(evaluating) if _evaluation_compiles_beside_the_run() else evaluating.result()
     return Programs(chunk, step, finite, evaluate, seconds)
 
 
+def _evaluation_compiles_beside_the_run() -> bool:
+    """Whether the first chunks start before the evaluation's program is ready: on a GPU the
+    device runs them while the host finishes it (the first evaluation waits for it); on a CPU they
+    would share the cores with it, so the run starts once it is ready."""
+    return jax.default_backend() != "cpu"
+
+
 class _Deferred:
-    """A compiled program still compiling in another thread: the first call waits for it."""
+    """A compiled program still compiling in another thread: the first call waits for it.
+
+    `idle_seconds` is how long that call waited with the device done: a call made while the
+    program still compiles first lets the device finish the work its inputs come from, so that
+    only the wait after that counts (the run counts it as compile time, not run time)."""
 
     def __init__(self, future: concurrent.futures.Future) -> None:
         self._future = future
+        self.idle_seconds = 0.0
 
     def __call__(self, *args: Any) -> Any:
+        if not self._future.done():
+            jax.block_until_ready(args)
+            begin = time.perf_counter()
+            self._future.result()
+            self.idle_seconds = time.perf_counter() - begin
         return self._future.result()(*args)
 
 
@@ -561,7 +582,8 @@ def run_seeds(
     options = compiler_options()
 
     # Compile time: everything up to the first chunk's dispatch, less what `while_compiling` took
-    # once the programs and the initial state were ready.
+    # once the programs and the initial state were ready, plus the device's wait for a deferred
+    # evaluation's program (after the run).
     begin = time.perf_counter()
     vinit = vmapped_init(trainer, hparams, setup)
     placement = place_run(vinit, keys, hparams, config.envs_per_seed, devices, env_shards)
@@ -607,6 +629,9 @@ def run_seeds(
     )
     jax.block_until_ready(end.state)
     run_seconds = time.perf_counter() - begin
+    # The device's wait for a deferred evaluation's compile (a GPU's first evaluation) is compile time.
+    idle = getattr(programs.evaluate, "idle_seconds", 0.0)
+    compile_seconds, run_seconds = compile_seconds + idle, run_seconds - idle
 
     layout = placement.layout
     return RunResult(
@@ -622,7 +647,7 @@ def run_seeds(
         diverged=end.diverged,
         checkpoint=end.checkpoint,
         mesh=layout.describe(),
-        compile_breakdown={**start.seconds, **programs.seconds},
+        compile_breakdown={**start.seconds, **programs.seconds, **({"eval_wait": idle} if idle else {})},
         stopped_groups={
             g: dataclasses.replace(stop, state=None if stop.state is None else layout.unpad(stop.state))
             for g, stop in end.stopped_groups.items()
