@@ -19,7 +19,7 @@ from collections.abc import Mapping
 from types import ModuleType
 from typing import Any
 
-from ppo_jax.core.config import MAX_SEEDS, ConfigError, apply_overrides
+from ppo_jax.core.config import ConfigError, apply_overrides, check_seeds
 
 EXPERIMENTS: dict[str, str] = {
     "failure-single-peak": "experiments.failure_single_peak",
@@ -55,8 +55,7 @@ def get(name: str) -> ModuleType:
 
 def seeds_of(options: Options, default: int, quick: int) -> tuple[int, ...]:
     n = (quick if options.quick else default) if options.seeds is None else options.seeds
-    if not 1 <= n <= MAX_SEEDS:
-        raise ConfigError(f"--seeds {n} is invalid; allowed: an integer in [1, {MAX_SEEDS}]")
+    check_seeds(n)
     return tuple(range(n))
 
 

@@ -24,7 +24,7 @@ from hypothesis import strategies as st
 from envs.registry import ENVS
 from ppo_jax.cli import common, train
 from ppo_jax.cli import main as cli
-from ppo_jax.core.config import PPOConfig
+from ppo_jax.core.config import MAX_SEEDS, PPOConfig
 from ppo_jax.io.run_folder import CONFIG_VERSION, write_config
 from ppo_jax.run import checkpoint as ckpt
 
@@ -184,7 +184,7 @@ def train_argv(draw):
     options = [
         flag("--objective", ["clip", "kl-reverse", "all", "clip,kl-forward"], ["", ",", "clip,clip", "bogus", "none"]),
         flag("--policy", ["softmax", "gaussian", "beta"], ["all", "", "softmax,beta", "laplace"]),
-        flag("--seeds", ["1", "2", "3"], ["-1", "0", str(train.MAX_SEEDS + 1), "99999999999", "x", "1.5"]),
+        flag("--seeds", ["1", "2", "3"], ["-1", "0", str(MAX_SEEDS + 1), "99999999999", "x", "1.5"]),
         flag("--seed0", ["0", "5", str(2**32 - 4)], ["-1", str(2**32), "x"]),
         flag("--iterations", ["1", "3", "7"], ["0", "-5", "2147483648", "1000000000000", "x"]),
         flag("--total-steps", ["100", "1000"], ["1", "31", "1000000000000000", "-3"]),

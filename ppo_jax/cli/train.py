@@ -35,13 +35,13 @@ from typing import Any
 
 from ppo_jax.cli.common import EXIT_DIVERGED, print_table, split_sets, stop_on_signals
 from ppo_jax.core.config import (
-    MAX_SEEDS,
     OBJECTIVES,
     POLICIES,
     SWEEPABLE,
     ConfigError,
     PPOConfig,
     apply_overrides,
+    check_seeds,
     describe_fields,
     field_hints,
     parse_value,
@@ -148,8 +148,7 @@ def plan_train(args: argparse.Namespace) -> TrainPlan:
         base = base.replace(iterations=-(-args.total_steps // base.batch_size))
     if base.iterations > MAX_ITERATIONS:
         raise ConfigError(f"iterations={base.iterations} is invalid; allowed: an integer in [1, 2^31 - 1]")
-    if seeds < 1 or seeds > MAX_SEEDS:
-        raise ConfigError(f"--seeds {seeds} is invalid; allowed: an integer in [1, {MAX_SEEDS}]")
+    check_seeds(seeds)
     if seed0 < 0 or seed0 + seeds > 2**32:
         raise ConfigError(f"--seed0 {seed0} is invalid; allowed: an integer in [0, 2^32 - seeds]")
     every = getattr(args, "checkpoint_every", None)

@@ -335,6 +335,12 @@ class PPOConfig:
         return self
 
 
+def check_seeds(seeds: int) -> None:
+    """The `--seeds` bound of every command (MAX_SEEDS), as one line naming the value."""
+    if not 1 <= seeds <= MAX_SEEDS:
+        raise ConfigError(f"--seeds {seeds} is invalid; allowed: an integer in [1, {MAX_SEEDS}]")
+
+
 def _choice(name: str, value: Any, allowed: tuple[str, ...]) -> None:
     if value not in allowed:
         raise ConfigError(f"{name}={value!r} is not known; allowed: {', '.join(allowed)}")
