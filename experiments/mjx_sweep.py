@@ -47,7 +47,22 @@ QUICK_ENV = {"episode_length": 8}
 # restart from the cached first start (reset_mode "first"), which keeps MJX's reset out of the
 # training step: the step compiles about 15 s (of 45 s) faster on a 2-core CPU, and a quick run
 # checks plumbing, not numbers.
-QUICK_CONFIG = dict(iterations=3, batch_size=32, num_envs=4, minibatches=2, epochs=2, eval_envs=0, reset_mode="first")
+QUICK_CONFIG = dict(
+    iterations=3, batch_size=32, num_envs=4, minibatches=2, epochs=2, eval_envs=0, num_evals=1, reset_mode="first"
+)
+# Every MJX experiment evaluates once, after the last iteration, on 16 envs per seed: the paper's
+# metric is the training return, and the report reads only the final evaluation (the mean over a
+# seed's 16 deterministic episodes; its CI is over seeds). Evaluations cost up to 1000 sequential
+# steps each (docs/mujoco.md, "What the appendix costs").
+EVALUATION = dict(num_evals=1, eval_envs=16)
+# The MJX solver's caps per task (env.solver_iterations, env.ls_iterations) in every MJX experiment
+# of the paper's set-up, chosen by a measured check of time and learning (docs/mujoco.md,
+# "Solver caps"); a task not named keeps brax's own settings. `--set env.KEY=...` overrides them,
+# and --quick keeps brax's.
+SOLVER_CAPS: dict[str, dict[str, int]] = {
+    "hopper": {"solver_iterations": 2, "ls_iterations": 8},
+    "inverted-double-pendulum": {"solver_iterations": 2, "ls_iterations": 8},
+}
 
 
 def mjx_tasks() -> list[str]:
@@ -71,8 +86,9 @@ def plan_tasks(
     for task in tasks:
         for labels, changes in variants:
             quick = dict(QUICK_CONFIG) if options.quick else {}
+            env = QUICK_ENV if options.quick else SOLVER_CAPS.get(task)
             config, env_params = configure(
-                task, options, swept, {**quick, **changes}, QUICK_ENV if options.quick else None, preset="paper"
+                task, options, swept, {**EVALUATION, **quick, **changes}, env, preset="paper"
             )
             tag = "_".join(str(v) for v in labels.values())
             configurations.append(
@@ -203,11 +219,16 @@ def compare_claims(
     out, verdicts, directions, tasks = [], {}, {}, tasks_of(result)
     for task in tasks:
         statement, rel = (paper or {}).get(task, (claim, relation))
-        (ca,), (cb,) = result.select(task=task, **{label: a}), result.select(task=task, **{label: b})
+        found_a, found_b = result.select(task=task, **{label: a}), result.select(task=task, **{label: b})
+        if not (found_a and found_b):  # a folder that holds part of a task (a run cut short before a program)
+            missing = ", ".join(str(v) for v, found in ((a, found_a), (b, found_b)) if not found)
+            out.append(Claim(f"{task}: final return, {a} vs {b}", statement, f"not measured ({missing} not run)", None))
+            continue
+        (ca,), (cb,) = found_a, found_b
         row, directions[task] = _task_claim(result, task, ca, cb, f"{a}", f"{b}", statement, rel)
         verdicts[task] = row.agrees
         out.append(row)
-    if tasks:
+    if verdicts:
         out.append(_count_claim(a, b, claim, relation, verdicts, directions, paper or {}))
     if result.sweep.configurations[0].config.iterations < 50:
         out.append(Claim("budget", "1M steps per run, 10 seeds", "quick plumbing run: numbers mean nothing", None))

@@ -7,7 +7,7 @@ objective, the reward scaling and advantage normalisation, so they pack (ppo_jax
 task is two compiled programs, Gaussian (6 configurations x 10 seeds = 60 runs) and Beta (3 x 10).
 
 The run is resumable (experiments.sweep.run_sweep with the output folder): each program saves its
-results when it ends and checkpoints about eight times per run, a rerun with the same --out skips
+results when it ends and checkpoints about four times per run, a rerun with the same --out skips
 what finished and resumes what was cut short, and `--tasks` adds tasks to the same folder.
 
 Reported: each comparison's claims and figure as its own experiment module reports them (on the
@@ -267,16 +267,111 @@ def report_sections(result: SweepResult, out: Path) -> str:
             "",
             aggregate.format_markdown(table),
         ]
-    lines += ["", "## Programs", "", "| program | runs | compile s | of which init | run s | iterations |"]
-    lines.append("|---|---|---|---|---|---|")
-    for program, timing in _programs(result).items():
-        breakdown = timing.get("compile_breakdown", {})
-        init = breakdown.get("init_compile", 0.0) + breakdown.get("init_run", 0.0)
-        lines.append(
-            f"| {program} | {timing.get('program_runs', '')} | {timing.get('compile_seconds', float('nan')):.1f} | "
-            f"{init:.1f} | {timing.get('run_seconds', float('nan')):.1f} | {timing.get('iterations_done', '')} |"
-        )
+    lines += ["", *cost_lines(result)]
     return "\n".join(lines) + "\n"
+
+
+# ---- what the programs cost ------------------------------------------------------------------------
+
+COST_HEADER = (
+    "| program | runs | iterations | compile s | in its own process s | s per iteration | evaluations | "
+    "eval s | checkpoints s | run s | calls |"
+)
+
+
+def cost_lines(result: SweepResult) -> list[str]:
+    """report.md's "What it cost": per program its compile (in the run, and in its compile process
+    if it had one), seconds per training iteration, evaluations and their seconds, checkpoint writes
+    and run seconds, each summed over the calls that worked on it; then the command's wall time
+    over those calls; and for a short probe (`--set iterations=K`) the whole appendix projected."""
+    programs = _programs(result)
+    lines = [
+        "## What it cost",
+        "",
+        f"Device: {result.device or 'not recorded'}. Wall time of the command: "
+        + (
+            f"{result.wall_seconds:.0f} s over {max(result.calls, 1)} call(s)."
+            if result.wall_seconds
+            else "not recorded."
+        ),
+        "",
+        "Per program, summed over the calls that worked on it (s per iteration: training only, in the last call).",
+        "",
+        COST_HEADER,
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for program, timing in programs.items():
+        total = timing.get("total", {})
+        own = timing.get("precompile", {}).get("seconds")
+        lines.append(
+            f"| {program} | {timing.get('program_runs', '')} | {timing.get('iterations_done', '')} | "
+            f"{_num(total.get('compile_seconds', timing.get('compile_seconds')))} | {_num(own)} | "
+            f"{_num(timing.get('seconds_per_iteration'), 3)} | {total.get('evaluations', '-')} | "
+            f"{_num(total.get('eval_seconds'))} | {_num(total.get('checkpoint_seconds'))} | "
+            f"{_num(total.get('run_seconds', timing.get('run_seconds')))} | {total.get('calls', '-')} |"
+        )
+    projection = projected_cost(result)
+    if projection is not None:
+        lines += [
+            "",
+            f"### Projected to the paper's {projection['iterations']} iterations",
+            "",
+            f"From this short run of {len(programs)} program(s): {projection['seconds'] / 60:.1f} minutes in all, "
+            f"{projection['compile_seconds']:.0f} s of it compiling ("
+            + (
+                "the longest program's, as they compiled side by side in processes of their own"
+                if projection["parallel"]
+                else "the programs' compiles one after another"
+            )
+            + f") and {projection['run_seconds']:.0f} s running the programs one after another, each "
+            f"{projection['iterations']} times its seconds "
+            "per iteration plus its evaluations and checkpoints at their measured cost. An evaluation of a "
+            "trained policy can run longer than this run's (up to the episode limit, 1000 steps), so the "
+            "evaluations are projected at 1000 steps each from their measured seconds per step.",
+        ]
+    return lines
+
+
+def projected_cost(result: SweepResult) -> dict[str, Any] | None:
+    """The whole appendix's cost projected from a short run of its programs (fewer iterations than
+    the paper preset's), None for a full run: compile = the longest program's compile (they compile
+    side by side in processes of their own, else the sum), run = the sum over programs of
+    iterations x s per iteration + an evaluation per num_evals at 1000 steps + a checkpoint write per
+    CHECKPOINTS_PER_RUN at the measured cost."""
+    from ppo_jax.cli.experiment import CHECKPOINTS_PER_RUN
+    from ppo_jax.core.config import PRESETS
+
+    iterations = PRESETS["paper"]["iterations"]
+    programs = _programs(result)
+    configs = {str(result.timing.get(c.name, {}).get("program", c.name)): c.config for c in result.sweep.configurations}
+    if not programs or any(c.iterations >= iterations for c in configs.values()):
+        return None
+    compiles, runs = [], []
+    for program, timing in programs.items():
+        total = timing.get("total", {})
+        own = timing.get("precompile", {}).get("seconds")
+        compiles.append((own or 0.0) + total.get("compile_seconds", 0.0))
+        per_iteration = timing.get("seconds_per_iteration", float("nan"))
+        steps = total.get("eval_steps", 0)
+        per_step = total.get("eval_seconds", 0.0) / steps if steps else 0.0
+        saves = total.get("checkpoints", 0)
+        per_save = total.get("checkpoint_seconds", 0.0) / saves if saves else 0.0
+        config = configs[program]
+        limit = 1000 if config.eval_envs else 0
+        runs.append(iterations * per_iteration + config.num_evals * limit * per_step + CHECKPOINTS_PER_RUN * per_save)
+    parallel = all(t.get("precompile", {}).get("ok") for t in programs.values())
+    compile_seconds = max(compiles) if parallel else sum(compiles)
+    return {
+        "iterations": iterations,
+        "parallel": parallel,
+        "compile_seconds": compile_seconds,
+        "run_seconds": float(np.nansum(runs)),
+        "seconds": compile_seconds + float(np.nansum(runs)),
+    }
+
+
+def _num(value: Any, digits: int = 1) -> str:
+    return "-" if value is None or not np.isfinite(value) else f"{value:.{digits}f}"
 
 
 def _ci(bootstrap_ci: Any, values: np.ndarray) -> tuple[float, tuple[float, float]]:

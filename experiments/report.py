@@ -87,6 +87,7 @@ def write_outputs(module: ModuleType, result: SweepResult, out: Path, figures: b
             "command": result.command,
             "device": result.device,
             "wall_seconds": result.wall_seconds,
+            "calls": result.calls,
             "final_return_window": result.sweep.final_window,
             "configurations": configurations,
         },
@@ -127,6 +128,7 @@ def report_text(
         f"- device: {result.device}; "
         + (
             f"wall time {result.wall_seconds:.0f} s (compilation included)"
+            + (f", summed over {result.calls} command(s)" if result.calls > 1 else "")
             if result.wall_seconds
             else "wall time not recorded (the results were saved as each program ended)"
         ),

@@ -35,7 +35,12 @@ from ppo_jax.core.config import PPOConfig
 
 SWEEP_VERSION = 1
 PROGRESS_SECONDS = 30.0
-PROGRAM_WORKERS = 2  # programs in flight at once (see run_sweep); one on a single-core CPU
+PROGRAM_WORKERS = 2  # programs in flight at once by default (see run_sweep); one on a single-core CPU
+# The most programs in flight that `run_sweep` accepts. One process's programs share its devices'
+# compute stream and Python's lock: past two, a program in flight only waits (for its turn on the
+# device, or for the lock while the others trace), and with 16 the appendix printed nothing for
+# 560 s, every program still tracing or compiling (docs/mujoco.md, "What the appendix costs").
+MAX_PROGRAM_WORKERS = 4
 
 
 @dataclasses.dataclass(frozen=True)
@@ -91,9 +96,10 @@ class SweepResult:
     metrics: dict[str, dict[str, np.ndarray]]  # configuration name -> metric -> [seeds, iterations, ...]
     timing: dict[str, dict[str, Any]]  # configuration name -> its program's timing
     command: str = ""
-    wall_seconds: float = 0.0
+    wall_seconds: float = 0.0  # summed over every command that wrote to the results folder
     device: str = ""
     saved: tuple[str, ...] = ()  # configurations whose metrics files in the output folder are final
+    calls: int = 0  # commands that wrote to the results folder (0: not from a folder)
 
     def configuration(self, name: str) -> Configuration:
         return next(c for c in self.sweep.configurations if c.name == name)
@@ -215,41 +221,52 @@ def run_sweep(
     should_stop: Callable[[], bool] | None = None,
     out: Path | None = None,
     checkpoints_per_run: int | None = None,
+    compile_processes: int | None = None,
 ) -> SweepResult:
     """Runs every program of the sweep (each compiled once, all its runs vmapped), `workers` at a
-    time. Once `should_stop()` says True, the programs running finish their chunk in flight and
-    stop, programs not yet started are skipped, and the result holds the configurations that ran
-    (each with the iterations it did: `timing[name]["iterations_done"]`).
+    time (at most MAX_PROGRAM_WORKERS). Once `should_stop()` says True, the programs running finish
+    their chunk in flight and stop, programs not yet started are skipped, and the result holds the
+    configurations that ran (each with the iterations it did: `timing[name]["iterations_done"]`).
 
     With `out` (a results folder), the sweep resumes what that folder holds: configurations already
     saved there with the same set-up are not rerun, a program with a checkpoint continues from it
-    (about `checkpoints_per_run` times per run, at chunk ends; None: only when stopped), and each program's results are
-    saved (save_sweep) as soon as it ends. The folder's configurations of other set-ups (a run with
-    other --tasks) stay and are part of the result.
+    (about `checkpoints_per_run` times per run, at chunk ends; None: only when stopped), and each
+    program's results are saved (save_sweep) as soon as it ends. The folder's configurations of
+    other set-ups (a run with other --tasks) stay and are part of the result, and its wall time and
+    count of commands (`wall_seconds`, `calls`) add this command's.
 
     By default two programs are in flight: on a GPU one compiles on the host while another runs
     on the device; on a CPU of two or more cores one compiles while another runs, as a small
     program's run (a loop of small steps) and its compilation each keep about one core busy
     (failure-single-peak's three programs on two cores: 28 s against 32 s one at a time). On a
     single core, one, in the calling thread. A program's results do not depend on what runs
-    beside it."""
+    beside it.
+
+    `compile_processes` (experiments.precompile; default 0: each program compiles in the thread
+    that runs it) compiles the programs to run in that many processes of their own at once, into
+    the persistent compilation cache, from the start; each program runs once its process has
+    ended, and finds there what the cache holds of it (experiments.precompile says what that is
+    on a GPU)."""
     import threading
     from concurrent.futures import ThreadPoolExecutor
 
     import jax
 
+    from experiments import precompile
     from ppo_jax.core.packing import packed_fields
     from ppo_jax.run.runtime import device_description
 
     if workers is None:
         single_core = jax.default_backend() == "cpu" and (os.cpu_count() or 1) < 2
         workers = 1 if single_core else PROGRAM_WORKERS
+    check_workers(workers)
     start = time.perf_counter()
     programs = group_programs(sweep)
     stop = should_stop or (lambda: False)
     held = _held_results(sweep, out) if out is not None else None
     lock = threading.Lock()
     device = device_description()
+    wall_before, calls = (held.wall_seconds, held.calls + 1) if held is not None else (0.0, 0)
 
     def finished(program: Program, part: tuple[dict, dict]) -> None:
         if held is None:
@@ -259,6 +276,7 @@ def run_sweep(
             held.timing.update(part[1])
             held.device = device
             held.command = command or held.command
+            held.wall_seconds, held.calls = wall_before + time.perf_counter() - start, calls
             save_sweep(_ordered(held, sweep), out, only=set(part[0]))
         # Its results are saved and a finished program is never rerun: its checkpoints go.
         shutil.rmtree(Path(out) / "programs" / program.id, ignore_errors=True)
@@ -276,6 +294,12 @@ def run_sweep(
             f"{len(program.seeds)} runs ({how}){'; done earlier' if index in done_before else ''}"
         )
 
+    to_run = [i for i in range(len(programs)) if i not in done_before]
+    processes = compile_processes or 0
+    compiled = precompile.start(
+        {i: programs[i] for i in to_run}, processes, out, checkpoints_per_run, log, stop, len(programs)
+    )
+
     def run(ip: tuple[int, Program]) -> tuple[dict, dict] | None:
         index, program = ip
         if index in done_before:
@@ -283,22 +307,29 @@ def run_sweep(
             return {c.name: held.metrics[c.name] for c in program.configurations}, {
                 c.name: held.timing.get(c.name, {}) for c in program.configurations
             }
+        precompiled = compiled.wait(index)
         if stop():
             return None
         part = _run_program(index, program, len(programs), log, stop, out, checkpoints_per_run)
         if part is None:
             return None
+        if precompiled is not None:  # what its compile process took (it ran before this program's compile)
+            for timing in part[1].values():
+                timing["precompile"] = precompiled
         if all(_finished(c, part[1][c.name]) for c in program.configurations):
             finished(program, part)
             if held is not None:
                 log(f"  [{index + 1}/{len(programs)}] {program.id}: results saved in {out}")
         return part
 
-    if workers <= 1:  # in this thread: no thread of ours between XLA and its caller
-        done = [run(ip) for ip in enumerate(programs)]
-    else:
-        with ThreadPoolExecutor(max_workers=workers) as pool:
-            done = list(pool.map(run, enumerate(programs)))
+    try:
+        if workers <= 1:  # in this thread: no thread of ours between XLA and its caller
+            done = [run(ip) for ip in enumerate(programs)]
+        else:
+            with ThreadPoolExecutor(max_workers=workers) as pool:
+                done = list(pool.map(run, enumerate(programs)))
+    finally:
+        compiled.close()
     metrics = {name: m for part, _ in filter(None, done) for name, m in part.items()}
     timing = {name: t for _, part in filter(None, done) for name, t in part.items()}
     saved: tuple[str, ...] = ()
@@ -308,7 +339,19 @@ def run_sweep(
         timing = {**{k: v for k, v in held.timing.items() if k not in timing}, **timing}
         sweep = _union(held.sweep, sweep)
     ran = dataclasses.replace(sweep, configurations=tuple(c for c in sweep.configurations if c.name in metrics))
-    return SweepResult(ran, metrics, timing, command, time.perf_counter() - start, device, saved)
+    wall = wall_before + time.perf_counter() - start
+    return SweepResult(ran, metrics, timing, command, wall, device, saved, calls)
+
+
+def check_workers(workers: int) -> None:
+    """ConfigError unless 1 <= workers <= MAX_PROGRAM_WORKERS (why the cap: at its definition)."""
+    from ppo_jax.core.config import ConfigError
+
+    if isinstance(workers, bool) or not isinstance(workers, int) or not 1 <= workers <= MAX_PROGRAM_WORKERS:
+        raise ConfigError(
+            f"--in-flight {workers!r} is invalid; allowed: an integer in [1, {MAX_PROGRAM_WORKERS}] (more programs "
+            "in flight in one process only wait: for the device's one stream and Python's lock)"
+        )
 
 
 def _held_results(sweep: Sweep, out: Path) -> SweepResult:
@@ -369,9 +412,11 @@ def _run_program(
     should_stop: Callable[[], bool],
     out: Path | None = None,
     checkpoints_per_run: int | None = None,
+    compile_only: bool = False,
 ) -> tuple[dict[str, dict[str, np.ndarray]], dict[str, dict[str, Any]]] | None:
     """One program through run_packed; its metrics and timing split back per configuration (None if it
-    was stopped before its first iteration)."""
+    was stopped before its first iteration). `compile_only`: its programs compiled, nothing run
+    (experiments.precompile), None."""
     from envs.registry import make
     from ppo_jax.run import checkpoint as ckpt
     from ppo_jax.run.packed import run_packed
@@ -411,7 +456,7 @@ def _run_program(
             chunk = chunk_length(config.iterations)
             every = chunk * max(1, round(config.iterations / checkpoints_per_run / chunk))
         checkpoints = CheckpointPlan(folder, program.record(), every, keep=1, resume=resume)
-        if resume:
+        if resume and not compile_only:
             log(f"  [{index + 1}/{count}] {program.id}: resuming from its newest checkpoint")
     results = run_packed(
         [c.config for c in program.configurations],
@@ -421,7 +466,10 @@ def _run_program(
         setup=_setup_for(program, env),
         should_stop=should_stop,
         checkpoints=checkpoints,
+        compile_only=compile_only,
     )
+    if compile_only:
+        return None
     if results[0].done == 0:  # stopped while compiling: nothing to report or keep
         log(f"  [{index + 1}/{count}] {label}: stopped before its first iteration")
         return None
@@ -438,6 +486,13 @@ def _run_program(
             "iterations_done": result.done,
             "resumed_from": result.resumed_from,
             "stop_reason": result.stop_reason,
+            "eval_seconds": result.eval_seconds,
+            "evaluations": result.evaluations,
+            "eval_steps": result.eval_steps,
+            "checkpoint_seconds": result.checkpoint_seconds,
+            "checkpoints": result.checkpoints,
+            "seconds_per_iteration": result.seconds_per_iteration,
+            "total": result.cost(),
         }
     first = results[0]
     returns = np.concatenate([np.asarray(r.metrics["episode_return"])[:, -1] for r in results])
@@ -471,6 +526,7 @@ def save_sweep(result: SweepResult, out: Path, only: set[str] | None = None) -> 
             "command": result.command,
             "final_window": result.sweep.final_window,
             "wall_seconds": result.wall_seconds,
+            "calls": result.calls,
             "device": result.device,
             "configurations": [
                 dict(c.to_dict(), timing=result.timing.get(c.name, {})) for c in result.sweep.configurations
@@ -505,7 +561,13 @@ def load_sweep(out: Path) -> SweepResult:
     sweep = Sweep(data["experiment"], configurations, data.get("final_window", 1))
     timing = {c["name"]: c.get("timing", {}) for c in data["configurations"]}
     return SweepResult(
-        sweep, metrics, timing, data.get("command", ""), data.get("wall_seconds", 0.0), data.get("device", "")
+        sweep,
+        metrics,
+        timing,
+        data.get("command", ""),
+        data.get("wall_seconds", 0.0),
+        data.get("device", ""),
+        calls=data.get("calls", 0),
     )
 
 

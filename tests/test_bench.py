@@ -289,11 +289,11 @@ def test_bench_times_the_trainer_on_each_device_count(tmp_path):
 
 
 def test_gae_recursion_bench_times_both_ways_and_restores_the_threshold(capsys):
-    """`python -m experiments.bench_gae_recursion` (docs/benchmarks.md's looped-vs-unrolled table) runs both
+    """`python -m experiments.benchmarks.gae_recursion` (docs/benchmarks.md's looped-vs-unrolled table) runs both
     variants of the same trainer and leaves `gae`'s threshold as it found it."""
     import re
 
-    from experiments import bench_gae_recursion
+    from experiments.benchmarks import gae_recursion as bench_gae_recursion
     from ppo_jax.core import advantages
 
     default = advantages.SHORT_RECURSION

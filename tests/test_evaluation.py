@@ -5,10 +5,20 @@ function at the policy's mean, so an evaluation must reproduce r(mean) to float 
 discrete bandit it is the mean of the arm the policy ranks first, under the run's own arm draw.
 """
 
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
+from scan_evaluation import scan_over_the_limit
 
 import envs
+from envs.base import initial_state
+from envs.spaces import Box
+from ppo_jax.core.config import PPOConfig
+from ppo_jax.core.distributions import make_family
 from ppo_jax.core.evaluation import episode_limit, make_evaluate
 from ppo_jax.run.runner import run_seeds
 
@@ -125,3 +135,46 @@ def test_stochastic_eval_samples_and_deterministic_does_not():
 def test_episode_limit_is_the_configs_then_the_envs():
     assert episode_limit(_config("double-peak"), envs.make("double-peak")) == 1
     assert episode_limit(_config("double-peak", max_episode_steps=7), envs.make("double-peak")) == 7
+
+
+# ---- the loop: it stops when every episode has ended, and reports what a scan over the limit would ----
+
+
+@dataclasses.dataclass(frozen=True)
+class Walk:
+    """A multi-step JAX env of the test's own: x moves by the action plus N(0, 0.3^2) noise drawn from the
+    env's key and the episode ends (terminated) once |x| > 1; the reward is 1 - x^2 per step."""
+
+    observation_size: int = 1
+    action_space: Any = Box(low=(-0.3,), high=(0.3,))
+    max_episode_steps: int = 200
+
+    def reset(self, key, task=None):
+        key, start = jax.random.split(key)
+        return initial_state(jax.random.uniform(start, (1,), minval=-0.5, maxval=0.5), key, ())
+
+    def step(self, state, action):
+        key, noise = jax.random.split(state.key)
+        x = state.obs + action + 0.3 * jax.random.normal(noise, (1,))
+        return state.replace(
+            obs=x, reward=(1.0 - x[0] ** 2).astype(jnp.float32), terminated=jnp.abs(x[0]) > 1.0, final_obs=x, key=key
+        )
+
+
+@pytest.mark.parametrize("deterministic", [True, False])
+def test_the_evaluation_stops_when_every_episode_has_ended_and_reports_what_the_whole_limit_would(deterministic):
+    from ppo_jax.core.networks import make_networks
+    from ppo_jax.core.normalization import init_stats
+
+    env = Walk()
+    config = PPOConfig(policy="gaussian", network="mlp", hidden_sizes=(8,))
+    policy = make_networks(config, make_family(config, env.action_space)).policy
+    params = policy.init(jax.random.key(3), jnp.zeros((1,)))
+    stats = init_stats((1,))
+    new = jax.jit(make_evaluate(config, env, 64, deterministic))(params, stats, (), jax.random.key(5))
+    old = jax.jit(scan_over_the_limit(config, env, 64, deterministic, 200))(params, stats, (), jax.random.key(5))
+    lengths = np.asarray(old["episode_length"])
+    assert lengths.min() < 10 < 20 < lengths.max() < 200  # episodes end at many times, all before the limit
+    np.testing.assert_array_equal(np.asarray(new["episode_length"]), lengths)
+    np.testing.assert_allclose(np.asarray(new["episode_return"]), np.asarray(old["episode_return"]), rtol=1e-6)
+    assert int(new["steps"]) == lengths.max()  # the loop stopped with the last episode

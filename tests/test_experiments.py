@@ -184,6 +184,24 @@ def test_every_experiment_plans_its_paper_set_up():
     )
 
 
+def test_mjx_experiments_evaluate_once_and_cap_the_solver_where_the_check_chose_to():
+    from experiments.mjx_sweep import EVALUATION, SOLVER_CAPS
+
+    appendix = registry.get("mujoco-appendix")
+    full = appendix.plan(registry.Options(tasks=("hopper", "walker2d")))
+    for c in full.configurations:
+        assert (c.config.num_evals, c.config.eval_envs) == (EVALUATION["num_evals"], EVALUATION["eval_envs"])
+        caps = SOLVER_CAPS.get(c.labels["task"], {"solver_iterations": None, "ls_iterations": None})
+        assert {k: c.env_params[k] for k in caps} == caps, c.name
+    assert full.configurations[0].env_params["ls_iterations"] == 8  # hopper's caps
+    assert full.configurations[-1].env_params["ls_iterations"] is None  # walker2d keeps brax's
+    # --set env.KEY overrides the table; --quick keeps brax's settings and evaluates nothing.
+    mine = appendix.plan(registry.Options(tasks=("hopper",), env_sets={"ls_iterations": "16"}))
+    assert {c.env_params["ls_iterations"] for c in mine.configurations} == {16}
+    quick = appendix.plan(registry.Options(quick=True))
+    assert all(c.env_params["ls_iterations"] is None and c.config.eval_envs == 0 for c in quick.configurations)
+
+
 @pytest.mark.parametrize(
     "args, words",
     [
@@ -201,6 +219,8 @@ def test_every_experiment_plans_its_paper_set_up():
         (["beta-vs-gaussian", "--tasks", "pong"], "not an MJX task"),
         (["score-weighting", "--set", "tanh_squash=true"], "changes what this experiment sweeps"),
         (["--replot", "/nonexistent/folder"], "no readable experiment results"),
+        (["failure-single-peak", "--in-flight", "5"], "--in-flight 5 is invalid; allowed: an integer in [1, 4]"),
+        (["failure-single-peak", "--compile-processes", "-1"], "--compile-processes -1 is invalid"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(args, words, capsys):
@@ -307,3 +327,35 @@ def test_paper_preset_plot_draws_every_curve_and_rejects_a_bad_with(tmp_path):
     with pytest.raises(SystemExit) as empty:
         mjx_paper_preset.main(["--plot", str(tmp_path / "none")])
     assert empty.value.code == 2
+
+
+# ---- programs in flight, and compiled in processes of their own ------------------------------------
+
+
+@pytest.mark.slow
+def test_programs_compiled_in_processes_of_their_own_are_loaded_and_give_the_same_results():
+    # Two programs (one per family), one in flight at a time, each compiled first in a process of
+    # its own (experiments.precompile) into this worker's compilation cache: the run loads what
+    # those processes compiled (the init and the chunk of each program, at least), and its results
+    # are bit for bit those of the same sweep compiled in its own thread. 5 seeds: programs of a
+    # shape no other test compiles, so the hits are the compile processes' entries.
+    from experiments import sweep as sweeps
+
+    sweep = registry.get("failure-double-peak").plan(registry.Options(seeds=5, quick=True))
+    assert len(group_programs(sweep)) == 2
+    events = []
+    listener = lambda name, **kwargs: events.append(name)  # noqa: E731
+    jax.monitoring.register_event_listener(listener)
+    try:
+        lines = []
+        precompiled = sweeps.run_sweep(sweep, log=lines.append, workers=1, compile_processes=2)
+    finally:
+        jax.monitoring.unregister_event_listener(listener)
+    assert any("process(es) of their own" in line for line in lines), lines
+    assert events.count("/jax/compilation_cache/cache_hits") >= 4
+    assert all(precompiled.timing[c.name]["precompile"]["ok"] for c in sweep.configurations)
+    alone = sweeps.run_sweep(sweep, log=lambda line: None, workers=2, compile_processes=0)
+    assert set(alone.metrics) == set(precompiled.metrics) == {c.name for c in sweep.configurations}
+    for name, metrics in alone.metrics.items():
+        for key, value in metrics.items():
+            np.testing.assert_array_equal(precompiled.metrics[name][key], value, err_msg=f"{name}: {key}")

@@ -224,3 +224,25 @@ def test_mjx_training_notebook_trains_beta_and_gaussian(run, tmp_path):
 
     assert cli_experiment.main(["--replot", str(out)]) == 0
     assert (out / "beta_vs_gaussian.png").exists() and f"{QUICK_TASK}: final return" in (out / "report.md").read_text()
+
+
+def test_the_evaluation_of_an_mjx_policy_equals_a_scan_over_the_whole_episode_limit(run):
+    # The fixture's trained Beta policy of seed 0, sampling, on 8 inverted pendulums of 30 steps:
+    # the evaluation stops once every episode has ended and holds ended envs at their start; what it
+    # reports is what stepping every env to the limit and masking after each end reports.
+    from scan_evaluation import scan_over_the_limit
+
+    from ppo_jax.core.evaluation import make_evaluate
+
+    _, config, state, _ = run
+    env = envs.make(QUICK_TASK, episode_length=30)
+    params = jax.tree_util.tree_map(lambda x: x[0], state.params["policy"])
+    stats = jax.tree_util.tree_map(lambda x: x[0], state.obs_stats)
+    key = jax.random.key(11)
+    new = jax.jit(make_evaluate(config, env, 8, deterministic=False))(params, stats, (), key)
+    old = jax.jit(scan_over_the_limit(config, env, 8, False, 30))(params, stats, (), key)
+    lengths = np.asarray(old["episode_length"])
+    assert lengths.min() < 30  # some episodes end before the limit
+    np.testing.assert_array_equal(np.asarray(new["episode_length"]), lengths)
+    np.testing.assert_allclose(np.asarray(new["episode_return"]), np.asarray(old["episode_return"]), rtol=1e-6)
+    assert int(new["steps"]) == lengths.max()

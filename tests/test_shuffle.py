@@ -32,9 +32,9 @@ def test_stable_argsort_breaks_ties_in_index_order(modulus):
 
 
 def test_the_shuffle_bench_times_both_and_finds_them_equal(capsys):
-    """`python -m experiments.bench_shuffle` (docs/benchmarks.md) prints one row per size, each with
+    """`python -m experiments.benchmarks.shuffle` (docs/benchmarks.md) prints one row per size, each with
     both timings and the check that the two permutations agree."""
-    from experiments import bench_shuffle
+    from experiments.benchmarks import shuffle as bench_shuffle
 
     bench_shuffle.main(["--runs", "3", "--sizes", "8", "700", "--epochs", "2", "--repeats", "1"])
     rows = [line.split() for line in capsys.readouterr().out.splitlines()[2:]]
@@ -44,7 +44,7 @@ def test_the_shuffle_bench_times_both_and_finds_them_equal(capsys):
 
 @pytest.mark.parametrize("argv", [["--sizes", "8", "0"], ["--runs", "0"], ["--repeats", "-1"]])
 def test_the_shuffle_bench_refuses_a_count_below_one_before_compiling(argv, capsys):
-    from experiments import bench_shuffle
+    from experiments.benchmarks import shuffle as bench_shuffle
 
     with pytest.raises(SystemExit) as exit_info:
         bench_shuffle.main(argv)

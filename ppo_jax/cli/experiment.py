@@ -31,8 +31,10 @@ from ppo_jax.cli import common
 from ppo_jax.core.config import ConfigError
 
 # MuJoCo programs checkpoint about this often per run, so that a machine taken back mid-run loses
-# at most an eighth of a program; the bandits' programs take seconds and checkpoint only when stopped.
-CHECKPOINTS_PER_RUN = 8
+# at most a quarter of a program (a stop by SIGINT or SIGTERM checkpoints where it stops); a
+# checkpoint of an appendix program took 0.6-4.7 s on an H100 (docs/mujoco.md). The bandits'
+# programs take seconds and checkpoint only when stopped.
+CHECKPOINTS_PER_RUN = 4
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -66,6 +68,22 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--out", help="output folder (default runs/experiments/NAME-TIMESTAMP)")
     p.add_argument("--replot", metavar="DIR", help="redraw the figures and report of the results in DIR")
     p.add_argument("--no-figures", action="store_true", help="write numbers and report only (no matplotlib)")
+    p.add_argument(
+        "--in-flight",
+        type=int,
+        metavar="N",
+        help="programs run at once in this process (default 2: one traces while another runs; at most "
+        "4, since more only wait for the device's one stream and Python's lock)",
+    )
+    p.add_argument(
+        "--compile-processes",
+        type=int,
+        metavar="N",
+        help="compile the programs in N processes of their own at once, into the compilation cache, "
+        "before each runs (at most one per program, the host's cores less one and one per 6 GiB of "
+        "memory; default 0: each program compiles in the thread that runs it; on a GPU the runs "
+        "find only their init programs there, see docs/mujoco.md)",
+    )
     p.set_defaults(func=cmd_experiment)
 
 
@@ -96,8 +114,20 @@ def _command(args: argparse.Namespace, out: Path) -> str:
     return " ".join(shlex.quote(p) for p in parts)
 
 
+# What of a GPU's memory the command's own process takes at once (JAX's default is 0.75) when the
+# user sets none: the rest is for the compile processes (experiments.precompile), each of which
+# takes a context and XLA's autotuning buffers as it goes. The paper preset's programs need a
+# few GiB.
+GPU_MEMORY_FRACTION = "0.5"
+
+
 def cmd_experiment(args: argparse.Namespace) -> int:
+    import os
+
     from experiments import registry
+
+    if not {"XLA_PYTHON_CLIENT_MEM_FRACTION", "XLA_PYTHON_CLIENT_PREALLOCATE"} & set(os.environ):
+        os.environ["XLA_PYTHON_CLIENT_MEM_FRACTION"] = GPU_MEMORY_FRACTION  # read when JAX starts its GPU client
 
     if args.list:
         for name in registry.EXPERIMENTS:
@@ -112,6 +142,12 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         )
     module = registry.get(args.name)
     sweep = module.plan(_options(args))  # every input error surfaces here, before compiling
+    if args.in_flight is not None:
+        from experiments.sweep import check_workers
+
+        check_workers(args.in_flight)
+    if args.compile_processes is not None and args.compile_processes < 0:
+        raise ConfigError(f"--compile-processes {args.compile_processes} is invalid; allowed: an integer >= 0")
     stamp = f"{datetime.datetime.now():%Y%m%d-%H%M%S}"
     out = Path(args.out) if args.out else Path("runs") / "experiments" / f"{args.name}-{stamp}"
     try:
@@ -140,6 +176,8 @@ def cmd_experiment(args: argparse.Namespace) -> int:
                 should_stop=lambda: bool(received),
                 out=out,
                 checkpoints_per_run=CHECKPOINTS_PER_RUN if module.KIND == "mjx" else None,
+                workers=args.in_flight,
+                compile_processes=args.compile_processes,
             )
     result.command = _command(args, out)
     if received and not result.sweep.configurations:

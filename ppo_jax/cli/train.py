@@ -35,6 +35,7 @@ from typing import Any
 
 from ppo_jax.cli.common import EXIT_DIVERGED, print_table, split_sets, stop_on_signals
 from ppo_jax.core.config import (
+    FIELD_HELP,
     OBJECTIVES,
     POLICIES,
     SWEEPABLE,
@@ -538,7 +539,8 @@ def _keys_help() -> str:
 
     lines = ["config keys (--set KEY=VALUE; defaults below are overridden per environment, see `ppo-jax envs`):"]
     for key, kind, default in describe_fields(PPOConfig()):
-        lines.append(f"  {key:<24} {kind:<36} default {default}")
+        note = f"  {FIELD_HELP[key]}" if key in FIELD_HELP else ""
+        lines.append(f"  {key:<24} {kind:<36} default {default}{note}")
     lines.append("")
     lines.append("environment keys (--set env.KEY=VALUE):")
     for name, spec in ENVS.items():

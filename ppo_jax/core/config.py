@@ -130,6 +130,14 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 
 
+# What `ppo-jax train --help` says of a key beyond its type and default, where the name alone does not.
+FIELD_HELP: dict[str, str] = {
+    "eval_envs": "evaluation episodes per seed, one per env of its own (0: no evaluation)",
+    "num_evals": "evaluations per run, about evenly spaced at chunk ends; the last after the final iteration",
+    "eval_deterministic": "evaluate the family's deterministic action (false: sample)",
+}
+
+
 class ConfigError(ValueError):
     """A bad value in a configuration; the message is one line that names it and what is allowed."""
 
@@ -202,9 +210,11 @@ class PPOConfig:
     # Episodes (None: the environment's own limit), and how a finished one restarts (RESET_MODES).
     max_episode_steps: int | None = None
     reset_mode: str = "fresh"
-    # Evaluation after every chunk (ppo_jax.core.evaluation): one whole episode on each of `eval_envs`
-    # envs of its own per seed (0: none), with the family's deterministic action unless told otherwise.
+    # Evaluation (ppo_jax.core.evaluation): one whole episode on each of `eval_envs` envs of its own per
+    # seed (0: none), `num_evals` times per run (FIELD_HELP says when), with the family's
+    # deterministic action unless told otherwise.
     eval_envs: int = 0
+    num_evals: int = 20
     eval_deterministic: bool = True
 
     # ---- derived sizes -------------------------------------------------------------------
@@ -308,6 +318,7 @@ class PPOConfig:
         if self.max_episode_steps is not None:
             _at_least("max_episode_steps", self.max_episode_steps, 1)
         _at_least("eval_envs", self.eval_envs, 0)
+        _at_least("num_evals", self.num_evals, 1)
         for name in ("lr", "adam_eps", "clip_eps", "value_clip_eps", "reward_clip", "reward_scale"):
             _positive(name, getattr(self, name))
         for name in ("value_lr", "max_grad_norm", "obs_clip"):

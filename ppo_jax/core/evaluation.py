@@ -2,7 +2,8 @@
 
 `make_evaluate(config, env, num_envs)` gives a pure, jit-able
 
-    evaluate(policy_params, obs_stats, task, key) -> {"episode_return": [num_envs], "episode_length": [num_envs]}
+    evaluate(policy_params, obs_stats, task, key)
+        -> {"episode_return": [num_envs], "episode_length": [num_envs], "steps": the loop's steps}
 
 Each eval env starts from a fresh reset (with the run's `task`, so a bandit is evaluated on the
 arms it was trained on) and runs until its episode ends (terminated, or truncated at the episode
@@ -11,6 +12,14 @@ deterministic ones by default (Gaussian mean, Beta mean, the most probable bin o
 the environment's action space by `ppo_jax.core.acting.act`, the rollout's own pipeline;
 `deterministic=False` samples instead. Training state is not touched: evaluation has its own keys
 and its own env states.
+
+What it costs is the episodes' own steps, not the episode limit's: the loop stops once every
+episode has ended, and an env whose episode has ended waits at its start state for the others.
+Stepping it on from its terminal state (a fallen pole against its joint limit, a humanoid on the
+floor) would be wasted work that is not cheap: under `vmap`, MJX's constraint solver iterates until
+the slowest env of the batch converges, so one terminal state can drive every env's step to the
+solver's caps. Step t's key is the t-th of `steps` keys split from the evaluation's key whatever
+the loop's length, so the results are those of a scan over the whole episode limit.
 """
 
 from __future__ import annotations
@@ -32,7 +41,7 @@ Evaluate = Callable[[Any, RunningStats, Any, jax.Array], dict[str, jax.Array]]
 
 
 def episode_limit(config: PPOConfig, env: Any) -> int:
-    """Steps an evaluation runs: the episode limit (the config's, else the env's); bandits' one step."""
+    """Steps an evaluation runs at most: the episode limit (the config's, else the env's); bandits' one step."""
     limit = config.max_episode_steps or getattr(env, "max_episode_steps", None)
     return int(limit) if limit else 1
 
@@ -47,23 +56,44 @@ def make_evaluate(
 
     def evaluate(policy_params: Any, obs_stats: RunningStats, task: Any, key: jax.Array) -> dict[str, jax.Array]:
         reset_key, act_key = jax.random.split(key)
-        states = jax.vmap(lambda k: inner.reset(k, task))(jax.random.split(reset_key, num_envs))
+        starts = jax.vmap(lambda k: inner.reset(k, task))(jax.random.split(reset_key, num_envs))
+        step_keys = jax.random.split(act_key, steps)
 
-        def step(carry, step_key):
-            state, total, length, alive = carry
-            action = act(config, family, policy_apply, policy_params, obs_stats, state.obs, step_key, deterministic)
+        def running(carry) -> jax.Array:
+            t, _, _, _, alive = carry
+            return jnp.logical_and(t < steps, jnp.any(alive))
+
+        def step(carry):
+            t, state, total, length, alive = carry
+            action = act(config, family, policy_apply, policy_params, obs_stats, state.obs, step_keys[t], deterministic)
             after = jax.vmap(inner.step)(state, action)
             total = total + jnp.where(alive, after.reward, 0.0)
             length = length + alive.astype(jnp.int32)
             alive = alive & ~after.terminated & ~after.truncated
-            return (after, total, length, alive), None
+            return (
+                t + 1,
+                jax.tree_util.tree_map(lambda s, a: _where_env(alive, a, s), starts, after),
+                total,
+                length,
+                alive,
+            )
 
-        carry = (states, jnp.zeros(num_envs, jnp.float32), jnp.zeros(num_envs, jnp.int32), jnp.ones(num_envs, bool))
-        # A real loop even of one step (a bandit): the body compiles once whatever the limit.
-        (_, total, length, _), _ = jax.lax.scan(step, carry, jax.random.split(act_key, steps))
-        return {"episode_return": total, "episode_length": length}
+        carry = (
+            jnp.zeros((), jnp.int32),
+            starts,
+            jnp.zeros(num_envs, jnp.float32),
+            jnp.zeros(num_envs, jnp.int32),
+            jnp.ones(num_envs, bool),
+        )
+        steps_run, _, total, length, _ = jax.lax.while_loop(running, step, carry)
+        return {"episode_return": total, "episode_length": length, "steps": steps_run}
 
     return evaluate
+
+
+def _where_env(alive: jax.Array, new: jax.Array, start: jax.Array) -> jax.Array:
+    """`new` for the envs still alive, `start` for the others ([num_envs, ...] arrays)."""
+    return jnp.where(alive.reshape(alive.shape + (1,) * (new.ndim - 1)), new, start)
 
 
 def evaluate_train_state(evaluate: Evaluate, state: Any, key: jax.Array) -> dict[str, jax.Array]:

@@ -185,9 +185,11 @@ def save(
     chunk: int,
     run_config: Mapping[str, Any],
     keep: int = 3,
+    extra: Mapping[str, Any] | None = None,
 ) -> Path:
     """Writes `state` (any pytree of arrays, typed PRNG keys included) and `metrics` as the
-    checkpoint of `iteration`, marks it complete, then prunes to the newest `keep`."""
+    checkpoint of `iteration`, marks it complete, then prunes to the newest `keep`. `extra`
+    (JSON-able) is kept in the manifest under "extra" (the runner records the run's cost so far)."""
     import jax
     import numpy as np
 
@@ -232,6 +234,7 @@ def save(
             {"name": k, "dtype": str(a.dtype), "shape": list(a.shape)} for k, a in zip(metric_names, metric_arrays)
         ],
         "jax_version": jax.__version__,
+        "extra": dict(extra or {}),
         "files": _file_digests(folder),
     }
     atomic_write(folder / MARKER, lambda f: json.dump(jsonable(manifest), f, indent=1))

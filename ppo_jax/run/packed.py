@@ -50,8 +50,9 @@ def run_packed(
 ) -> list[RunResult]:
     """Trains every configuration's seeds in one program (ppo_jax.run.runner.run_seeds with
     `packing` and `groups`); `run_options` go to run_seeds (progress, chunk, checkpoints,
-    should_stop, devices, setup, while_compiling). One configuration alone runs exactly as run_seeds
-    would run it; packed, each configuration's final state comes back on the default device."""
+    should_stop, devices, setup, while_compiling, compile_only). One configuration alone runs exactly
+    as run_seeds would run it; packed, each configuration's final state comes back on the default
+    device. With compile_only=True nothing runs and the list is empty."""
     configs = list(configs)
     seeds_per_config = [[int(s) for s in seeds] for seeds in seeds_per_config]
     if len(configs) != len(seeds_per_config) or not configs:
@@ -59,7 +60,8 @@ def run_packed(
             f"{len(configs)} configurations and {len(seeds_per_config)} seed lists; allowed: one seed list each"
         )
     if len(configs) == 1:
-        return [runner.run_seeds(configs[0], env, seeds_per_config[0], **run_options)]
+        alone = runner.run_seeds(configs[0], env, seeds_per_config[0], **run_options)
+        return [] if alone is None else [alone]
     check_packable(configs)
     sizes = [len(seeds) for seeds in seeds_per_config]
     offsets = np.concatenate([[0], np.cumsum(sizes)]).tolist()
@@ -76,6 +78,8 @@ def run_packed(
         groups=groups,
         **run_options,
     )
+    if program is None:  # compile_only: nothing ran
+        return []
     # Every configuration's share of the final state, sliced on the host from one transfer (PRNG key
     # arrays, which device_get leaves on the devices, by one slice each): on the devices, slicing
     # leaf by leaf would compile a gather per leaf and shape, and one program doing all of them took

@@ -69,6 +69,16 @@ class RunResult:
     # Packed programs: group index -> how that group stopped early (see GroupStop; states unpadded).
     stopped_groups: dict[int, GroupStop] = dataclasses.field(default_factory=dict)
     program_runs: int | None = None  # runs in the program this result came from (None: len(seeds))
+    # Within run_seconds: the evaluations (each timed from its chunk's end to its result) and the
+    # checkpoint writes.
+    eval_seconds: float = 0.0
+    evaluations: int = 0
+    eval_steps: int = 0  # the evaluations' loop steps (each as long as its longest episode), summed
+    checkpoint_seconds: float = 0.0
+    checkpoints: int = 0
+    # What the calls before this one spent on the run (a resumed run; from its checkpoint), and
+    # how many there were: RunResult.cost() adds this call's.
+    cost_before: dict[str, float] = dataclasses.field(default_factory=dict)
 
     @property
     def done(self) -> int:
@@ -85,11 +95,41 @@ class RunResult:
         runs = len(self.seeds) if self.program_runs is None else self.program_runs
         return runs * (self.done - self.resumed_from) * self.config.batch_size / max(self.run_seconds, 1e-9)
 
+    @property
+    def seconds_per_iteration(self) -> float:
+        """Seconds of one training iteration of the program in this call: run time less the
+        evaluations and checkpoints, per iteration done (NaN if none was)."""
+        done = self.done - self.resumed_from
+        train = self.run_seconds - self.eval_seconds - self.checkpoint_seconds
+        return train / done if done > 0 else float("nan")
+
+    def cost(self) -> dict[str, float]:
+        """What the run cost over every call that worked on it (this one and those it resumed
+        from): compile, run, evaluation and checkpoint seconds, evaluations and calls."""
+        now = {
+            "compile_seconds": self.compile_seconds,
+            "run_seconds": self.run_seconds,
+            "eval_seconds": self.eval_seconds,
+            "evaluations": self.evaluations,
+            "eval_steps": self.eval_steps,
+            "checkpoint_seconds": self.checkpoint_seconds,
+            "checkpoints": self.checkpoints,
+            "calls": 1,
+        }
+        return {k: self.cost_before.get(k, 0) + v for k, v in now.items()}
+
     def timing(self) -> dict[str, Any]:
         return {
             "steps_per_second": self.steps_per_second,
             "compile_seconds": self.compile_seconds,
             "run_seconds": self.run_seconds,
+            "eval_seconds": self.eval_seconds,
+            "evaluations": self.evaluations,
+            "eval_steps": self.eval_steps,
+            "checkpoint_seconds": self.checkpoint_seconds,
+            "checkpoints": self.checkpoints,
+            "seconds_per_iteration": self.seconds_per_iteration,
+            "total": self.cost(),
             "device": device_description(),
             "jax_version": jax.__version__,
             "mesh": self.mesh,
@@ -182,20 +222,22 @@ def _compile_evaluation(
         return {
             "eval_return": jnp.mean(out["episode_return"]),
             "eval_length": jnp.mean(out["episode_length"].astype(jnp.float32)),
+            "eval_steps": out["steps"],
         }
 
     program = jax.jit(jax.vmap(one_seed, in_axes=(0, 0, None)))
     return program.lower(template, keys, jnp.int32(0)).compile(options)
 
 
-EVALUATIONS = 20  # evaluations per run (about evenly spaced, and always one after the last chunk)
 EVALUATED = ("eval_return", "eval_length")
 
 
-def evaluates_after(done: int, chunk: int, iterations: int, evaluations: int = EVALUATIONS) -> bool:
-    """Whether the chunk that ends at iteration `done` is followed by an evaluation: when it
-    crosses a multiple of ceil(iterations / evaluations), and at the end of the run. (Chunks can
-    be short, e.g. 3 iterations for 489 = 3 x 163, and an MJX evaluation is 1000 steps.)"""
+def evaluates_after(done: int, chunk: int, iterations: int, evaluations: int) -> bool:
+    """Whether the chunk that ends at iteration `done` is followed by an evaluation, for a run of
+    `evaluations` of them (config.num_evals): when it crosses a multiple of ceil(iterations /
+    evaluations), and at the end of the run. (Chunks can be short, e.g. 3 iterations for 489 =
+    3 x 163, and an MJX evaluation is up to 1000 steps.) Chunk ends are the only places, so a run
+    of fewer chunks than `evaluations` evaluates after every chunk."""
     every = max(1, -(-iterations // evaluations))
     return done == iterations or done // every > (done - chunk) // every
 
@@ -272,6 +314,7 @@ class Start:
     chunk: int  # iterations per compiled chunk
     checkpoint: Path | None = None  # the checkpoint it was restored from
     seconds: dict[str, float] = dataclasses.field(default_factory=dict)  # init's compile and run
+    cost_before: dict[str, float] = dataclasses.field(default_factory=dict)  # the checkpoint's (RunResult.cost)
 
 
 def fresh_start(vinit: InitFn, placement: Placement, chunk: int, options: dict[str, Any] | None) -> Start:
@@ -300,7 +343,10 @@ def restored_start(directory: Path, placement: Placement, iterations: int) -> St
             f"divide iteration {done} of {iterations}; allowed: a checkpoint of this run"
         )
     layout = placement.layout
-    return Start(layout.place(layout.pad(state), placement.shardings), done, [metrics], chunk, checkpoint)
+    cost = dict(manifest.get("extra", {}).get("cost", {}))
+    return Start(
+        layout.place(layout.pad(state), placement.shardings), done, [metrics], chunk, checkpoint, cost_before=cost
+    )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -354,6 +400,29 @@ def compile_programs(
     return Programs(chunk, step, finite, evaluate, seconds)
 
 
+def _compile_only(
+    config: PPOConfig,
+    trainer: Trainer,
+    vinit: InitFn,
+    placement: Placement,
+    checkpoints: CheckpointPlan | None,
+    chunk: int | None,
+    options: dict[str, Any] | None,
+) -> None:
+    """run_seeds' programs compiled and not run: the init (a fresh run's) and compile_programs for
+    the chunk length that run_seeds would choose (a resumed run's comes from its checkpoint)."""
+    found = ckpt.latest(checkpoints.directory) if checkpoints is not None and checkpoints.resume else None
+    if found is not None:
+        length = int(found[1]["chunk"])
+    else:
+        every = None if checkpoints is None else checkpoints.every
+        length = chunk or chunk_length(config.iterations, dividing=every)
+        jax.jit(vinit, out_shardings=placement.shardings).lower(placement.keys, placement.hparams).compile(options)
+    programs = compile_programs(config, trainer, placement, length, options)
+    if isinstance(programs.evaluate, _Deferred):
+        programs.evaluate.ready()
+
+
 def _evaluation_compiles_beside_the_run() -> bool:
     """Whether the first chunks start before the evaluation's program is ready: on a GPU the
     device runs them while the host finishes it (the first evaluation waits for it); on a CPU they
@@ -380,6 +449,10 @@ class _Deferred:
             self.idle_seconds = time.perf_counter() - begin
         return self._future.result()(*args)
 
+    def ready(self) -> None:
+        """Waits until the program is compiled."""
+        self._future.result()
+
 
 @dataclasses.dataclass(frozen=True)
 class InFlight:
@@ -390,19 +463,25 @@ class InFlight:
     metrics: dict[str, jax.Array]
     params_finite: jax.Array
     evaluated: dict[str, jax.Array] | None
+    eval_seconds: float = 0.0  # how long the evaluation after it took (0: none)
 
 
-def dispatch_chunk(programs: Programs, state: TrainState, done: int, keys: jax.Array, iterations: int) -> InFlight:
+def dispatch_chunk(
+    programs: Programs, state: TrainState, done: int, keys: jax.Array, iterations: int, evaluations: int
+) -> InFlight:
     """The chunk after iteration `done`, dispatched (not waited for), with the evaluation after it
-    when one is due (evaluates_after)."""
+    when one is due (evaluates_after). An evaluation is timed: the host waits for the chunk, runs
+    it and waits for its result (a few times per run; the wait for a program still compiling
+    counts as compile time, see _Deferred)."""
     state, metrics = programs.step(state)
     done += programs.chunk
-    evaluated = (
-        programs.evaluate(state, keys, jnp.int32(done))
-        if programs.evaluate is not None and evaluates_after(done, programs.chunk, iterations)
-        else None
-    )
-    return InFlight(done, state, metrics, programs.finite(state.params), evaluated)
+    evaluated, seconds = None, 0.0
+    if programs.evaluate is not None and evaluates_after(done, programs.chunk, iterations, evaluations):
+        jax.block_until_ready(state)
+        begin, waited = time.perf_counter(), getattr(programs.evaluate, "idle_seconds", 0.0)
+        evaluated = jax.block_until_ready(programs.evaluate(state, keys, jnp.int32(done)))
+        seconds = time.perf_counter() - begin - (getattr(programs.evaluate, "idle_seconds", 0.0) - waited)
+    return InFlight(done, state, metrics, programs.finite(state.params), evaluated, seconds)
 
 
 def host_metrics(
@@ -428,6 +507,11 @@ class Outcome:
     stop_reason: str | None  # None (ran to the end), "interrupted" or "diverged"
     diverged: dict[int, int]  # seed -> first bad iteration (1-based)
     stopped_groups: dict[int, GroupStop] = dataclasses.field(default_factory=dict)
+    eval_seconds: float = 0.0  # the evaluations' time (InFlight.eval_seconds), summed
+    evaluations: int = 0
+    eval_steps: int = 0  # the evaluations' loop steps, summed
+    checkpoint_seconds: float = 0.0  # the checkpoint writes' time
+    checkpoints: int = 0  # checkpoints written
 
 
 def run_chunks(
@@ -441,8 +525,11 @@ def run_chunks(
     should_stop: Callable[[], bool] | None = None,
     checkpoints: CheckpointPlan | None = None,
     groups: Sequence[Sequence[int]] | None = None,
+    evaluations: int = 20,
+    cost_so_far: Callable[[], dict[str, float]] | None = None,
 ) -> Outcome:
-    """Runs the chunks from `start` to `iterations`. The next chunk is dispatched before the
+    """Runs the chunks from `start` to `iterations`, with `evaluations` evaluations in all
+    (evaluates_after) where the programs evaluate. The next chunk is dispatched before the
     previous chunk's metrics are pulled to the host, so the device does not wait on the host; on
     the host each chunk's metrics are checked for NaN/Inf (a bad seed on any process stops every
     process after that chunk, dropping the chunk in flight and keeping the last checkpoint as it
@@ -453,13 +540,23 @@ def run_chunks(
     `groups` (a packed program's runs by configuration, as positions in `seeds`, whose entries
     are then unique labels) confines a NaN/Inf to its group: that group's results end at the
     chunk (`Outcome.stopped_groups`), and the run goes on until every group has stopped or the
-    end. A group already bad in a restored checkpoint's metrics counts as stopped where it went bad."""
+    end. A group already bad in a restored checkpoint's metrics counts as stopped where it went bad.
+
+    `cost_so_far()` (optional) is what the run has cost before the chunks' own evaluations and
+    checkpoints (RunResult.cost's keys); each checkpoint records it with those added, so that a
+    resumed run's cost covers every call."""
     layout = placement.layout
     groups = [list(range(len(seeds)))] if groups is None else [list(g) for g in groups]
     stopped = _stopped_before(start, groups, seeds) if len(groups) > 1 else {}
     local_seeds = list(seeds)[layout.local_block]
     every = None if checkpoints is None else checkpoints.every
-    save = None if checkpoints is None else _saver(checkpoints, layout, programs.chunk)
+    spent = {"eval_seconds": 0.0, "evaluations": 0, "eval_steps": 0, "checkpoint_seconds": 0.0, "checkpoints": 0}
+
+    def cost() -> dict[str, float]:
+        base = dict(cost_so_far()) if cost_so_far is not None else {}
+        return {**base, **{k: base.get(k, 0) + v for k, v in spent.items()}}
+
+    save = None if checkpoints is None else _saver(checkpoints, layout, programs.chunk, cost, spent)
     pieces, checkpoint, saved = list(start.pieces), start.checkpoint, start.done
     state, done = start.state, start.done
     final, final_done = start.state, start.done
@@ -470,8 +567,13 @@ def run_chunks(
             if should_stop is not None and sharding.any_process(should_stop()):
                 stop_reason = "interrupted"
             else:
-                dispatched = dispatch_chunk(programs, state, done, placement.keys, iterations)
+                dispatched = dispatch_chunk(programs, state, done, placement.keys, iterations, evaluations)
                 state, done = dispatched.state, dispatched.done
+                if dispatched.evaluated is not None:
+                    spent["eval_seconds"] += dispatched.eval_seconds
+                    spent["evaluations"] += 1
+                    # The loop ran as long as the longest episode of any seed (vmapped, it waits for all).
+                    spent["eval_steps"] += int(np.max(layout.host(dispatched.evaluated["eval_steps"])))
         if pending is not None:
             host = host_metrics(programs, pending, layout, len(local_seeds))
             pieces.append(host)
@@ -502,7 +604,7 @@ def run_chunks(
         pending = dispatched
     if stop_reason == "interrupted" and save is not None and final_done > saved:
         checkpoint = save(final, final_done, pieces)
-    return Outcome(final, final_done, pieces, checkpoint, stop_reason, diverged, stopped)
+    return Outcome(final, final_done, pieces, checkpoint, stop_reason, diverged, stopped, **spent)
 
 
 def _in_groups(label: int, chosen: Sequence[int], groups: list[list[int]], seeds: Sequence[int]) -> bool:
@@ -525,11 +627,20 @@ def _stopped_before(start: Start, groups: list[list[int]], seeds: Sequence[int])
     return out
 
 
-def _saver(plan: CheckpointPlan, layout: sharding.Layout, chunk: int) -> Callable[..., Path]:
-    """`save(state, done, pieces) -> checkpoint folder`: the unpadded state and the host metrics so far."""
+def _saver(
+    plan: CheckpointPlan,
+    layout: sharding.Layout,
+    chunk: int,
+    cost: Callable[[], dict[str, float]],
+    spent: dict[str, float],
+) -> Callable[..., Path]:
+    """`save(state, done, pieces) -> checkpoint folder`: the unpadded state and the host metrics so
+    far, with the run's `cost()` so far in the manifest; the write's time goes to
+    `spent["checkpoint_seconds"]`."""
 
     def save(state: TrainState, done: int, pieces: list[dict[str, np.ndarray]]) -> Path:
-        return ckpt.save(
+        begin = time.perf_counter()
+        folder = ckpt.save(
             plan.directory,
             layout.unpad(state),
             _joined(pieces),
@@ -537,7 +648,11 @@ def _saver(plan: CheckpointPlan, layout: sharding.Layout, chunk: int) -> Callabl
             chunk=chunk,
             run_config=plan.run_config,
             keep=plan.keep,
+            extra={"cost": cost()},
         )
+        spent["checkpoint_seconds"] += time.perf_counter() - begin
+        spent["checkpoints"] += 1
+        return folder
 
     return save
 
@@ -558,7 +673,8 @@ def run_seeds(
     packing: Packing | None = None,
     groups: Sequence[Sequence[int]] | None = None,
     while_compiling: Callable[[], None] | None = None,
-) -> RunResult:
+    compile_only: bool = False,
+) -> RunResult | None:
     """Trains every seed in one vmapped program; `hparams` (optional) has a leading seeds axis.
 
     `progress(iterations_done, metrics_of_chunk)` is called on the host after each chunk, and
@@ -575,7 +691,11 @@ def run_seeds(
     then repeat (each run's key is its seed's), and `RunResult.diverged` and `stopped_groups`
     name runs by position. `while_compiling()` (optional) is host work, such as importing the
     plotting library, done once before the first chunk: in a fresh run once the init is done, while
-    the chunk program still compiles in another thread and the host's second core is idle."""
+    the chunk program still compiles in another thread and the host's second core is idle.
+    `compile_only=True` compiles what this call would run (the init, the chunk of the run or of its
+    checkpoint, the guard and the evaluation) and returns None without running anything: with the
+    persistent compilation cache on, another process then finds them compiled
+    (experiments.precompile)."""
     trainer = make_trainer(config, env, packing)
     seeds = [int(s) for s in seeds]
     keys = seed_keys(seeds)
@@ -587,6 +707,9 @@ def run_seeds(
     begin = time.perf_counter()
     vinit = vmapped_init(trainer, hparams, setup)
     placement = place_run(vinit, keys, hparams, config.envs_per_seed, devices, env_shards)
+    if compile_only:
+        _compile_only(config, trainer, vinit, placement, checkpoints, chunk, options)
+        return None
     if checkpoints is not None and checkpoints.resume:
         start = restored_start(checkpoints.directory, placement, config.iterations)
         programs = compile_programs(config, trainer, placement, start.chunk, options)
@@ -616,6 +739,20 @@ def run_seeds(
     if progress is not None:
         progress(start.done, None)
     begin = time.perf_counter()
+
+    def cost_so_far() -> dict[str, float]:
+        before = start.cost_before
+        return {
+            "compile_seconds": before.get("compile_seconds", 0.0) + compile_seconds,
+            "run_seconds": before.get("run_seconds", 0.0) + time.perf_counter() - begin,
+            "eval_seconds": before.get("eval_seconds", 0.0),
+            "evaluations": before.get("evaluations", 0),
+            "eval_steps": before.get("eval_steps", 0),
+            "checkpoint_seconds": before.get("checkpoint_seconds", 0.0),
+            "checkpoints": before.get("checkpoints", 0),
+            "calls": before.get("calls", 0) + 1,
+        }
+
     end = run_chunks(
         programs,
         placement,
@@ -626,6 +763,8 @@ def run_seeds(
         should_stop=should_stop,
         checkpoints=checkpoints,
         groups=groups,
+        evaluations=config.num_evals,
+        cost_so_far=cost_so_far,
     )
     jax.block_until_ready(end.state)
     run_seconds = time.perf_counter() - begin
@@ -652,4 +791,10 @@ def run_seeds(
             g: dataclasses.replace(stop, state=None if stop.state is None else layout.unpad(stop.state))
             for g, stop in end.stopped_groups.items()
         },
+        eval_seconds=end.eval_seconds,
+        evaluations=end.evaluations,
+        eval_steps=end.eval_steps,
+        checkpoint_seconds=end.checkpoint_seconds,
+        checkpoints=end.checkpoints,
+        cost_before=start.cost_before,
     )

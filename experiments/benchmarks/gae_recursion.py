@@ -1,6 +1,6 @@
 """Per-iteration time of the Brax-preset trainer with its per-minibatch GAE recursion looped vs unrolled.
 
-    python -m experiments.bench_gae_recursion [--env ant] [--envs 4096] [--repeats 6]
+    python -m experiments.benchmarks.gae_recursion [--env ant] [--envs 4096] [--repeats 6]
 
 `ppo_jax.core.advantages.gae` unrolls recursions of up to `SHORT_RECURSION` steps (the Brax preset's
 unrolls of 5, recomputed in each of 128 minibatch losses per iteration); this times one whole

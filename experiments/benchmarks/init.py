@@ -1,7 +1,7 @@
 """Where an MJX program's init time goes: the brax/MJX import, then tracing, lowering, compiling and
 running the init of two programs on one task, one after the other in this process.
 
-    python -m experiments.bench_init [--task T] [--runs 12,6] [--full]
+    python -m experiments.benchmarks.init [--task T] [--runs 12,6] [--full]
 
 Default: the appendix's `--quick` setting (a tiny inverted pendulum; its Gaussian program packs 12
 runs, its Beta program 6), with the compilation cache off. `--full` uses the task's paper preset

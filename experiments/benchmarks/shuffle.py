@@ -1,6 +1,6 @@
 """The per-epoch shuffle timed: jax.random.permutation against ppo_jax.core.shuffle.permutation.
 
-    python -m experiments.bench_shuffle [--runs 60] [--sizes 32 512 2048] [--epochs 100] [--repeats 7]
+    python -m experiments.benchmarks.shuffle [--runs 60] [--sizes 32 512 2048] [--epochs 100] [--repeats 7]
 
 Each program draws `--epochs` permutations of each size for `--runs` vmapped runs, as the trainer's
 epochs do, inside one lax.scan. Both are compiled ahead of time and called once as a warm-up; the

@@ -1,6 +1,6 @@
 """Wall time of a whole `ppo-jax train` command: cold (no compilation cache), first (cache empty), warm (cache filled).
 
-    python -m experiments.bench_cli [--repeats 3] [-- ARGS for ppo-jax train]
+    python -m experiments.benchmarks.cli [--repeats 3] [-- ARGS for ppo-jax train]
 
 Default ARGS: the quick start's job (discrete-bandit, the three objectives, 20 seeds). Each
 measurement is a fresh process, so it includes Python and JAX start-up, tracing, compilation (cold)

@@ -1,0 +1,210 @@
+"""A sweep's programs compiled in processes of their own, side by side, into the persistent compilation cache.
+
+Tracing and lowering a program run Python code under one process's lock, so the threads of one
+process compile one program at a time whatever the host's cores (the appendix's humanoid programs,
+two in flight: 148-191 s each, against 60-80 s alone). Processes do not share that lock. Each one
+runs `python -m experiments.precompile SPEC`: it rebuilds its program from the program's record and
+calls experiments.sweep._run_program with compile_only=True, the code path of the run itself, so it
+compiles the same modules (init, chunk, guard, evaluation) for the same inputs, and the run finds
+them in the cache. The run still traces and lowers its programs (seconds, against tens of seconds
+of XLA's compile), and compiles those too small for the cache (under its 0.5 s threshold).
+
+    compiled = start(programs, processes, out, checkpoints_per_run, log, should_stop, count)
+    compiled.wait(index)   # once program `index`'s process has ended: {"seconds", "ok"}, or None
+    compiled.close()       # ends the processes still compiling (a stopped sweep)
+
+A process that fails costs nothing but its time: the run then compiles that program itself.
+
+Measured (docs/mujoco.md, "What the appendix costs"): on a 2-core CPU the run finds a bandit
+sweep's programs in the cache and its results are bit for bit those of a sweep that compiles in
+its threads; on an H100/H200 host of 16 cores, 15 processes compiled the appendix's 16 programs in
+241-286 s each side by side (one alone takes 50-120 s), but the runs found only their init programs
+in the cache: the chunk's and the evaluation's modules lowered to other computations in the run
+than in the compile process (their cache keys' computation hashes differ; the compile options
+agree). So it is off unless asked for (`--compile-processes N`).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Callable, Mapping
+from concurrent.futures import Future, ThreadPoolExecutor
+from pathlib import Path
+from typing import Any
+
+# Host memory one compiling process may take: MJX Humanoid's programs peak at a few GiB in XLA.
+MEMORY_PER_PROCESS = 6 << 30
+
+
+def cache_dir() -> str | None:
+    """The persistent compilation cache's folder, None when it is off."""
+    import jax
+
+    return jax.config.jax_compilation_cache_dir or None
+
+
+def most_processes(programs: int) -> int:
+    """The most compile processes worth starting for `programs` programs: one per program, at most
+    the host's cores less one (the run's own) and one per MEMORY_PER_PROCESS of its memory."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    try:
+        memory = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        memory = MEMORY_PER_PROCESS
+    return max(1, min(programs, cores - 1, memory // MEMORY_PER_PROCESS))
+
+
+class Precompiling:
+    """The compile processes of one sweep: `wait(index)` for a program's, `close()` to end them."""
+
+    def __init__(self, futures: Mapping[int, Future], procs: dict[int, subprocess.Popen], folder: Path | None):
+        self._futures = dict(futures)
+        self._procs = procs
+        self._folder = folder
+        self._closed = threading.Event()
+
+    def wait(self, index: int) -> dict[str, Any] | None:
+        """{"seconds": the process's wall time, "ok": whether it compiled} once program `index`'s
+        process has ended; None for a program that has none."""
+        from concurrent.futures import CancelledError
+
+        future = self._futures.get(index)
+        try:
+            return None if future is None else future.result()
+        except CancelledError:  # closed before it started
+            return None
+
+    def close(self) -> None:
+        """Ends the processes still running and removes their files."""
+        self._closed.set()
+        for future in self._futures.values():
+            future.cancel()
+        for proc in list(self._procs.values()):
+            if proc.poll() is None:
+                proc.terminate()
+        for proc in list(self._procs.values()):
+            try:
+                proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+        if self._folder is not None:
+            import shutil
+
+            shutil.rmtree(self._folder, ignore_errors=True)
+
+    @property
+    def closed(self) -> bool:
+        return self._closed.is_set()
+
+
+def start(
+    programs: Mapping[int, Any],
+    processes: int,
+    out: Path | None,
+    checkpoints_per_run: int | None,
+    log: Callable[[str], None],
+    should_stop: Callable[[], bool],
+    count: int,
+) -> Precompiling:
+    """Starts compiling `programs` (index -> experiments.sweep.Program), `processes` at a time in
+    index order (0: none)."""
+    if processes < 1 or not programs:
+        return Precompiling({}, {}, None)
+    cache = cache_dir()
+    if cache is None:
+        log("  compile processes need the persistent compilation cache (PPO_JAX_CACHE=0 turns it off): none started")
+        return Precompiling({}, {}, None)
+    processes = min(processes, most_processes(len(programs)))
+    log(f"  compiling {len(programs)} program(s) in {processes} process(es) of their own, into the cache")
+    kept = os.environ.get("PPO_JAX_PRECOMPILE_LOGS")  # a folder that keeps the processes' specs and logs
+    folder = Path(kept) if kept else Path(tempfile.mkdtemp(prefix="ppo-jax-precompile-"))
+    folder.mkdir(parents=True, exist_ok=True)
+    env = dict(os.environ, PPO_JAX_CACHE=cache, XLA_PYTHON_CLIENT_PREALLOCATE="false")
+    procs: dict[int, subprocess.Popen] = {}
+    compiling = Precompiling({}, procs, None if kept else folder)
+
+    def compile_one(index: int, program: Any) -> dict[str, Any]:
+        if compiling.closed or should_stop():
+            return {"seconds": 0.0, "ok": False}
+        spec = folder / f"{index}.json"
+        spec.write_text(json.dumps(_spec(index, program, out, checkpoints_per_run, count)))
+        begin = time.perf_counter()
+        with open(folder / f"{index}.log", "wb") as output:
+            proc = subprocess.Popen(
+                [sys.executable, "-m", "experiments.precompile", str(spec)],
+                env=env,
+                stdout=output,
+                stderr=subprocess.STDOUT,
+            )
+            procs[index] = proc
+            code = proc.wait()
+        seconds = time.perf_counter() - begin
+        if code != 0 and not compiling.closed:
+            last = _last_line(folder / f"{index}.log")
+            log(f"  [{index + 1}/{count}] {program.id}: compile process failed (exit {code}: {last}); compiling here")
+        return {"seconds": seconds, "ok": code == 0}
+
+    pool = ThreadPoolExecutor(max_workers=processes, thread_name_prefix="precompile")
+    compiling._futures = {i: pool.submit(compile_one, i, program) for i, program in sorted(programs.items())}
+    pool.shutdown(wait=False)
+    return compiling
+
+
+def _spec(index: int, program: Any, out: Path | None, checkpoints_per_run: int | None, count: int) -> dict[str, Any]:
+    return {
+        "index": index,
+        "count": count,
+        "program": program.record(),
+        "vmapped": program.vmapped,
+        "out": None if out is None else str(Path(out).absolute()),
+        "checkpoints_per_run": checkpoints_per_run,
+    }
+
+
+def _last_line(path: Path) -> str:
+    try:
+        lines = [line for line in path.read_text(errors="replace").splitlines() if line.strip()]
+    except OSError:
+        return "no output"
+    return lines[-1][:200] if lines else "no output"
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`python -m experiments.precompile SPEC`: compile the program SPEC describes (see `start`)."""
+    from experiments.sweep import Configuration, Program, _run_program
+    from ppo_jax.core.config import ConfigError
+    from ppo_jax.run.runtime import configure_runtime
+
+    args = sys.argv[1:] if argv is None else argv
+    spec = json.loads(Path(args[0]).read_text())
+    configure_runtime()
+    record = spec["program"]
+    program = Program(
+        tuple(Configuration.from_dict(c) for c in record["configurations"]), record["env_params"], spec["vmapped"]
+    )
+    out = None if spec["out"] is None else Path(spec["out"])
+    try:
+        _run_program(
+            spec["index"],
+            program,
+            spec["count"],
+            lambda line: None,
+            lambda: False,
+            out,
+            spec["checkpoints_per_run"],
+            compile_only=True,
+        )
+    except ConfigError as err:
+        print(f"ppo-jax: {err}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
