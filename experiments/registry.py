@@ -33,6 +33,7 @@ EXPERIMENTS: dict[str, str] = {
     "reward-scaling": "experiments.reward_scaling",
     "advantage-normalization": "experiments.advantage_normalization",
     "mujoco-appendix": "experiments.mujoco_appendix",
+    "reward-landscapes": "experiments.reward_landscapes",
 }
 
 
