@@ -1,4 +1,4 @@
-"""reward-landscapes: one env step's reward against the action, on initial states of the MJX tasks (the paper's Fig. 3).
+"""reward-landscapes: one env step's reward against the action, on initial states of the MJX tasks (the paper's Fig. 4).
 
 Set-up: for each task, `--seeds` initial states (state k is `env.reset(jax.random.key(k))`, the key
 `ppo_jax.seed_keys` gives seed k) and the reward of one `env.step` (the trainer's own step:
@@ -384,7 +384,8 @@ def claims(result: SweepResult) -> list[Claim]:
             '"most reward landscapes are smooth"',
             f"{n - len(rough)} of {n} tasks" + (f"; roughest: {roughest}" if n else ""),
             most(n - len(rough)),
-            f"most: more than half; smooth: roughness <= {SMOOTH_MAX:g} (largest |second difference| / range)",
+            f"most: more than half; smooth: roughness <= {SMOOTH_MAX:g} "
+            "(the largest absolute second difference over the range)",
             "Not smooth: "
             + ", ".join(f"{name} ({_states_failing(values[name], 'smooth')})" for name in rough)
             + ": a contact that starts or ends within the step makes the reward jump.",
