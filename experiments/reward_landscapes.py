@@ -60,7 +60,7 @@ DESCRIPTION = (
 SPAN = 1.5  # half-widths of the action box either side of its centre
 GRID = 61  # points per axis: 41 inside the bounds
 QUICK_GRID = 13  # 9 inside the bounds
-QUICK_TASK = "reacher"  # two action dimensions (both grids) and an action-dependent reward; compiles in ~20 s
+QUICK_TASK = "reacher"  # two action dims (both grids), an action-dependent reward; compiles in 20-55 s on 2 cores
 CHUNK = 512  # actions per call of a task's program (x the states): bounds the vmapped MJX data in memory
 STATES, QUICK_STATES = 5, 2
 SMOOTH_MAX = 0.1
@@ -101,6 +101,7 @@ def offsets(grid: int) -> np.ndarray:
 
 
 def inside(offset: np.ndarray) -> np.ndarray:
+    """Which grid points lie within the bounds (the float32 grid puts the bounds within 1e-6 of +-1)."""
     return np.abs(offset) <= 1.0 + 1e-6
 
 
