@@ -12,6 +12,7 @@ This module imports no JAX: the CLI validates input with it before anything is i
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import json
 import math
 import types
@@ -231,7 +232,18 @@ class PPOConfig:
         """Environment steps per seed over the whole run."""
         return self.iterations * self.batch_size
 
+    def __post_init__(self):
+        for name, hint in _config_hints().items():
+            value = getattr(self, name)
+            plain = python_value(value, hint)
+            if plain is not value:
+                object.__setattr__(self, name, plain)
+
     def replace(self, **changes: Any) -> PPOConfig:
+        """A copy with `changes`; an unknown key is a ConfigError naming it and its closest match."""
+        unknown = sorted(set(changes) - set(_config_hints()))
+        if unknown:
+            raise unknown_key_error(unknown[0], _config_hints(), "config key")
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict[str, Any]:
@@ -246,7 +258,7 @@ class PPOConfig:
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(data) - known)
         if unknown:
-            raise ConfigError(f"unknown config key {unknown[0]!r}; allowed: {', '.join(sorted(known))}")
+            raise unknown_key_error(unknown[0], sorted(known), "config key")
         values = dict(data)
         for name in ("hidden_sizes", "value_hidden_sizes"):
             if values.get(name) is not None:
@@ -341,6 +353,68 @@ def check_seeds(seeds: int) -> None:
         raise ConfigError(f"--seeds {seeds} is invalid; allowed: an integer in [1, {MAX_SEEDS}]")
 
 
+def unknown_key_error(key: str, known: Any, what: str = "key", prefix: str = "", of: str = "") -> ConfigError:
+    """The one-line error for an unknown `key` (of `of`, e.g. an environment) among `known` (names
+    without `prefix`), naming the closest known one when there is one (`clipeps` -> `clip_eps`),
+    then every allowed one."""
+    known = list(known)
+    close = difflib.get_close_matches(str(key), known, n=1, cutoff=0.6)
+    hint = f" (did you mean {prefix + close[0]!r}?)" if close else ""
+    listing = ", ".join(prefix + k for k in known) or "(none)"
+    where = f" of {of}" if of else ""
+    return ConfigError(f"unknown {what} {prefix + str(key)!r}{where}{hint}; allowed: {listing}")
+
+
+def python_value(value: Any, hint: Any) -> Any:
+    """`value` as the Python type a field of type `hint` holds, where it is a numpy or JAX scalar
+    (np.int64(5) -> 5, np.float32(0.1) -> its float, np.bool_ -> bool) or, for a tuple field, a
+    list or array (elements converted alike); anything else is returned as it is (the type check
+    of `validate` judges it). A config of Python values stays hashable and JSON clean."""
+    if type(value) in (int, float, bool, str, type(None)):
+        return value
+    origin = typing.get_origin(hint)
+    if origin is tuple:
+        if isinstance(value, (list, tuple)) or _is_array(value):
+            element = typing.get_args(hint)[0]
+            return tuple(python_value(v, element) for v in (value.tolist() if _is_array(value) else value))
+        return value
+    if origin in (typing.Union, types.UnionType):
+        for arg in typing.get_args(hint):
+            if arg is not type(None):
+                plain = python_value(value, arg)
+                if plain is not value:
+                    return plain
+        return value
+    if _is_array(value) and getattr(value, "ndim", None) == 0:
+        import numpy as np
+
+        try:
+            scalar = np.asarray(value)[()]
+        except Exception:  # e.g. a tracer: left as it is, for the type check to name
+            return value
+        if scalar.dtype.kind == "f" and scalar.dtype.itemsize < 8:
+            # The shortest decimal that rounds to this float32 (np.float32(0.1) -> 0.1, not
+            # 0.10000000149011612): the same float32 in the program, a clean number in config.json.
+            return float(str(scalar))
+        return scalar.item()
+    return value
+
+
+def _is_array(value: Any) -> bool:
+    """A numpy scalar or array, or a JAX array (anything array-like with a dtype and .item), not a builtin."""
+    return hasattr(value, "dtype") and hasattr(value, "item") and hasattr(value, "ndim")
+
+
+_HINTS: dict[str, Any] = {}
+
+
+def _config_hints() -> dict[str, Any]:
+    """PPOConfig's field types, resolved once (get_type_hints is slow, and configs are made often)."""
+    if not _HINTS:
+        _HINTS.update(typing.get_type_hints(PPOConfig))
+    return _HINTS
+
+
 def _choice(name: str, value: Any, allowed: tuple[str, ...]) -> None:
     if value not in allowed:
         raise ConfigError(f"{name}={value!r} is not known; allowed: {', '.join(allowed)}")
@@ -388,7 +462,9 @@ def _describe(hint: Any) -> str:
     if hint is type(None):
         return "none"
     if origin is tuple:
-        return f"a comma-separated list of {_describe(typing.get_args(hint)[0])}s"
+        element = typing.get_args(hint)[0]
+        plural = {bool: "true/false values", int: "integers", float: "numbers", str: "strings"}
+        return f"a comma-separated list of {plural.get(element, str(element))}"
     return {bool: "true/false", int: "an integer", float: "a number", str: "a string"}.get(hint, str(hint))
 
 
@@ -446,8 +522,7 @@ def apply_overrides(obj: Any, overrides: Mapping[str, str], *, prefix: str = "")
     changes = {}
     for key, text in overrides.items():
         if key not in hints:
-            listing = ", ".join(prefix + k for k in known) or "(none)"
-            raise ConfigError(f"unknown key {prefix + key!r}; allowed: {listing}")
+            raise unknown_key_error(key, known, "key", prefix)
         changes[key] = parse_value(prefix + key, text, hints[key])
     return dataclasses.replace(obj, **changes)
 

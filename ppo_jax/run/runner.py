@@ -32,6 +32,7 @@ from __future__ import annotations
 import concurrent.futures
 import dataclasses
 import math
+import operator
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -41,7 +42,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ppo_jax.core.config import PPOConfig
+from ppo_jax.core.config import ConfigError, PPOConfig
 from ppo_jax.core.packing import Packing
 from ppo_jax.core.train import Hyperparams, Trainer, TrainState, make_trainer
 from ppo_jax.run import checkpoint as ckpt
@@ -213,8 +214,22 @@ def _at_chunk_end(evaluated: dict[str, np.ndarray] | None, chunk: int, seeds: in
 
 
 def seed_keys(seeds: Sequence[int]) -> jax.Array:
-    """One key per seed: seed k gets `jax.random.key(k)`, alone or in a batch."""
-    return jax.vmap(jax.random.key)(jnp.asarray(list(seeds), dtype=jnp.uint32))
+    """One key per seed: seed k gets `jax.random.key(k)`, alone or in a batch. `seeds` is a
+    sequence (`range(10)`: seeds 0..9); a bare integer is refused rather than guessed at (seed n
+    alone, or n seeds?), as is a seed outside [0, 2^32)."""
+    if isinstance(seeds, (int, np.integer)):
+        raise ConfigError(
+            f"seeds={seeds!r} is one integer; allowed: a sequence of seeds, e.g. range({seeds}) "
+            f"for seeds 0 .. {int(seeds) - 1} or [{seeds}] for seed {seeds} alone"
+        )
+    try:
+        listed = list(seeds)
+        values = [operator.index(s) for s in listed if not isinstance(s, (bool, np.bool_))]
+    except TypeError:
+        listed, values = [None], []
+    if not listed or len(values) != len(listed) or not all(0 <= s < 2**32 for s in values):
+        raise ConfigError(f"seeds={seeds!r} is invalid; allowed: a sequence of one or more integers in [0, 2^32)")
+    return jax.vmap(jax.random.key)(jnp.asarray(values, dtype=jnp.uint32))
 
 
 # ---- the pieces of a run, in the order run_seeds uses them ------------------------------------------
