@@ -30,14 +30,21 @@ def _require(ok: bool, message: str) -> None:
         raise ConfigError(message)
 
 
-def _require_noise(noise: float) -> None:
-    _require(math.isfinite(noise) and noise >= 0, f"env.noise={noise} is invalid; allowed: a finite number >= 0")
+# The messages name a parameter as `NAME: key=value`, which reads right from Python
+# (envs.make("single-peak", noise=-1)) and from the CLI (--set env.noise=-1) alike.
 
 
-def _require_bounds(low: float, high: float) -> None:
+def _require_noise(env: Any) -> None:
     _require(
-        math.isfinite(low) and math.isfinite(high) and low < high,
-        f"env.low={low}, env.high={high} are invalid; allowed: finite low < high",
+        math.isfinite(env.noise) and env.noise >= 0,
+        f"{env.name}: noise={env.noise} is invalid; allowed: a finite number >= 0",
+    )
+
+
+def _require_bounds(env: Any) -> None:
+    _require(
+        math.isfinite(env.low) and math.isfinite(env.high) and env.low < env.high,
+        f"{env.name}: low={env.low}, high={env.high} are invalid; allowed: finite low < high",
     )
 
 
@@ -78,11 +85,12 @@ class SinglePeak(_ConstantObservationBandit):
     name = "single-peak"
 
     def __post_init__(self):
-        _require_noise(self.noise)
-        _require_bounds(self.low, self.high)
+        _require_noise(self)
+        _require_bounds(self)
         _require(
             self.peak_low < self.peak_high,
-            f"env.peak_low={self.peak_low}, env.peak_high={self.peak_high} are invalid; allowed: peak_low < peak_high",
+            f"{self.name}: peak_low={self.peak_low}, peak_high={self.peak_high} are invalid; "
+            "allowed: peak_low < peak_high",
         )
 
     @property
@@ -102,8 +110,8 @@ class DoublePeak(_ConstantObservationBandit):
     name = "double-peak"
 
     def __post_init__(self):
-        _require_noise(self.noise)
-        _require_bounds(self.low, self.high)
+        _require_noise(self)
+        _require_bounds(self)
 
     @property
     def action_space(self) -> Box:
@@ -129,8 +137,10 @@ class DiscreteBandit(_ConstantObservationBandit):
     name = "discrete-bandit"
 
     def __post_init__(self):
-        _require(self.num_actions >= 2, f"env.num_actions={self.num_actions} is invalid; allowed: an integer >= 2")
-        _require_noise(self.noise)
+        _require(
+            self.num_actions >= 2, f"{self.name}: num_actions={self.num_actions} is invalid; allowed: an integer >= 2"
+        )
+        _require_noise(self)
 
     @property
     def action_space(self) -> Discrete:
@@ -182,9 +192,14 @@ class ContextualBandit(Env):
     name = "contextual-bandit"
 
     def __post_init__(self):
-        _require(self.num_contexts >= 1, f"env.num_contexts={self.num_contexts} is invalid; allowed: an integer >= 1")
-        _require(self.num_actions >= 2, f"env.num_actions={self.num_actions} is invalid; allowed: an integer >= 2")
-        _require_noise(self.noise)
+        _require(
+            self.num_contexts >= 1,
+            f"{self.name}: num_contexts={self.num_contexts} is invalid; allowed: an integer >= 1",
+        )
+        _require(
+            self.num_actions >= 2, f"{self.name}: num_actions={self.num_actions} is invalid; allowed: an integer >= 2"
+        )
+        _require_noise(self)
 
     @property
     def observation_size(self) -> int:

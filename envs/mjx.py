@@ -44,11 +44,13 @@ class MJXTask(Env):
 
     def __post_init__(self):
         if self.episode_length < 1:
-            raise ConfigError(f"env.episode_length={self.episode_length} is invalid; allowed: an integer >= 1")
+            raise ConfigError(f"{self.name}: episode_length={self.episode_length} is invalid; allowed: an integer >= 1")
         for key in ("solver_iterations", "ls_iterations"):
             value = getattr(self, key)
             if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
-                raise ConfigError(f"env.{key}={value!r} is invalid; allowed: an integer >= 1, or none (brax's)")
+                raise ConfigError(
+                    f"{self.name}: {key}={value!r} is invalid; allowed: an integer >= 1, or none (brax's)"
+                )
 
     @property
     def max_episode_steps(self) -> int:

@@ -91,7 +91,7 @@ class PlaygroundTask(Env):
     def __post_init__(self):
         if self.episode_length < 0:
             raise ConfigError(
-                f"env.episode_length={self.episode_length} is invalid; allowed: an integer >= 1, "
+                f"{self.name}: episode_length={self.episode_length} is invalid; allowed: an integer >= 1, "
                 "or 0 for the task's own (1000)"
             )
 

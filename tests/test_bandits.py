@@ -296,8 +296,11 @@ def test_env_parameter_validation():
     assert ppo_jax.ConfigError is envs.registry.ConfigError
     with pytest.raises(ppo_jax.ConfigError, match="num_actions"):
         envs.make("discrete-bandit", num_actions=1)
-    with pytest.raises(ppo_jax.ConfigError, match="env.bogus"):
+    # From Python the messages spell parameters as Python does (no CLI `env.` prefix).
+    with pytest.raises(ppo_jax.ConfigError, match="^unknown parameter .bogus. of discrete-bandit; allowed: num_"):
         envs.make("discrete-bandit", bogus=3)
+    with pytest.raises(ppo_jax.ConfigError, match=r"'peak' of single-peak \(did you mean 'peak_low'\?\)"):
+        envs.make("single-peak", peak=-1.0)
     with pytest.raises(ppo_jax.ConfigError, match="low"):
         envs.make("single-peak", low=1.0, high=1.0)
     with pytest.raises(ppo_jax.ConfigError, match="low"):
@@ -306,7 +309,7 @@ def test_env_parameter_validation():
         envs.make("double-peak", noise=-0.1)
     for name in ("single-peak", "double-peak", "discrete-bandit", "contextual-bandit"):
         for bad in (float("inf"), float("nan")):  # inf passes a bare ">= 0" check
-            with pytest.raises(ppo_jax.ConfigError, match="env.noise=.*finite"):
+            with pytest.raises(ppo_jax.ConfigError, match=f"^{name}: noise=.*finite"):
                 envs.make(name, noise=bad)
     with pytest.raises(ppo_jax.ConfigError, match="low"):
         envs.make("single-peak", low=-float("inf"))

@@ -223,7 +223,7 @@ def test_brax_settings_take_the_batch_shape_of_the_config_and_the_rest_of_the_pr
         (["bench", "double-peak", "--brax-seeds", "2"], "--brax-seeds 2 needs --vs-brax"),
         (["bench", "ant", "--vs-brax", "--brax-seeds", "0"], "--brax-seeds 0 is invalid; allowed: an integer >= 1"),
         (["bench", "ant", "--vs-brax", "--brax-seeds", "x"], "--brax-seeds: invalid int value: 'x'"),
-        (["bench", "hopper", "--preset", "fast"], "--preset 'fast' does not apply"),
+        (["bench", "hopper", "--preset", "fast"], "preset 'fast' does not apply to hopper"),
         (["bench", "double-peak", "--envs", "3", "--set", "minibatches=2"], "not divisible into minibatches"),
     ],
 )

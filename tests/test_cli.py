@@ -51,7 +51,8 @@ ERRORS = {
     "unknown env key": (DB + ["--set", "env.arms=10"], ["'env.arms'"]),
     "lr not a number": (DB + ["--set", "lr=abc"], ["lr=", "'abc'"]),
     "num_actions not an integer": (DB + ["--set", "env.num_actions=1.5"], ["env.num_actions=", "'1.5'"]),
-    "num_actions too small": (DB + ["--set", "env.num_actions=1"], ["env.num_actions=1"]),
+    # An env's own check names the parameter as Python and the CLI both read it: "NAME: key=value".
+    "num_actions too small": (DB + ["--set", "env.num_actions=1"], ["discrete-bandit: num_actions=1"]),
     "lr zero": (DB + ["--set", "lr=0"], ["lr=0"]),
     "lr negative": (DB + ["--set", "lr=-1"], ["lr=-1"]),
     "lr nan": (DB + ["--set", "lr=nan"], ["lr=nan"]),
@@ -72,7 +73,7 @@ ERRORS = {
     ),
     "iterations zero": (DB + ["--iterations", "0"], ["--iterations 0"]),
     "total-steps below one batch": (DB + ["--total-steps", "10"], ["--total-steps 10"]),
-    "single-peak low >= high": (SP + ["--set", "env.low=2"], ["env.low=2"]),
+    "single-peak low >= high": (SP + ["--set", "env.low=2"], ["single-peak: low=2.0"]),
     "unknown flag": (DB + ["--bogus"], ["--bogus"]),
     "missing env": (["train"], ["env"]),
     "unknown command": (["fly"], ["'fly'"]),

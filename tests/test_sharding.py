@@ -175,10 +175,13 @@ def test_padding_keeps_two_seeds_per_device_unless_the_run_has_one():
     assert sharding.make_layout(1, 32, 1).padded_seeds == 1
     assert sharding.make_layout(3, 32, 1).padded_seeds == 3
     assert sharding.make_layout(3, 32).describe()["axes"] == {"seeds": 1, "envs": 1}
-    with pytest.raises(ConfigError, match=r"--devices 2 is invalid; allowed: an integer in \[1, 1\]"):
+    # From Python the argument is spelled as Python passes it; the CLI passes its own flag.
+    with pytest.raises(ConfigError, match=r"^devices=2 is invalid; allowed: an integer in \[1, 1\]"):
         sharding.make_layout(3, 32, 2)
-    with pytest.raises(ConfigError, match="--devices 0 is invalid"):
+    with pytest.raises(ConfigError, match="^devices=0 is invalid"):
         sharding.check_devices(0)
+    with pytest.raises(ConfigError, match="^--devices 0 is invalid"):
+        sharding.check_devices(0, flag="--devices ")
     assert sharding.device_counts() == [1]
 
 

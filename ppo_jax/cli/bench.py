@@ -170,7 +170,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     from ppo_jax.io import atomic
     from ppo_jax.run import bench, sharding
 
-    sharding.check_devices(max(plan["devices"], default=None))
+    sharding.check_devices(max(plan["devices"], default=None), flag="--devices ")
     from ppo_jax.run.runtime import configure_runtime
 
     configure_runtime()

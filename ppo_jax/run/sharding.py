@@ -277,14 +277,15 @@ def device_counts(limit: int | None = None) -> list[int]:
     return counts + [total]
 
 
-def check_devices(devices: int | None) -> int:
-    """The number of local devices a run uses; ConfigError for a count this host lacks."""
+def check_devices(devices: int | None, flag: str = "devices=") -> int:
+    """The number of local devices a run uses; ConfigError for a count this host lacks, spelled
+    as the caller gave it (`flag`: `devices=` from Python, the CLI's `--devices `)."""
     available = local_device_count()
     if devices is None:
         return available
     if type(devices) is not int or not 1 <= devices <= available:
         raise ConfigError(
-            f"--devices {devices!r} is invalid; allowed: an integer in [1, {available}] "
+            f"{flag}{devices!r} is invalid; allowed: an integer in [1, {available}] "
             f"(the local devices this process sees)"
         )
     return devices
