@@ -1,5 +1,5 @@
-"""Environments behind one functional interface (`envs.base`), looked up by CLI name (`envs.registry`)."""
+"""Environments behind one functional interface (`envs.base`), looked up by name (`envs.registry`)."""
 
-from envs.registry import ENVS, get_spec, make
+from envs.registry import ENVS, EnvSpec, get_spec, make, register
 
-__all__ = ["ENVS", "get_spec", "make"]
+__all__ = ["ENVS", "EnvSpec", "get_spec", "make", "register"]

@@ -79,6 +79,13 @@ class Env:
         return {}
 
 
+def sample_task(env: Any, key: jax.Array) -> Any:
+    """`env.sample_task(key)`, or () for an environment without one (sample_task is optional: an
+    environment with nothing drawn per run may leave it out)."""
+    draw = getattr(env, "sample_task", None)
+    return () if draw is None else draw(key)
+
+
 def run_task(env_state: State) -> Any:
     """The run's task from a seed's batch of env states ([N, ...]): every env holds the same one."""
     return jax.tree_util.tree_map(lambda x: x[0], env_state.task)

@@ -29,6 +29,7 @@ _EXPORTS = {
     "run_packed": "ppo_jax.run.packed",
     "seed_keys": "ppo_jax.run.runner",
     "load_run": "ppo_jax.io.results",
+    "save_run": "ppo_jax.io.run_writer",
     "Policy": "ppo_jax.io.policies",
     "load_policy": "ppo_jax.io.policies",
     "load_policies": "ppo_jax.io.policies",

@@ -1,14 +1,21 @@
 """`ppo-jax eval DIR`: the saved policy of every seed run for whole episodes, all seeds vmapped in one program.
 
-    ppo-jax eval DIR [--episodes N] [--deterministic | --stochastic] [--eval-seed S]
+    ppo-jax eval DIR [--episodes N] [--deterministic | --stochastic] [--eval-seed S] [--overwrite]
 
 Each seed's policy (DIR/policies/, see ppo_jax.io.policies) runs N fresh episodes (N eval envs, one
 episode each) on the environment and task it was trained on, with ppo_jax.core.evaluation; prints per
 seed the mean return with its 95% t-interval over the episodes, and over seeds the mean of the
-seed means with its 95% interval; writes DIR/eval.json. A folder of several configurations
-(`train --objective all`) is evaluated run by run. Actions are deterministic by default (the
+seed means with its 95% interval; writes DIR/eval.json. Actions are deterministic by default (the
 family's mean or mode); `--stochastic` samples. Episode keys are `fold_in(key(S), seed)`, so a
 seed's result does not depend on which other seeds the run holds.
+
+DIR is a run folder, or any folder holding run folders at any depth (a several-configuration
+run, a folder of runs, of those ...), each evaluated in turn. The search does not enter a run
+folder (its policies/, checkpoints/ hold no runs), hidden folders (the temporaries of atomic
+writes, a run being written beside the one it replaces) or links to folders (no cycles); a run
+folder without saved policies (one that diverged, or stopped before its first chunk ended) is
+named and skipped. An existing eval.json is replaced, and the command says what it held; one of
+the same policies with more episodes per seed than --episodes is kept unless --overwrite.
 
 Bad input ends in one line, exit 2, before anything is compiled.
 """
@@ -46,23 +53,77 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     )
     mode.add_argument("--stochastic", dest="deterministic", action="store_false", help="sample the policy")
     p.add_argument("--eval-seed", type=int, default=0, help="PRNG seed of the evaluation episodes (default 0)")
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace an eval.json of the same policies that holds more episodes per seed than --episodes",
+    )
     p.set_defaults(func=cmd_eval)
 
 
-def run_folders(directory: Path) -> list[Path]:
-    """The run folders to evaluate: DIR itself, or its runs (a several-configuration run); raises
-    run_folder.RunFolderError (policies.PolicyError where DIR holds no policies)."""
+def run_folders(directory: Path) -> tuple[list[Path], list[Path]]:
+    """(the run folders to evaluate, the run folders without saved policies): DIR itself, or every
+    run folder under it at any depth, in path order (see the module's docstring for what the
+    search skips); raises run_folder.RunFolderError (policies.PolicyError where none has policies)."""
+    import os
+
     from ppo_jax.io import policies, run_folder
 
     directory = Path(directory)
     try:
         policies.read_manifest(directory)
-        return [directory]
-    except run_folder.RunFolderError:
-        runs = run_folder.sub_runs(directory, f"{policies.FOLDER}/{policies.MANIFEST_FILE}")
-        if not runs:
+        return [directory], []
+    except run_folder.RunFolderError as err:
+        if not directory.is_dir():
             raise
-        return runs
+        first_error = err
+    found, without = [], []
+    manifest = Path(policies.FOLDER) / policies.MANIFEST_FILE
+    for here, subfolders, _ in os.walk(directory, onerror=None, followlinks=False):
+        here = Path(here)
+        if here != directory and (here / manifest).is_file():
+            found.append(here)
+        elif here != directory and (here / run_folder.CONFIG).is_file():
+            without.append(here)
+        else:
+            subfolders[:] = sorted(d for d in subfolders if not d.startswith("."))
+            continue
+        subfolders[:] = []  # a run folder holds no runs
+    if not found:
+        raise first_error
+    return sorted(found), sorted(without)
+
+
+def what_it_replaces(folder: Path, manifest: dict[str, Any], episodes: int, overwrite: bool) -> str | None:
+    """What `folder`'s existing eval.json holds, said in a few words (None where there is none);
+    ConfigError where it evaluated the same policies with more episodes per seed than `episodes`
+    and not `overwrite`."""
+    import json
+
+    from ppo_jax.io import run_folder
+
+    path = folder / run_folder.EVAL
+    if not path.is_file():
+        return None
+    try:
+        old = json.loads(path.read_text())
+        held = (
+            f"{old['episodes']} {'deterministic' if old['deterministic'] else 'stochastic'} episode(s) per seed "
+            f"(eval seed {old['eval_seed']}) after {old['iterations_done']} iterations"
+        )
+    except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError):
+        return f"an unreadable {run_folder.EVAL}"
+    ppo = manifest.get("ppo", {})
+    now = dict(manifest, objective=ppo.get("objective"), policy=ppo.get("policy"))
+    same = all(old.get(k) == now.get(k) for k in ("env", "objective", "policy", "seeds", "iterations_done"))
+    if not same:
+        return f"{held} of other policies (stale)"
+    if isinstance(old["episodes"], int) and old["episodes"] > episodes and not overwrite:
+        raise ConfigError(
+            f"{str(path)!r} holds {old['episodes']} episodes per seed of these policies, more than "
+            f"--episodes {episodes}; allowed: --episodes {old['episodes']} or more, or --overwrite to replace it"
+        )
+    return held
 
 
 def evaluate_run(run_dir: Path, episodes: int, deterministic: bool, eval_seed: int) -> dict[str, Any]:
@@ -124,7 +185,7 @@ def evaluate_run(run_dir: Path, episodes: int, deterministic: bool, eval_seed: i
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    from ppo_jax.io import atomic, policies
+    from ppo_jax.io import atomic, policies, run_folder
     from ppo_jax.io.stats import format_ci
     from ppo_jax.run import runtime
 
@@ -132,13 +193,20 @@ def cmd_eval(args: argparse.Namespace) -> int:
         raise ConfigError(f"--episodes {args.episodes} is invalid; allowed: an integer in [1, {MAX_EPISODES}]")
     if not 0 <= args.eval_seed < 2**32:
         raise ConfigError(f"--eval-seed {args.eval_seed} is invalid; allowed: an integer in [0, 2^32)")
-    folders = run_folders(Path(args.dir))
+    folders, without = run_folders(Path(args.dir))
+    replaced = {}
     for folder in folders:  # every input error before the first compile
-        policies.rebuild(policies.read_manifest(folder))
+        manifest = policies.read_manifest(folder)
+        policies.rebuild(manifest)
+        replaced[folder] = what_it_replaces(folder, manifest, args.episodes, bool(getattr(args, "overwrite", False)))
+    for folder in without:
+        print(f"{folder}: skipped, a run without saved policies (it diverged, or stopped before its first chunk)")
     runtime.configure_runtime()
     for folder in folders:
         report = evaluate_run(folder, args.episodes, args.deterministic, args.eval_seed)
-        atomic.write_json(folder / "eval.json", report)
+        atomic.write_json(folder / run_folder.EVAL, report)
+        if replaced[folder]:
+            print(f"{folder / run_folder.EVAL} replaced; it held {replaced[folder]}")
         mode = "deterministic" if args.deterministic else "stochastic"
         print(
             f"{folder}: {report['env']}, {report['objective']} / {report['policy']}, {args.episodes} "
@@ -152,7 +220,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         rows.append((f"all {len(report['seeds'])}", format_ci(*report["mean_return_over_seeds_ci95"]), ""))
         print_table(("seed", "return (mean [95% CI])", "episode length"), rows)
         print(
-            f"wrote {folder / 'eval.json'} (compile {report['compile_seconds']:.1f} s, "
+            f"wrote {folder / run_folder.EVAL} (compile {report['compile_seconds']:.1f} s, "
             f"run {report['run_seconds']:.2f} s)\n"
         )
     return 0

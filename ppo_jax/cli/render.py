@@ -53,7 +53,7 @@ def cmd_render(args: argparse.Namespace) -> int:
     run_dir = Path(args.dir)
     manifest = policies.read_manifest(run_dir)
     seed = manifest["seeds"][0] if args.seed is None else args.seed
-    policies.check_seed(manifest, seed)
+    policies.check_seed(manifest, seed, flag="--seed")
     env, config, _ = policies.rebuild(manifest)
     out = Path(args.out)
     suffix = out.suffix.lower()

@@ -84,6 +84,8 @@ class TrainPlan:
     devices: int | None = None  # local devices the seeds are laid over (None: all; ppo_jax.run.sharding)
     tensorboard: bool = False  # also write RUN/tensorboard/ (ppo_jax.io.tensorboard)
     swept: tuple[str, ...] = ()  # sweepable keys given several values (`--set lr=0.1,0.03`)
+    replaces: bool = False  # `out` holds an older run, which this one replaces whole (--overwrite)
+    recorded: dict[str, Any] | None = None  # a resumed run's config.json, as its checkpoints hold it
 
     def settings(self, config: PPOConfig) -> str:
         """`config`'s values of the swept keys, e.g. "lr=0.1" ("" when nothing is swept)."""
@@ -107,7 +109,9 @@ class TrainPlan:
         return self.out / run_folder.sub_run_name(config, self.swept) if len(self.configs) > 1 else self.out
 
     def run_config(self, config: PPOConfig) -> dict[str, Any]:
-        """`config`'s config.json (ppo_jax.io.run_folder.make_config)."""
+        """`config`'s config.json (ppo_jax.io.run_folder.make_config; a resumed run's own)."""
+        if self.recorded is not None:
+            return self.recorded
         return run_folder.make_config(
             self.env_name, self.env, config, self.seeds, self.checkpoint_every, self.keep_checkpoints
         )
@@ -184,22 +188,10 @@ def plan_train(args: argparse.Namespace) -> TrainPlan:
         devices=devices,
         swept=tuple(sweeps),
     )
-    try:
-        not_a_folder = out.exists() and not out.is_dir()
-        holds_checkpoints = any(
-            (d / run_folder.CHECKPOINTS).exists() for d in {out, *(plan.run_dir(c) for c in configs)}
-        )
-    except (OSError, ValueError) as err:  # e.g. a NUL byte or an unreadable parent
-        raise ConfigError(f"--out {str(out)!r} is not a usable path ({err}); allowed: a folder path") from None
-    if not_a_folder:
-        raise ConfigError(f"--out {str(out)!r} exists and is not a folder; allowed: a folder path")
-    if holds_checkpoints:
-        # A new run's checkpoints mixed with an old run's would make a later --resume ambiguous.
-        raise ConfigError(
-            f"--out {str(out)!r} already holds a run's checkpoints; allowed: a new folder, "
-            f"or ppo-jax train --resume {out} to continue that run"
-        )
-    return plan
+    # Never a new run's files mixed with an older one's: a folder holding a run is refused, or
+    # with --overwrite replaced whole when the new run ends (cmd_train).
+    replaces = run_folder.check_out(out, bool(getattr(args, "overwrite", False)))
+    return dataclasses.replace(plan, replaces=replaces)
 
 
 def plan_resume(args: argparse.Namespace) -> TrainPlan:
@@ -220,8 +212,9 @@ def plan_resume(args: argparse.Namespace) -> TrainPlan:
         ("--out", "out"),
         ("--checkpoint-every", "checkpoint_every"),
         ("--keep-checkpoints", "keep_checkpoints"),
+        ("--overwrite", "overwrite"),
     ):
-        if getattr(args, name, None) is not None:
+        if getattr(args, name, None) not in (None, False):
             raise ConfigError(
                 f"{flag} was given with --resume, which takes every setting from DIR/config.json; "
                 "allowed: ppo-jax train --resume DIR [--no-progress]"
@@ -258,6 +251,7 @@ def plan_resume(args: argparse.Namespace) -> TrainPlan:
         keep_checkpoints=run.keep_checkpoints,
         resume=True,
         devices=getattr(args, "devices", None),
+        recorded=recorded,
     )
 
 
@@ -289,28 +283,43 @@ def cmd_train(args: argparse.Namespace) -> int:
     plan = plan_resume(args) if getattr(args, "resume", None) is not None else plan_train(args)
     plan = dataclasses.replace(plan, tensorboard=bool(getattr(args, "tensorboard", False)))
 
-    from ppo_jax.io import atomic, parts, results
-    from ppo_jax.io.plotting import plot_curves, preload
-    from ppo_jax.run import runner, runtime, sharding
+    from ppo_jax.run import runtime, sharding
 
     runtime.configure_runtime()
     distributed = sharding.initialize_distributed()  # JAX_COORDINATOR_ADDRESS etc.; before any computation
-    sharding.check_devices(plan.devices)
-    lead = sharding.process_index() == 0  # the process that writes the run's files
-    if distributed and (plan.resume or plan.checkpoint_every is not None):
+    sharding.check_devices(plan.devices, flag="--devices ")
+    if distributed and (plan.resume or plan.checkpoint_every is not None or plan.replaces):
         raise ConfigError(
-            "--checkpoint-every and --resume are not supported in a multi-process run yet; "
+            "--checkpoint-every, --resume and --overwrite are not supported in a multi-process run yet; "
             "allowed: them in a single-process run (any number of local devices)"
         )
-    try:
-        plan.out.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise ConfigError(
-            f"--out {str(plan.out)!r} cannot be created ({err.strerror or err}); allowed: a writable folder path"
-        ) from None
+    # A run that replaces an older one is written beside it and takes its place when it ends
+    # (run_folder.writing_run): until then OUT holds the older run, whole.
+    with run_folder.writing_run(plan.out, plan.replaces) as root:
+        return _train(dataclasses.replace(plan, out=root), args, distributed, _shown_as(root, plan.out))
+
+
+def _shown_as(root: Path, out: Path) -> Any:
+    """`shown(path)`: where `path`, written under `root`, will be once `root` is renamed to `out`."""
+
+    def shown(path: Path) -> Path:
+        try:
+            return out / Path(path).relative_to(root) if root != out else Path(path)
+        except ValueError:  # not under root
+            return Path(path)
+
+    return shown
+
+
+def _train(plan: TrainPlan, args: argparse.Namespace, distributed: bool, shown: Any) -> int:
+    """Runs `plan` into `plan.out`; `shown(path)` is where a path written there will be (what messages name)."""
     from ppo_jax.core import packing
+    from ppo_jax.io import atomic, parts, results, run_writer
+    from ppo_jax.io.plotting import preload
+    from ppo_jax.run import runner, sharding
     from ppo_jax.run.packed import run_packed
 
+    lead = sharding.process_index() == 0  # the process that writes the run's files
     multi = len(plan.configs) > 1
     programs = plan.programs(packable=not distributed)
     if multi and lead:
@@ -357,12 +366,10 @@ def cmd_train(args: argparse.Namespace) -> int:
                             return 128 + (received or [signal.SIGINT])[0]
                         continue
                 if not result.completed:
-                    code = _stopped(run_dir, plan, config, result, received)
+                    code = _stopped(run_dir, plan, config, result, received, shown)
                     exit_code = code if exit_code is None else exit_code
                     continue
-                summary = results.summarize(plan.env_name, config, result.metrics, list(plan.seeds), result.timing())
-                summary["completed"] = True
-                summary["resumed_from_iteration"] = result.resumed_from
+                summary = run_writer.run_summary(plan.env_name, config, result, plan.seeds)
                 summary["program"] = n
                 if plan.swept:
                     summary["settings"] = {k: getattr(config, k) for k in plan.swept}
@@ -379,10 +386,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     if not lead:
         return 0
-    metrics = ["episode_return"] + (["p_optimal"] if "p_optimal" in curves[0][1] else [])
-    figure = plot_curves(
-        curves, plan.out / "curves.png", metrics, title=f"{plan.env_name}: mean and 95% CI over {len(plan.seeds)} seeds"
-    )
+    figure = run_writer.write_curves(plan.out / run_folder.CURVES, curves, plan.env_name, len(plan.seeds))
     if multi:
         atomic.write_json(plan.out / "comparison.json", {"programs_compiled": len(programs), "runs": summaries})
         atomic.atomic_write(
@@ -390,53 +394,77 @@ def cmd_train(args: argparse.Namespace) -> int:
             lambda f: f.write(results.csv_text([dict(zip(SUMMARY_HEADER, r, strict=True)) for r in rows])),
         )
     print()
-    print_table(SUMMARY_HEADER, rows)
-    written = [
+    header, rows = _without_empty_columns(SUMMARY_HEADER, rows)
+    print_table(header, rows)
+    note = _eval_note(plan, summaries, shown)
+    if note:
+        print(note)
+    print(f"\n{_written(plan, shown)}; figure: {shown(figure)}")
+    return 0
+
+
+def _written(plan: TrainPlan, shown: Any) -> str:
+    """The `wrote ...` line: the run folder's files, or those of each configuration's folder."""
+    files = [
         run_folder.CONFIG,
         run_folder.METRICS_NPZ,
         run_folder.METRICS_CSV,
         run_folder.SUMMARY,
         f"{run_folder.POLICIES}/",
     ] + ([f"{run_folder.TENSORBOARD}/"] if plan.tensorboard else [])
-    print(f"\nwrote {plan.out}/ ({', '.join(written)}); figure: {figure}")
-    return 0
+    out = shown(plan.out)
+    if len(plan.configs) == 1:
+        return f"wrote {out}/ ({', '.join(files)})"
+    folders = [run_folder.sub_run_name(c, plan.swept) + "/" for c in plan.configs]
+    listed = ", ".join(folders) if len(folders) <= 4 else f"{folders[0]} .. {folders[-1]} ({len(folders)} folders)"
+    return f"wrote {out}/: {listed} (each: {', '.join(files)}), comparison.json, comparison.csv"
+
+
+def _without_empty_columns(header: tuple[str, ...], rows: list[tuple[str, ...]]) -> tuple[tuple[str, ...], list]:
+    """The summary table without the columns no configuration fills (an eval return where none
+    evaluated, a converged rate for a bandit without an optimal arm)."""
+    keep = [i for i in range(len(header)) if any(row[i] for row in rows)]
+    return tuple(header[i] for i in keep), [tuple(row[i] for i in keep) for row in rows]
+
+
+def _eval_note(plan: TrainPlan, summaries: list[dict], shown: Any = Path) -> str:
+    """Why the eval return column is missing: no configuration evaluated (eval_envs=0)."""
+    if any("final_eval_return_mean_ci95" in s for s in summaries):
+        return ""
+    return (
+        "(no eval return column: eval_envs=0, no policy was evaluated apart from training; "
+        f"--set eval_envs=N evaluates along the run, ppo-jax eval {shown(plan.out)} "
+        "after it)"
+    )
 
 
 def write_run_files(run_dir: Path, plan: TrainPlan, config: PPOConfig, result: Any, summary: dict) -> None:
-    """The metrics and summary, every seed's policy (ppo_jax.io.policies: none for a diverged run) and,
-    with --tensorboard, TensorBoard logs; config.json was written when the run started (or is the resumed run's)."""
-    from ppo_jax.io import atomic, results
-    from ppo_jax.io.policies import save_run_policies
+    """ppo_jax.io.run_writer.write_run_files for one configuration of `plan`; config.json was
+    written when the run started (or is the resumed run's)."""
+    from ppo_jax.io import run_writer
 
-    results.write_metrics(run_dir, result.metrics, list(plan.seeds), config.batch_size)
-    atomic.write_json(run_dir / run_folder.SUMMARY, summary)
-    save_run_policies(run_dir, plan.env_name, plan.env, config, result)
-    if plan.tensorboard:
-        from ppo_jax.io.tensorboard import write_tensorboard
-
-        write_tensorboard(run_dir, result.metrics, list(plan.seeds), config.batch_size)
+    run_writer.write_run_files(
+        run_dir, plan.env_name, plan.env, config, result, summary, plan.seeds, tensorboard=plan.tensorboard
+    )
 
 
-def _stopped(run_dir: Path, plan: TrainPlan, config: PPOConfig, result: Any, received: list[int]) -> int:
-    """Writes the results of a run that stopped early and says, in one line, why and what next."""
-    from ppo_jax.io import results
+def _stopped(
+    run_dir: Path, plan: TrainPlan, config: PPOConfig, result: Any, received: list[int], shown: Any = Path
+) -> int:
+    """Writes the results of a run that stopped early and says, in one line, why and what next
+    (naming paths as `shown` gives them: where the run folder will be)."""
+    from ppo_jax.io import run_writer
 
     done = result.iterations_done
     where = f"stopped at iteration {done} of {config.iterations}"
     if done > 0:
-        summary = results.summarize(
-            plan.env_name, config, result.metrics, list(plan.seeds), result.timing(), diverged=result.diverged
-        )
-        summary.update(
-            completed=False,
-            stopped=result.stop_reason,
-            resumed_from_iteration=result.resumed_from,
-            checkpoint=str(result.checkpoint) if result.checkpoint else None,
-        )
+        summary = run_writer.run_summary(plan.env_name, config, result, plan.seeds, shown)
         write_run_files(run_dir, plan, config, result, summary)
+    checkpoint = shown(result.checkpoint) if result.checkpoint else None
+    run_dir = shown(run_dir)
     if result.stop_reason == "diverged":
         sick = ", ".join(f"{seed} (iteration {it})" for seed, it in sorted(result.diverged.items()))
-        good = f"last good checkpoint: {result.checkpoint}" if result.checkpoint else "no checkpoint was written"
+        good = f"last good checkpoint: {checkpoint}" if checkpoint else "no checkpoint was written"
         print(
             f"ppo-jax: diverged: NaN/Inf in the losses, returns or parameters of seed(s) {sick}; {where}; "
             f"results so far in {run_dir} (summary.json: diverged_seeds); {good}",
@@ -590,7 +618,12 @@ def add_parser(sub: Any) -> None:
         help="override a config or env.* key (repeatable); a sweepable float takes several values "
         f"({', '.join(SWEEPABLE)}: e.g. lr=0.1,0.03), one configuration each",
     )
-    train.add_argument("--out", help="output folder (default runs/ENV-TIMESTAMP)")
+    train.add_argument("--out", help="output folder (default runs/ENV-TIMESTAMP); a folder holding a run is refused")
+    train.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace the run in --out whole (written beside it, swapped in when the new run ends)",
+    )
     train.add_argument("--no-progress", action="store_true", help="no progress bar")
     train.add_argument(
         "--tensorboard",

@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from envs.base import AutoReset, State, run_task
+from envs.base import AutoReset, State, run_task, sample_task
 from ppo_jax.core import distributions as D
 from ppo_jax.core.acting import normalized
 from ppo_jax.core.advantage_modes import AdvantageMode, advantage_mode
@@ -127,7 +127,7 @@ class Trainer:
         hp = Hyperparams.from_config(config) if hparams is None else hparams
         key, net_key, task_key, env_key = self._init_keys(key)
         params = self.networks.init(net_key, env.observation_size)
-        task = env.sample_task(task_key)
+        task = sample_task(env, task_key)
         env_keys = jax.random.split(env_key, config.envs_per_seed)
         env_state = jax.vmap(lambda k: env.reset(k, task))(env_keys)
         return TrainState(
@@ -322,7 +322,7 @@ class Trainer:
         elif isinstance(family, D.Beta):
             alpha, beta = family.concentrations(dist)
             out.update(policy_alpha=alpha[0], policy_beta=beta[0], policy_mean=family.deterministic(dist)[0])
-        elif isinstance(family, D.Softmax):
+        elif isinstance(family, D.Softmax) and hasattr(self.env, "policy_metrics"):  # optional (envs.base.Env)
             out.update(self.env.policy_metrics(run_task(env_state), family.probs(dist)))
         return out
 

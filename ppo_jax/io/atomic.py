@@ -5,6 +5,7 @@ new one, never a half-written one (also after a kill or a crash mid-write).
     atomic_write(path, lambda f: f.write(text))            # a file from a writer callback
     with atomic_path(path) as tmp: tool.save(tmp)           # a file that a library writes by name
     with atomic_folder(parent, "policies") as tmp: ...      # a whole folder
+    replace_folder(new, final)                              # a folder filled elsewhere, swapped in
     write_json(path, data)                                  # JSON of numpy-bearing data
 """
 
@@ -73,17 +74,24 @@ def atomic_folder(parent: Path, name: str) -> Iterator[Path]:
     try:
         yield tmp
         os.chmod(tmp, 0o777 & ~_UMASK)
-        final = parent / name
-        if final.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{name}.", suffix=".old", dir=parent))
-            os.replace(final, old / name)
-            os.replace(tmp, final)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(tmp, final)
+        replace_folder(tmp, parent / name)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+def replace_folder(new: Path, final: Path) -> None:
+    """Moves the folder `new` to `final` (on one file system), replacing any folder there whole:
+    two renames, so a reader sees the old folder, then none, then the new one, never a mix; the
+    old one is then removed."""
+    new, final = Path(new), Path(final)
+    if final.exists():
+        old = Path(tempfile.mkdtemp(prefix=f".{final.name}.", suffix=".old", dir=final.parent))
+        os.replace(final, old / final.name)
+        os.replace(new, final)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        os.replace(new, final)
 
 
 def jsonable(x: Any) -> Any:

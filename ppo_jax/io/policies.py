@@ -120,6 +120,8 @@ def save_policies(
 ) -> Path:
     """Writes RUN/policies/ from a vmapped TrainState (leading axis: seeds), replacing any older
     one whole; returns the folder."""
+    from envs.registry import get_spec
+
     run_dir = Path(run_dir)
     tree = {
         "params": state.params,
@@ -131,6 +133,7 @@ def save_policies(
         "format": FORMAT_NAME,
         "format_version": FORMAT_VERSION,
         "env": env_name,
+        "env_entry_point": get_spec(env_name).target,  # as in config.json: see envs.registry.spec_for_run
         "env_params": dataclasses.asdict(env),
         "ppo": config.to_dict(),
         "seeds": [int(s) for s in seeds],
@@ -210,9 +213,10 @@ def read_manifest(run_dir: Path) -> dict[str, Any]:
     return manifest
 
 
-def check_seed(manifest: dict[str, Any], seed: int) -> None:
+def check_seed(manifest: dict[str, Any], seed: int, flag: str = "seed") -> None:
+    """PolicyError unless `seed` is one of the run's; the message spells it `flag` (the CLI's `--seed`)."""
     if seed not in manifest["seeds"]:
-        raise PolicyError(f"--seed {seed} is not in this run; allowed: {_seed_list(manifest['seeds'])}")
+        raise PolicyError(f"{flag} {seed} is not in this run; allowed: {_seed_list(manifest['seeds'])}")
 
 
 def _seed_list(seeds: Sequence[int]) -> str:
@@ -224,10 +228,10 @@ def _seed_list(seeds: Sequence[int]) -> str:
 
 def rebuild(manifest: dict[str, Any]) -> tuple[Any, PPOConfig, Any]:
     """(env, config, family) that the manifest records; raises PolicyError."""
-    from envs.registry import get_spec, make
+    from envs.registry import make, spec_for_run
 
     try:
-        get_spec(manifest["env"])
+        spec_for_run(manifest["env"], manifest.get("env_entry_point"))
         env = make(manifest["env"], **manifest["env_params"])
         config = PPOConfig.from_dict(manifest["ppo"]).validate()
         family = D.make_family(config, env.action_space)
@@ -297,9 +301,11 @@ def load_policy(run_dir: Path, seed: int | None = None) -> Policy:
 
 def _template(config: PPOConfig, env: Any, family: Any, seeds: int) -> dict[str, Any]:
     """Shapes and dtypes of the saved tree for `seeds` seeds, built from the config alone."""
+    from envs.base import sample_task
+
     obs_size = env.observation_size
     key = jax.random.key(0)
     params = jax.eval_shape(lambda k: make_networks(config, family).init(k, obs_size), key)
-    task = jax.eval_shape(env.sample_task, key)
+    task = jax.eval_shape(lambda k: sample_task(env, k), key)
     one = {"params": params, "obs_stats": init_stats((obs_size,))._asdict(), "task": task}
     return jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct((seeds,) + tuple(x.shape), x.dtype), one)

@@ -458,17 +458,24 @@ def render_bandit(run_dir: Path, seed: int, out: Path) -> dict[str, Any]:
         tables = {k.split("/", 1)[1]: np.asarray(data[k][index]) for k in data.files if k.startswith("policy/")}
     values, density, what = density_over_iterations(family, tables)
     iterations = density.shape[1]
+    # The side panel of each action's mean reward needs the env to say it: a bandit's task
+    # ("means" per arm) or its `mean_reward`; an environment of one's own may have neither.
+    reward, ylabel = None, "action"
     if isinstance(family, D.Softmax):
-        means = np.asarray(policy.task["means"])
-        order = np.argsort(means)  # the best arm on top
-        density, reward = density[order], means[order]
-        values = np.arange(len(order))
-        ylabel = "arm, sorted by its mean reward"
-    else:
+        ylabel = "arm"
+        if isinstance(policy.task, dict) and "means" in policy.task:
+            means = np.asarray(policy.task["means"])
+            order = np.argsort(means)  # the best arm on top
+            density, reward = density[order], means[order]
+            values = np.arange(len(order))
+            ylabel = "arm, sorted by its mean reward"
+    elif hasattr(env, "mean_reward"):
         reward = np.asarray(env.mean_reward(jnp.asarray(values)[:, None], policy.task))
-        ylabel = "action"
 
-    fig, (ax, side) = plt.subplots(1, 2, figsize=(8.0, 3.8), sharey=True, gridspec_kw={"width_ratios": [4, 1]})
+    if reward is None:
+        fig, ax = plt.subplots(figsize=(6.6, 3.8))
+    else:
+        fig, (ax, side) = plt.subplots(1, 2, figsize=(8.0, 3.8), sharey=True, gridspec_kw={"width_ratios": [4, 1]})
     half = (values[-1] - values[0]) / max(len(values) - 1, 1) / 2  # cells centred on their values
     extent = (0.5, iterations + 0.5, values[0] - half, values[-1] + half)
     image = ax.imshow(
@@ -484,8 +491,9 @@ def render_bandit(run_dir: Path, seed: int, out: Path) -> dict[str, Any]:
     ax.set_xlabel("iteration")
     ax.set_ylabel(ylabel)
     fig.colorbar(image, ax=ax, label=f"policy {what}", pad=0.02)
-    side.plot(reward, values, color="tab:blue", lw=1.4)
-    side.set_xlabel("mean reward")
+    if reward is not None:
+        side.plot(reward, values, color="tab:blue", lw=1.4)
+        side.set_xlabel("mean reward")
     c = policy.config
     ax.set_title(f"{policy.env_name}: {c.objective} / {c.policy}, seed {seed}", fontsize=10)
     fig.tight_layout()
