@@ -7,6 +7,11 @@ An environment is a plain Python object with static attributes (`observation_siz
     state = env.reset(key, task=None)     # a fresh episode; task=None draws one from `key`
     state = env.step(state, action)       # one transition, without any reset
 
+`sample_task`, `max_episode_steps`, `policy_metrics` and `name` are optional: `Env` gives their
+defaults, and the package does without them for an environment that is no `Env` (a plain frozen
+dataclass; `sample_task` here, getattr elsewhere). `initial_state` builds the first State of an
+episode; a step draws its noise from a split of `state.key` and stores the new key.
+
 `State.terminated` (a true end: no bootstrap) and `State.truncated` (a time limit: bootstrap from
 `final_obs`) are kept apart. `AutoReset` wraps an environment so that a finished episode restarts
 (its `reset_mode`: a fresh `reset` with a new key, the default; or a start cached in the state,
@@ -49,7 +54,8 @@ class State:
 
 
 class Env:
-    """Base class: subclasses set `observation_size` and `action_space` and implement reset/step."""
+    """Base class: subclasses set `observation_size` and `action_space` and implement reset/step;
+    the rest are the optional parts' defaults (docs/environments.md)."""
 
     name: str = "env"
     observation_size: int

@@ -257,6 +257,10 @@ def test_train_help_lists_every_key(capsys):
         "kl-reverse",
     ):
         assert key in out, key
+    # Every table of the help is aligned: each block's "default" column starts at one place.
+    for block in ("config keys", "environment keys"):
+        lines = out.split(block, 1)[1].split("\n\n", 1)[0].splitlines()[1:]
+        assert len(lines) > 10 and len({line.index(" default ") for line in lines}) == 1, block
 
 
 @pytest.mark.parametrize(
@@ -282,6 +286,107 @@ def test_help_and_bad_input_import_no_jax():
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=ENV, timeout=120)
     assert proc.stdout.split("\n")[0] == "2 []", proc.stdout + proc.stderr
     assert "is not a run folder (no such folder)" in proc.stderr
+
+
+# ---- run folders: nothing lost or stale (training stood in for: nothing compiles) -------------------
+
+
+@pytest.fixture
+def stand_in(monkeypatch):
+    """`run_seeds` returns a finished run's result at once (no state: no policies); `during(config)`,
+    if set, is called while the run "trains"."""
+    import ppo_jax.run.runner
+    from ppo_jax.run.runner import RunResult
+
+    calls = {"during": None}
+
+    def run_seeds(config, env, seeds, *args, **kwargs):
+        if calls["during"] is not None:
+            calls["during"](config)
+        metrics = {"episode_return": np.zeros((len(seeds), config.iterations), np.float32)}
+        return RunResult(config, list(seeds), metrics, None, 0.5, 1.0, iterations_done=config.iterations)
+
+    monkeypatch.setattr(ppo_jax.run.runner, "run_seeds", run_seeds)
+    return calls
+
+
+def _older_run(out: Path) -> list[str]:
+    """`out` as a discrete-bandit run evaluated and logged leaves it; returns its entries."""
+    argv = DB + ["--seeds", "2", "--iterations", "2", "--out", str(out), "--no-progress"]
+    assert cli.main(argv) == 0
+    for name in ("eval.json", "tensorboard/seed_0/events", "policies/policy.json"):
+        (out / name).parent.mkdir(parents=True, exist_ok=True)
+        (out / name).write_text("{}")
+    return sorted(p.name for p in out.iterdir())
+
+
+def test_a_folder_holding_a_run_is_refused_before_anything_compiles(tmp_path, capsys, stand_in):
+    out = tmp_path / "X"
+    before = _older_run(out)
+    capsys.readouterr()
+    stand_in["during"] = lambda config: pytest.fail("training started")
+    rc, printed, err = run_cli(capsys, SP + ["--seeds", "2", "--iterations", "2", "--out", str(out), "--no-progress"])
+    assert rc == 2 and printed == ""
+    assert_one_line_error(err, f"--out {str(out)!r} already holds a run: {out}/ (discrete-bandit)", "--overwrite")
+    assert sorted(p.name for p in out.iterdir()) == before
+    assert json.loads((out / "config.json").read_text())["env"] == "discrete-bandit"
+
+
+def test_overwrite_replaces_the_older_run_whole_once_the_new_one_ends(tmp_path, capsys, stand_in):
+    out = tmp_path / "X"
+    before = _older_run(out)
+    assert {"eval.json", "tensorboard", "policies"} <= set(before)
+    seen = {}
+
+    def during(config):  # a process killed now leaves the older run as it was
+        seen["out"] = sorted(p.name for p in out.iterdir())
+        seen["env"] = json.loads((out / "config.json").read_text())["env"]
+        seen["new"] = json.loads((tmp_path / ".X.new" / "config.json").read_text())["env"]
+
+    stand_in["during"] = during
+    argv = SP + ["--seeds", "2", "--iterations", "2", "--out", str(out), "--overwrite", "--no-progress"]
+    rc, printed, err = run_cli(capsys, argv)
+    assert rc == 0, err
+    assert seen == {"out": before, "env": "discrete-bandit", "new": "single-peak"}
+    # Nothing of the older run is left: no eval.json, policies/ or TensorBoard logs of it.
+    new_run = ["config.json", "curves.png", "curves.svg", "metrics.csv", "metrics.npz", "summary.json"]
+    assert sorted(p.name for p in out.iterdir()) == new_run
+    assert json.loads((out / "summary.json").read_text())["env"] == "single-peak"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["X"]
+    assert f"wrote {out}/ (config.json" in printed and ".X.new" not in printed
+
+
+def test_overwrite_leaves_the_older_run_when_the_new_one_fails_and_never_deletes_other_files(
+    tmp_path, capsys, stand_in
+):
+    out = tmp_path / "X"
+    before = _older_run(out)
+    stand_in["during"] = lambda config: (_ for _ in ()).throw(RuntimeError("crash"))
+    with pytest.raises(RuntimeError, match="crash"):
+        cli.main(SP + ["--seeds", "2", "--iterations", "2", "--out", str(out), "--overwrite", "--no-progress"])
+    assert sorted(p.name for p in out.iterdir()) == before and sorted(p.name for p in tmp_path.iterdir()) == ["X"]
+    (out / "notes.txt").write_text("mine")
+    capsys.readouterr()
+    rc, _, err = run_cli(capsys, SP + ["--out", str(out), "--overwrite", "--no-progress"])
+    assert rc == 2
+    assert_one_line_error(err, "holds files that no ppo-jax run writes (notes.txt)")
+    assert (out / "notes.txt").read_text() == "mine"
+
+
+def test_several_configurations_say_where_their_files_are_and_why_no_eval_column(tmp_path, capsys, stand_in):
+    out = tmp_path / "multi"
+    argv = DB + ["--objective", "clip,kl-reverse", "--seeds", "2", "--iterations", "2", "--out", str(out)]
+    rc, printed, err = run_cli(capsys, argv + ["--no-progress"])
+    assert rc == 0, err
+    assert (
+        f"wrote {out}/: clip_softmax/, kl-reverse_softmax/ (each: config.json, metrics.npz, metrics.csv, "
+        "summary.json, policies/), comparison.json, comparison.csv; figure:" in printed
+    )
+    header = next(line for line in printed.splitlines() if line.startswith("objective"))
+    assert "eval return" not in header and "final return" in header
+    assert "(no eval return column: eval_envs=0" in printed
+    for name in ("clip_softmax", "kl-reverse_softmax"):
+        assert (out / name / "summary.json").is_file() and not (out / "summary.json").exists()
 
 
 # ---- end to end -----------------------------------------------------------------------------------

@@ -108,7 +108,7 @@ def test_solver_caps_reach_the_model_brax_steps_and_default_to_brax_own():
     assert (capped.iterations, capped.ls_iterations) == (2, 8)
     ant = envs.make("ant", ls_iterations=6).brax_env.sys.opt
     assert (ant.iterations, ant.ls_iterations) == (1, 6)  # brax's own Ant iterations kept
-    with pytest.raises(ConfigError, match="env.ls_iterations=0 is invalid"):
+    with pytest.raises(ConfigError, match="^hopper: ls_iterations=0 is invalid"):
         envs.make("hopper", ls_iterations=0)
 
 

@@ -146,3 +146,90 @@ def test_load_run_of_a_folder_without_results_is_one_line(tmp_path):
     assert run["config"] == _recorded() and run["summary"] == {"completed": True}
     np.testing.assert_array_equal(run["metrics"]["episode_return"], RETURNS)
     np.testing.assert_array_equal(run["metrics"]["seed"], [3, 4])
+
+
+# ---- where a new run goes: never mixed with an older one ------------------------------------------
+
+
+def _run_in(folder, env_name="discrete-bandit", files=("summary.json", "eval.json")):
+    """A run folder's files (contents are not read here but for config.json's env)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / run_folder.CONFIG).write_text(json.dumps({"version": 1, "env": env_name}))
+    for name in files:
+        (folder / name).write_text("{}")
+    (folder / run_folder.POLICIES).mkdir(exist_ok=True)
+    (folder / run_folder.POLICIES / "policy.json").write_text("{}")
+    return folder
+
+
+def test_check_out_takes_a_new_or_empty_folder_and_refuses_one_that_holds_a_run(tmp_path):
+    assert run_folder.check_out(tmp_path / "new", overwrite=False) is False
+    (tmp_path / "empty").mkdir()
+    assert run_folder.check_out(tmp_path / "empty", overwrite=False) is False
+    run = _run_in(tmp_path / "run")
+    with pytest.raises(run_folder.RunFolderError) as info:
+        run_folder.check_out(run, overwrite=False)
+    message = str(info.value)
+    assert message == (
+        f"--out {str(run)!r} already holds a run: {run}/ (discrete-bandit); allowed: a new or empty folder, "
+        "or --overwrite to replace it whole"
+    )
+    assert run_folder.check_out(run, overwrite=True) is True
+    # Python's spelling, for save_run; a stopped run with checkpoints also names --resume on the CLI.
+    with pytest.raises(run_folder.RunFolderError, match=r"^out='.*' already holds .* or overwrite=True to replace"):
+        run_folder.check_out(run, False, flag="out=", overwrite_flag="overwrite=True", resume_hint=False)
+    (run / run_folder.CHECKPOINTS).mkdir()
+    with pytest.raises(run_folder.RunFolderError, match=f"or ppo-jax train --resume {run} to continue it$"):
+        run_folder.check_out(run, overwrite=False)
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(run_folder.RunFolderError, match="exists and is not a folder"):
+        run_folder.check_out(tmp_path / "file", overwrite=True)
+
+
+def test_a_folder_of_several_configurations_holds_runs_and_a_folder_of_other_things_is_never_replaced(tmp_path):
+    multi = tmp_path / "multi"
+    for name in ("clip_softmax", "kl-reverse_softmax_lr=0.1"):
+        _run_in(multi / name)
+    (multi / "comparison.json").write_text("{}")
+    (multi / "curves.png").write_bytes(b"")
+    (multi / ".summary.json.abc123_x.tmp.json").write_text("")  # an atomic write cut short
+    runs, foreign = run_folder.held_runs(multi)
+    assert runs == [f"{multi}/clip_softmax/ (discrete-bandit)", f"{multi}/kl-reverse_softmax_lr=0.1/ (discrete-bandit)"]
+    assert foreign == []
+    assert run_folder.check_out(multi, overwrite=True) is True
+    # runs/ of the README (run folders named otherwise) is no one run: --overwrite must not delete it.
+    _run_in(tmp_path / "runs" / "quickstart")
+    (tmp_path / "notes").mkdir()
+    _run_in(tmp_path / "notes")
+    (tmp_path / "notes" / "todo.txt").write_text("x")
+    for folder, named in ((tmp_path / "runs", "quickstart/"), (tmp_path / "notes", "todo.txt")):
+        with pytest.raises(run_folder.RunFolderError) as info:
+            run_folder.check_out(folder, overwrite=True)
+        assert f"holds files that no ppo-jax run writes ({named})" in str(info.value)
+    assert (tmp_path / "notes" / "todo.txt").exists()
+
+
+def test_writing_run_in_place_or_beside_the_older_run_which_it_replaces_whole_at_the_end(tmp_path):
+    out = tmp_path / "out"
+    with run_folder.writing_run(out, replace=False) as root:
+        assert root == out and out.is_dir()
+    old = _run_in(out, files=("summary.json", "eval.json", "metrics.npz"))
+    staging = run_folder.staging_folder(out)
+    assert staging == tmp_path / ".out.new"
+    staging.mkdir()
+    (staging / "left-over").write_text("of a run killed before it ended")
+    before = sorted(p.name for p in old.iterdir())
+    with run_folder.writing_run(out, replace=True) as root:
+        assert root == staging and list(root.iterdir()) == []  # the leftover is gone
+        (root / run_folder.CONFIG).write_text(json.dumps({"env": "single-peak"}))
+        # Until the block ends the older run is whole: a process killed now leaves it as it was.
+        assert sorted(p.name for p in out.iterdir()) == before
+    assert sorted(p.name for p in out.iterdir()) == [run_folder.CONFIG]
+    assert json.loads((out / run_folder.CONFIG).read_text())["env"] == "single-peak"
+    assert not staging.exists() and sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+    # A crash inside the block leaves the older run and no staging folder.
+    with pytest.raises(RuntimeError), run_folder.writing_run(out, replace=True) as root:
+        (root / run_folder.CONFIG).write_text("{}")
+        raise RuntimeError("crash")
+    assert json.loads((out / run_folder.CONFIG).read_text())["env"] == "single-peak"
+    assert not staging.exists()

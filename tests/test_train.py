@@ -54,6 +54,23 @@ def bit_identical(a, b) -> bool:
     return len(la) == len(lb) and all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(la, lb))
 
 
+def test_seed_keys_takes_a_sequence_of_seeds_and_refuses_a_bare_int_in_one_line():
+    keys = seed_keys(range(3))
+    assert keys.shape == (3,)
+    # Seed k is jax.random.key(k), whatever the sequence's type.
+    for seeds in (range(3), [0, 1, 2], np.arange(3), jnp.arange(3), (np.uint32(0), np.int64(1), 2)):
+        assert np.array_equal(jax.random.key_data(seed_keys(seeds)), jax.random.key_data(keys))
+    with pytest.raises(ppo_jax.ConfigError) as info:
+        seed_keys(10)
+    assert str(info.value) == (
+        "seeds=10 is one integer; allowed: a sequence of seeds, e.g. range(10) for seeds 0 .. 9 "
+        "or [10] for seed 10 alone"
+    )
+    for bad in ([], [-1], [2**32], [1.5], [True], None, "ab"):
+        with pytest.raises(ppo_jax.ConfigError, match=r"is invalid; allowed: a sequence of one or more integers"):
+            seed_keys(bad)
+
+
 # ---- the small set-up: discrete bandit, 10 arms, 6 iterations, batch 256, 1 minibatch, 2 epochs ----
 
 

@@ -60,14 +60,17 @@ def split_sets(items: Sequence[str]) -> tuple[dict[str, str], dict[str, str]]:
     return config_sets, env_sets
 
 
+def aligned(rows: Sequence[Sequence[str]], indent: str = "") -> list[str]:
+    """`rows` as lines of left-aligned columns, each as wide as its widest cell, two spaces apart."""
+    widths = [max(len(str(x)) for x in col) for col in zip(*rows, strict=False)]
+    return [indent + "  ".join(str(c).ljust(w) for c, w in zip(row, widths, strict=False)).rstrip() for row in rows]
+
+
 def print_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> None:
     """A plain-text table on stdout: left-aligned columns as wide as their widest cell."""
     widths = [max(len(str(x)) for x in col) for col in zip(header, *rows, strict=False)]
-    line = lambda cells: "  ".join(str(c).ljust(w) for c, w in zip(cells, widths, strict=False)).rstrip()
-    print(line(header))
-    print("  ".join("-" * w for w in widths))
-    for row in rows:
-        print(line(row))
+    lines = aligned([header, ["-" * w for w in widths], *rows])
+    print("\n".join(lines))
 
 
 @contextlib.contextmanager

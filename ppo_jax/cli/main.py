@@ -35,8 +35,9 @@ COMMAND_MODULES: tuple[str, ...] = (
 
 def cmd_envs(args: argparse.Namespace) -> int:
     from envs import playground
-    from envs.registry import ENVS
+    from envs.registry import ENTRY_POINT_GROUP, ENVS, entry_point_errors
 
+    broken = entry_point_errors()  # registers the installed packages' environments (ENTRY_POINT_GROUP)
     rows = []
     for name, spec in ENVS.items():
         env = spec.default_params()
@@ -46,6 +47,8 @@ def cmd_envs(args: argparse.Namespace) -> int:
         obs = "-" if spec.presets else str(env.observation_size)
         rows.append((name, str(env.action_space), obs, defaults.get("policy", ""), params, spec.description))
     print_table(("env", "action space", "obs", "default policy", "parameters (--set env.KEY=...)", "what"), rows)
+    for error in broken:
+        print(f"\nnot listed ({ENTRY_POINT_GROUP} entry point): {error}")
     extra = "installed" if playground.installed() else f"not installed: {playground.EXTRA_HINT}"
     print(
         f"\nMuJoCo Playground suite tasks (optional extra, {extra}; --set env.episode_length=N): "

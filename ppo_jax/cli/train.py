@@ -33,7 +33,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from ppo_jax.cli.common import EXIT_DIVERGED, print_table, split_sets, stop_on_signals
+from ppo_jax.cli.common import EXIT_DIVERGED, aligned, print_table, split_sets, stop_on_signals
 from ppo_jax.core.config import (
     OBJECTIVES,
     POLICIES,
@@ -565,17 +565,19 @@ def _keys_help() -> str:
     from envs.registry import ENVS
 
     lines = ["config keys (--set KEY=VALUE; defaults below are overridden per environment, see `ppo-jax envs`):"]
-    for key, kind, default in describe_fields(PPOConfig()):
-        lines.append(f"  {key:<24} {kind:<36} default {default}")
+    lines += aligned([(key, kind, f"default {default}") for key, kind, default in describe_fields(PPOConfig())], "  ")
     lines.append("")
     lines.append("environment keys (--set env.KEY=VALUE):")
-    for name, spec in ENVS.items():
-        for key, kind, default in describe_fields(spec.default_params(), prefix="env."):
-            lines.append(f"  {name:<18} {key:<20} {kind:<16} default {default}")
+    rows = [
+        (name, key, kind, f"default {default}")
+        for name, spec in ENVS.items()
+        for key, kind, default in describe_fields(spec.default_params(), prefix="env.")
+    ]
+    lines += aligned(rows, "  ")
     lines.append("")
     lines.append("per-environment defaults (the paper's set-ups):")
-    for name, spec in ENVS.items():
-        lines.append(f"  {name:<18} " + ", ".join(f"{k}={v}" for k, v in spec.ppo_defaults.items()))
+    rows = [(name, ", ".join(f"{k}={v}" for k, v in spec.ppo_defaults.items())) for name, spec in ENVS.items()]
+    lines += aligned(rows, "  ")
     lines.append("")
     lines.append("KL directions: kl-forward penalises KL(pi_old || pi_theta), kl-reverse KL(pi_theta || pi_old).")
     return "\n".join(lines)

@@ -231,8 +231,13 @@ def _is_run_entry(entry: Path) -> bool:
 
 
 def _is_sub_run(entry: Path) -> bool:
-    """A run folder of one configuration: a folder with a config.json and nothing a run does not write."""
-    return entry.is_dir() and (entry / CONFIG).is_file() and all(_is_run_entry(e) for e in entry.iterdir())
+    """A run folder of one configuration of a several-configuration run: named as `sub_run_name`
+    names them, with a config.json and nothing a run does not write. (A folder of runs named
+    otherwise, such as runs/, is no one run: --overwrite must not replace it whole.)"""
+    from ppo_jax.core.config import OBJECTIVES, POLICIES
+
+    named = re.fullmatch(rf"({'|'.join(OBJECTIVES)})_({'|'.join(POLICIES)})(_\w+=[^/]+)*", entry.name)
+    return bool(named) and entry.is_dir() and (entry / CONFIG).is_file() and all(map(_is_run_entry, entry.iterdir()))
 
 
 def held_runs(out: Path) -> tuple[list[str], list[str]]:

@@ -94,8 +94,8 @@ def registered_name(env: Any) -> str:
         if known not in BUILTIN and spec.env_class() is cls:
             return known
     raise ConfigError(
-        f"{cls.__qualname__} is not a registered environment; allowed: an environment registered with "
-        f"envs.register(NAME, {cls.__qualname__}) (a run folder records its name and class), or env_name=NAME"
+        f"{cls.__name__} is not a registered environment; allowed: an environment registered with "
+        f"envs.register(NAME, {cls.__name__}) (a run folder records its name and class), or env_name=NAME"
     )
 
 
@@ -124,7 +124,7 @@ def save_run(
     spec = get_spec(name)
     if not isinstance(env, spec.env_class()):
         raise ConfigError(
-            f"env_name={name!r} is {spec.target}, not the class of env ({type(env).__qualname__}); "
+            f"env_name={name!r} is {spec.target}, not the class of env ({type(env).__name__}); "
             "allowed: the name env's class is registered under"
         )
     run_folder.check_out(out, overwrite, flag="out=", overwrite_flag="overwrite=True", resume_hint=False)

@@ -65,7 +65,9 @@ class RunResult:
     diverged: dict[int, int] = dataclasses.field(default_factory=dict)  # seed -> first bad iteration (1-based)
     checkpoint: Path | None = None  # newest complete checkpoint written or resumed from
     mesh: dict[str, Any] | None = None  # how seeds and envs lay on the devices (ppo_jax.run.sharding)
-    # Seconds of each program's compilation (and the init's first run) within compile_seconds.
+    # Seconds of each program's compilation (and the init's first run) within compile_seconds. The
+    # parts overlap (the chunk and the evaluation compile in threads beside the init), so they may
+    # add up to more than compile_seconds, which is the wall time until the first chunk's dispatch.
     compile_breakdown: dict[str, float] = dataclasses.field(default_factory=dict)
     # Packed programs: group index -> how that group stopped early (see GroupStop; states unpadded).
     stopped_groups: dict[int, GroupStop] = dataclasses.field(default_factory=dict)
@@ -662,6 +664,7 @@ def run_seeds(
         diverged=end.diverged,
         checkpoint=end.checkpoint,
         mesh=layout.describe(),
+        # Each part timed on its own thread: side by side, they sum to more than compile_seconds.
         compile_breakdown={**start.seconds, **programs.seconds, **({"eval_wait": idle} if idle else {})},
         stopped_groups={
             g: dataclasses.replace(stop, state=None if stop.state is None else layout.unpad(stop.state))
