@@ -148,7 +148,7 @@ def test_counts_that_do_not_fit_are_one_line_errors(child):
     errors = child["out"]["errors"]
     assert "envs per seed (30) do not divide over 4 devices" in errors["envs_do_not_divide"]
     assert "env_shards=3 is invalid" in errors["env_shards_not_divisor"]
-    assert "--devices 5 is invalid; allowed: an integer in [1, 4]" in errors["too_many_devices"]
+    assert errors["too_many_devices"].startswith("devices=5 is invalid; allowed: an integer in [1, 4]")  # Python's
 
 
 def test_cli_devices_flag_records_the_mesh(child):
