@@ -275,14 +275,23 @@ def check_spec(spec: EnvSpec) -> None:
     for key in spec.ppo_defaults:
         if key not in config_keys:
             raise unknown_key_error(key, config_keys, "ppo_defaults key", of=spec.name)
-    env = spec.default_params()
+    try:
+        env = spec.default_params()
+    except TypeError as err:  # e.g. a field without a default
+        raise ConfigError(
+            f"environment {spec.name!r}: {spec.target} cannot be built from kwargs={dict(spec.kwargs)!r} ({err}); "
+            "allowed: a default for every field, or the missing ones in kwargs"
+        ) from None
     for attribute in ("observation_size", "action_space", "reset", "step"):
         if not hasattr(env, attribute):
             raise ConfigError(
                 f"environment {spec.name!r} ({spec.target}) has no {attribute}; allowed: an environment "
                 "with observation_size, action_space, reset and step (docs/environments.md)"
             )
-    make_family(spec.default_config().validate(), env.action_space)
+    try:
+        make_family(spec.default_config().validate(), env.action_space)
+    except ConfigError as err:
+        raise ConfigError(f"environment {spec.name!r}: ppo_defaults: {err}") from None
 
 
 def _load_entry_point(name: str) -> None:
