@@ -233,3 +233,16 @@ def test_writing_run_in_place_or_beside_the_older_run_which_it_replaces_whole_at
         raise RuntimeError("crash")
     assert json.loads((out / run_folder.CONFIG).read_text())["env"] == "single-peak"
     assert not staging.exists()
+
+
+def test_writing_a_runs_files_removes_the_eval_json_of_the_policies_they_replace(tmp_path):
+    from ppo_jax.io import run_writer
+    from ppo_jax.run.runner import RunResult
+
+    config = PPOConfig(iterations=5, batch_size=32, minibatches=1)
+    result = RunResult(config, [0, 1], {"episode_return": RETURNS}, None, 1.0, 2.0, iterations_done=5)
+    (tmp_path / run_folder.EVAL).write_text("{}")  # evaluated the policies of a run now resumed
+    summary = run_writer.run_summary("single-peak", config, result, [0, 1])
+    assert summary["completed"] is True and summary["resumed_from_iteration"] == 0
+    run_writer.write_run_files(tmp_path, "single-peak", envs.make("single-peak"), config, result, summary, [0, 1])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["metrics.csv", "metrics.npz", "summary.json"]
