@@ -60,8 +60,8 @@ EVALUATION = dict(num_evals=1, eval_envs=16)
 # "Solver caps"); a task not named keeps brax's own settings. `--set env.KEY=...` overrides them,
 # and --quick keeps brax's.
 SOLVER_CAPS: dict[str, dict[str, int]] = {
-    "hopper": {"solver_iterations": 2, "ls_iterations": 8},
-    "inverted-double-pendulum": {"solver_iterations": 2, "ls_iterations": 8},
+    task: {"solver_iterations": 2, "ls_iterations": 8}
+    for task in ("hopper", "inverted-double-pendulum", "inverted-pendulum", "reacher", "swimmer")
 }
 
 
