@@ -117,7 +117,7 @@ def test_plan_the_eight_tasks_and_the_bandit_and_quick_reacher():
     [
         (["--set", "lr=0.1"], "--set lr=... does not apply to reward-landscapes"),
         (["--tasks", "pong"], "--tasks 'pong' is not an MJX task"),
-        (["--set", "env.episode_length=0"], "env.episode_length=0 is invalid"),
+        (["--set", "env.episode_length=0"], "walker2d: episode_length=0 is invalid"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(args, words, capsys):
