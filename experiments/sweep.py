@@ -9,7 +9,8 @@ discrete bandit's arm count, see `VMAPPED_ENV_PARAMS`); every run of every such 
 row of the same vmapped batch (ppo_jax.run.packed.run_packed, compiled once).
 
 Results live in a folder: `sweep.json` (the set-up, timings, the command) and one
-`metrics/NAME.npz` per configuration ([seeds, iterations, ...] per metric), so that figures and
+`metrics/NAME.npz` per configuration ([seeds, iterations, ...] per metric, and the advantage
+histogram's bin edges beside it: ppo_jax.io.results.with_bin_edges), so that figures and
 the report can be redrawn later from the folder alone (`load_sweep`), e.g. on a machine with
 matplotlib after a GPU run on one without. Given that folder (`run_sweep(..., out=DIR)`), a sweep
 is resumable: each program's configurations are saved as soon as it finishes (and `sweep.json`
@@ -456,12 +457,13 @@ def save_sweep(result: SweepResult, out: Path, only: set[str] | None = None) -> 
     """sweep.json and metrics/NAME.npz (each written atomically); with `only`, the metrics of those
     configurations alone (the others' files are already in `out`)."""
     from ppo_jax.io.atomic import atomic_write, write_json
+    from ppo_jax.io.results import with_bin_edges
 
     out = Path(out)
     for name, metrics in result.metrics.items():
         if only is not None and name not in only:
             continue
-        arrays = {k: np.asarray(v) for k, v in metrics.items()}
+        arrays = with_bin_edges(metrics)
         atomic_write(out / "metrics" / f"{name}.npz", lambda f, a=arrays: np.savez_compressed(f, **a), binary=True)
     write_json(
         out / "sweep.json",
@@ -480,8 +482,10 @@ def save_sweep(result: SweepResult, out: Path, only: set[str] | None = None) -> 
 
 
 def load_sweep(out: Path) -> SweepResult:
-    """The SweepResult saved in `out` by `save_sweep`; a ConfigError if `out` holds none."""
+    """The SweepResult saved in `out` by `save_sweep`; a ConfigError if `out` holds none. Its metrics
+    are those the sweep computed: the advantage histogram's edges stay in the files."""
     from ppo_jax.core.config import ConfigError
+    from ppo_jax.io.results import without_bin_edges
 
     out = Path(out)
     try:
@@ -494,7 +498,7 @@ def load_sweep(out: Path) -> SweepResult:
         metrics = {}
         for c in configurations:
             with np.load(out / "metrics" / f"{c.name}.npz") as f:
-                metrics[c.name] = {k: f[k] for k in f.files}
+                metrics[c.name] = without_bin_edges({k: f[k] for k in f.files}, f"metrics/{c.name}.npz")
     except (OSError, ValueError, KeyError, TypeError) as err:
         if isinstance(err, ConfigError):
             raise

@@ -444,6 +444,7 @@ def assert_same_sweep_metrics(a, b) -> None:
 @pytest.mark.slow
 def test_a_stopped_sweep_keeps_its_finished_program_and_runs_the_rest(sweep_runs):
     from experiments.sweep import group_programs, load_sweep
+    from ppo_jax.core import advantage_histogram
 
     sweep, first, second = sweep_runs["sweep"], sweep_runs["first"], sweep_runs["second"]
     programs = group_programs(sweep)
@@ -456,7 +457,9 @@ def test_a_stopped_sweep_keeps_its_finished_program_and_runs_the_rest(sweep_runs
     assert not any("done in an earlier run" in line for line in sweep_runs["first_log"])
     for name in done_first:  # the kept results are the first run's, unchanged
         before = np.load(io.BytesIO(sweep_runs["before"][name][1]))
-        for metric in before.files:
+        # The file also records the advantage histogram's bins, which load_sweep checks and leaves out.
+        np.testing.assert_array_equal(before[advantage_histogram.EDGES_NAME], advantage_histogram.EDGES)
+        for metric in set(before.files) - {advantage_histogram.EDGES_NAME}:
             np.testing.assert_array_equal(second.metrics[name][metric], before[metric])
     assert_same_sweep_metrics(second, sweep_runs["whole"])
     assert_same_sweep_metrics(load_sweep(sweep_runs["stopped_out"]), sweep_runs["whole"])

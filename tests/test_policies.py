@@ -16,10 +16,11 @@ import pytest
 import envs
 import ppo_jax
 from ppo_jax.cli import main as cli
+from ppo_jax.core import advantage_histogram
 from ppo_jax.core import distributions as D
 from ppo_jax.core.normalization import normalize_obs
 from ppo_jax.io import policies
-from ppo_jax.io.tensorboard import read_scalars
+from ppo_jax.io.tensorboard import read_histograms, read_scalars
 
 # Compiles whole training or MJX programs, or runs CLI subprocesses end to end.
 pytestmark = pytest.mark.slow
@@ -277,3 +278,14 @@ def test_tensorboard_event_files_hold_every_metric_per_iteration_per_seed(double
         # A one-entry table ([seeds, iterations, 1]) is one scalar tag.
         assert np.array_equal(np.float32([v for _, v in scalars["policy/loc"]]), metrics["policy/loc"][s, :, 0])
         assert [v for _, v in scalars["env_steps"]] == [512.0 * i for i in range(1, 7)]
+        # The advantage histogram is logged with its own bins, its counts as they are.
+        logged = read_histograms(folder / f"seed_{s}")[advantage_histogram.METRIC]
+        assert [step for step, _, _ in logged] == list(range(1, 7))
+        for i, (_, limits, counts) in enumerate(logged):
+            np.testing.assert_array_equal(limits[:-1], advantage_histogram.EDGES[1:-1])
+            np.testing.assert_array_equal(counts, metrics[advantage_histogram.METRIC][s, i])
+    # metrics.npz says what the counts count; metrics.csv holds only the per-iteration scalars.
+    np.testing.assert_array_equal(metrics[advantage_histogram.EDGES_NAME], advantage_histogram.EDGES)
+    assert metrics[advantage_histogram.METRIC].shape == (3, 6, advantage_histogram.BINS)
+    header = (double_peak / "metrics.csv").read_text().splitlines()[0].split(",")
+    assert "advantage_mean" in header and not any(h.startswith(advantage_histogram.METRIC) for h in header)

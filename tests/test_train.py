@@ -520,6 +520,8 @@ def test_recomputed_advantages_match_the_rollouts_until_the_value_net_moves(mini
     if minibatches == 1:
         assert max(gaps) < 1e-5
         np.testing.assert_allclose(stats[True], stats[False], rtol=1e-5, atol=1e-6)
+        # One minibatch of the whole batch: its own z-scores are the batch's, in the same bins.
+        np.testing.assert_array_equal(metrics[True]["advantage_hist"], metrics[False]["advantage_hist"])
     else:
         assert max(gaps) > 1e-4
         # Later minibatches' advantages come from a value net already fitted to the earlier ones.

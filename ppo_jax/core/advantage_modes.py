@@ -25,8 +25,10 @@ Each mode has the same two pure functions:
 
 `value_params` is None without a value net; `values` is V(minibatch obs) under `value_params`
 (None without a value net). The metrics, {advantage_mean, advantage_std} of the un-normalised
-advantages, come from exactly one of the two (the rollout's, or the mean over minibatches of
-each minibatch's own), so the trainer merges both without asking which mode it runs.
+advantages and, with config.advantage_histogram, `advantage_hist` (ppo_jax.core.advantage_histogram:
+counts of their z-score), come from exactly one of the two (the rollout's, or each minibatch's
+own: the trainer averages the means and stds over the minibatches and sums the first epoch's
+counts), so the trainer merges both without asking which mode it runs.
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from ppo_jax.core import advantage_histogram
 from ppo_jax.core.advantages import batch_mean_advantages, estimate
 from ppo_jax.core.config import PPOConfig
 from ppo_jax.core.networks import Networks
@@ -66,8 +69,12 @@ def next_values_of_unroll(values: jax.Array, bootstrap: jax.Array) -> jax.Array:
     return jnp.concatenate([values[:, 1:], bootstrap[:, None]], axis=1)
 
 
-def advantage_metrics(advantages: jax.Array) -> Metrics:
-    return {"advantage_mean": jnp.mean(advantages), "advantage_std": jnp.std(advantages)}
+def advantage_metrics(advantages: jax.Array, histogram: bool) -> Metrics:
+    """The mean and std of `advantages` and, with `histogram`, the counts of their z-score."""
+    out = {"advantage_mean": jnp.mean(advantages), "advantage_std": jnp.std(advantages)}
+    if histogram:
+        out[advantage_histogram.METRIC] = advantage_histogram.normalized_counts(advantages)
+    return out
 
 
 def _acted(tr: Transition) -> Batch:
@@ -101,7 +108,7 @@ class RolloutAdvantages:
             advantages = batch_mean_advantages(tr.reward, tr.terminated, tr.truncated, config.gamma)
         batch = dict(_acted(tr), values=values, advantages=advantages, returns=returns)
         flat = lambda x: x.reshape((config.batch_size,) + x.shape[2:])  # noqa: E731  [T, N, ...] -> [T*N, ...]
-        return jax.tree_util.tree_map(flat, batch), advantage_metrics(advantages)
+        return jax.tree_util.tree_map(flat, batch), advantage_metrics(advantages, config.advantage_histogram)
 
     def targets(self, value_params: Any, values: jax.Array | None, mb: Batch) -> tuple[jax.Array, jax.Array, Metrics]:
         del value_params, values
@@ -162,7 +169,7 @@ class MinibatchAdvantages:
             config.gae_lambda,
         )
         advantages, returns = jax.lax.stop_gradient((time_major(advantages), time_major(returns)))
-        return advantages, returns, advantage_metrics(advantages)
+        return advantages, returns, advantage_metrics(advantages, config.advantage_histogram)
 
 
 AdvantageMode = RolloutAdvantages | MinibatchAdvantages

@@ -169,6 +169,9 @@ class PPOConfig:
     advantage_estimator: str = "gae"
     baseline: str = "value"
     normalize_advantages: bool = True
+    # Record the metric advantage_hist: each iteration's z-scored advantages counted over fixed
+    # bins (ppo_jax.core.advantage_histogram); off, the program computes everything else as on.
+    advantage_histogram: bool = True
     # Losses and optimiser.
     value_coef: float = 0.5
     clip_value: bool = False

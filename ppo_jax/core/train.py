@@ -32,6 +32,7 @@ from flax import struct
 from envs.base import AutoReset, State, run_task
 from ppo_jax.core import distributions as D
 from ppo_jax.core.acting import normalized
+from ppo_jax.core.advantage_histogram import METRIC as ADVANTAGE_HIST
 from ppo_jax.core.advantage_modes import AdvantageMode, advantage_mode
 from ppo_jax.core.advantages import normalize
 from ppo_jax.core.config import OBJECTIVES, PPOConfig
@@ -45,6 +46,9 @@ from ppo_jax.core.scan import scan
 from ppo_jax.core.shuffle import permutation
 
 __all__ = ["Hyperparams", "TrainState", "Trainer", "annealed_lr", "learning_rate", "make_train", "make_trainer"]
+
+# Loss metrics that are counts per minibatch, summed rather than averaged (`Trainer._update`).
+COUNTED_METRICS = (ADVANTAGE_HIST,)
 
 
 def updates_per_iteration(config: PPOConfig) -> int:
@@ -239,7 +243,10 @@ class Trainer:
             return scan(minibatch_step, carry, shuffled)
 
         (params, opt_state), aux = scan(epoch, (params, opt_state), jax.random.split(key, config.epochs))
-        return params, opt_state, jax.tree_util.tree_map(jnp.mean, aux)
+        # Per-minibatch advantage counts ([epochs, minibatches, bins]) add up over the first epoch,
+        # which counts each sample once; every other metric is the mean over the updates.
+        counted = {name: jnp.sum(aux.pop(name)[0], axis=0) for name in COUNTED_METRICS if name in aux}
+        return params, opt_state, {**jax.tree_util.tree_map(jnp.mean, aux), **counted}
 
     def rollout(self, state: TrainState, key: jax.Array) -> tuple[State, ReturnScaler, Transition]:
         """One unroll of the seed's envs from `state` under its policy (ppo_jax.core.rollout.unroll):

@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from ppo_jax.core import advantage_histogram
 from ppo_jax.io import run_folder
 from ppo_jax.io.atomic import atomic_write
 from ppo_jax.io.stats import mean_ci, wilson_ci
@@ -29,13 +30,40 @@ CONVERGED_THRESHOLD = 0.95  # p(optimal arm) at the end of a run that counts as 
 
 
 def scalar_metric_names(metrics: Mapping[str, np.ndarray]) -> list[str]:
-    """Metrics with one value per seed per iteration ([S, I]); the rest (policy tables) go to npz only."""
+    """Metrics with one value per seed per iteration ([S, I]); the rest (policy tables, the
+    advantage histogram) go to npz only."""
     return [k for k, v in metrics.items() if np.ndim(v) == 2]
+
+
+def with_bin_edges(metrics: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """`metrics` as arrays, plus the advantage histogram's bin edges where it is recorded
+    (ppo_jax.core.advantage_histogram: `advantage_hist_edges` beside `advantage_hist`), so that a
+    metrics file says what its counts count."""
+    arrays = {k: np.asarray(v) for k, v in metrics.items()}
+    if advantage_histogram.METRIC in arrays:
+        arrays[advantage_histogram.EDGES_NAME] = advantage_histogram.EDGES
+    return arrays
+
+
+def without_bin_edges(arrays: Mapping[str, np.ndarray], where: str) -> dict[str, np.ndarray]:
+    """`arrays` read from a metrics file without the advantage histogram's edges (`with_bin_edges`),
+    which must be advantage_histogram.EDGES, the bins every reader of the metric assumes
+    (ConfigError otherwise; `where` names the file)."""
+    from ppo_jax.core.config import ConfigError
+
+    out = dict(arrays)
+    edges = out.pop(advantage_histogram.EDGES_NAME, None)
+    if edges is not None and not np.array_equal(edges, advantage_histogram.EDGES):
+        raise ConfigError(
+            f"{where} counts advantages over other bins ({advantage_histogram.EDGES_NAME} "
+            f"{np.asarray(edges).tolist()}); allowed: the bins of ppo_jax.core.advantage_histogram.EDGES"
+        )
+    return out
 
 
 def write_metrics(out_dir: Path, metrics: Mapping[str, np.ndarray], seeds: list[int], batch_size: int) -> None:
     out_dir = Path(out_dir)
-    arrays = {k: np.asarray(v) for k, v in metrics.items()}
+    arrays = with_bin_edges(metrics)
     arrays["seed"] = np.asarray(seeds)
     atomic_write(out_dir / run_folder.METRICS_NPZ, lambda f: np.savez_compressed(f, **arrays), binary=True)
 
@@ -136,7 +164,8 @@ def summarize(
 
 
 def load_run(run_dir: Path) -> dict[str, Any]:
-    """{'config': ..., 'summary': ..., 'metrics': {name: [S, I, ...] array}} of a run folder; raises
+    """{'config': ..., 'summary': ..., 'metrics': {name: [S, I, ...] array, and `seed` and
+    `advantage_hist_edges` as metrics.npz holds them}} of a run folder; raises
     run_folder.RunFolderError (one line) for a folder that is not a run or holds no results yet."""
     run_dir = Path(run_dir)
     config = run_folder.read_config(run_dir)

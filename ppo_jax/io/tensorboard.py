@@ -4,7 +4,8 @@ Layout: `RUN/tensorboard/seed_K/events.out.tfevents...`, one scalar tag per metr
 the iteration (1-based); `env_steps` (per seed) is a tag too, for plotting against samples. A NaN
 (`eval_return` between evaluations) is left out. A metric with several values per iteration (a
 tabular policy's logits, say) is logged as a histogram per iteration, plus one scalar per entry
-when it has at most `MAX_SCALARS` entries.
+when it has at most `MAX_SCALARS` entries. `advantage_hist` is already a histogram (counts over
+ppo_jax.core.advantage_histogram.EDGES) and is logged as one, with its own bins.
 
 Written from the host metrics when the run ends (or stops early), into a temporary folder renamed
 into place, so a resumed run replaces the logs whole instead of appending duplicate steps.
@@ -19,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ppo_jax.core import advantage_histogram
 from ppo_jax.io import run_folder
 
 FOLDER = run_folder.TENSORBOARD
@@ -55,6 +57,8 @@ def _values(name: str, value: np.ndarray) -> list:
     from tensorboardX.proto.summary_pb2 import Summary
     from tensorboardX.summary import histogram
 
+    if name == advantage_histogram.METRIC:
+        return _counted(name, value)
     flat = np.asarray(value, dtype=np.float64).reshape(-1)
     if flat.size == 1:
         # NaN marks "not measured at this iteration" (eval_return between evaluations): no point.
@@ -68,11 +72,54 @@ def _values(name: str, value: np.ndarray) -> list:
     return out
 
 
+def _counted(name: str, counts: np.ndarray) -> list:
+    """A histogram counted over advantage_histogram.EDGES as TensorBoard's own: its buckets are
+    those bins, the overflow bins drawn one bin width beyond +-LIMIT (TensorBoard's limits are
+    finite); the sums are of the bins' midpoints."""
+    from tensorboardX.summary import histogram_raw
+
+    edges = advantage_histogram.EDGES.copy()
+    edges[0], edges[-1] = -advantage_histogram.LIMIT - advantage_histogram.BIN_WIDTH, -edges[0]
+    counts = np.asarray(counts, np.float64).reshape(-1)
+    filled = np.flatnonzero(counts)
+    if not filled.size:
+        return []
+    mids = (edges[:-1] + edges[1:]) / 2
+    summary = histogram_raw(
+        name,
+        min=float(edges[filled[0]]),
+        max=float(edges[filled[-1] + 1]),
+        num=float(counts.sum()),
+        sum=float(counts @ mids),
+        sum_squares=float(counts @ mids**2),
+        bucket_limits=edges[1:].tolist(),
+        bucket_counts=counts.tolist(),
+    )
+    return list(summary.value)
+
+
 def read_scalars(logdir: Path) -> dict[str, list[tuple[int, float]]]:
     """{tag: [(step, value), ...]} of one seed's event files (for tests and notebooks)."""
+    out: dict[str, list[tuple[int, float]]] = {}
+    for step, v in _summary_values(logdir):
+        if v.HasField("simple_value"):
+            out.setdefault(v.tag, []).append((step, float(v.simple_value)))
+    return out
+
+
+def read_histograms(logdir: Path) -> dict[str, list[tuple[int, np.ndarray, np.ndarray]]]:
+    """{tag: [(step, bucket limits, bucket counts), ...]} of one seed's event files (for tests)."""
+    out: dict[str, list[tuple[int, np.ndarray, np.ndarray]]] = {}
+    for step, v in _summary_values(logdir):
+        if v.HasField("histo"):
+            out.setdefault(v.tag, []).append((step, np.asarray(v.histo.bucket_limit), np.asarray(v.histo.bucket)))
+    return out
+
+
+def _summary_values(logdir: Path):
+    """(step, Summary.Value) of every value in one seed's event files, in file order."""
     from tensorboardX.proto import event_pb2
 
-    out: dict[str, list[tuple[int, float]]] = {}
     for path in sorted(Path(logdir).glob("events.out.tfevents.*")):
         data = path.read_bytes()
         pos = 0
@@ -82,6 +129,4 @@ def read_scalars(logdir: Path) -> dict[str, list[tuple[int, float]]]:
             event = event_pb2.Event.FromString(data[pos + 12 : pos + 12 + length])
             pos += 12 + length + 4
             for v in event.summary.value:
-                if v.HasField("simple_value"):
-                    out.setdefault(v.tag, []).append((int(event.step), float(v.simple_value)))
-    return out
+                yield int(event.step), v
