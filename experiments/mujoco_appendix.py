@@ -229,8 +229,9 @@ def probability_verdict(low: float, high: float, relation: str) -> bool | None:
 
 
 def report_sections(result: SweepResult, out: Path) -> str:
-    """The per-task table, the cross-task aggregates (also written to aggregates.json) and the
-    programs' times, as markdown for report.md."""
+    """The per-task table, the reward-scaling comparison's advantage distributions
+    (experiments.advantage_distribution), the cross-task aggregates (also written to
+    aggregates.json) and the programs' times, as markdown for report.md."""
     from experiments import aggregate
     from ppo_jax.io.atomic import write_json
     from ppo_jax.io.stats import bootstrap_ci
@@ -255,6 +256,8 @@ def report_sections(result: SweepResult, out: Path) -> str:
             evaluated = by_variant[v].get("final_eval_return")
             row += f" {fmt_ci(*_ci(bootstrap_ci, evaluated), 0)} |" if evaluated is not None else " - |"
             lines.append(row)
+    # The reward-scaling comparison's advantage distributions (its claims and figure come with the comparison's).
+    lines += ["", _module("reward-scaling").report_sections(comparison(result, "reward-scaling"), out).rstrip()]
     table = aggregate_scores_table(result)
     lines += ["", "## Across tasks (rliable)", ""]
     if table is None:

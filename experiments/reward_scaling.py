@@ -6,12 +6,18 @@ per-step rewards of about 1-10 brought near the unit scale of the initial value 
 Checked: constant ~ return-std on every task; return-std > none (a gain) on the three tasks where
 the paper says scaling matters most, and return-std >= none (no worse) on the others, where it
 says less.
+
+The paper's second figure, the distribution of normalised advantages over iterations 0, 10, ..., 100
+with and without scaling, and its reading (scaling centres and smooths it on those three tasks,
+which are the three where it changes the distribution most) are experiments.advantage_distribution's:
+a figure of its own, two more kinds of claim and a section of report.md.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
+from experiments import advantage_distribution
 from experiments.mjx_sweep import AT_LEAST, BETTER, COMPARABLE, compare_claims, figures_by_task, plan_tasks
 from experiments.registry import Options
 from experiments.sweep import Sweep, SweepResult
@@ -35,10 +41,21 @@ def plan(options: Options) -> Sweep:
 def claims(result: SweepResult):
     helps = "scaling helps; most on " + ", ".join(SCALING_MATTERS_MOST)
     most = {task: ("scaling helps, most on this task", BETTER) for task in SCALING_MATTERS_MOST}
-    return compare_claims(
-        result, "scaling", "constant", "return-std", "constant matches return-std", COMPARABLE
-    ) + compare_claims(result, "scaling", "return-std", "none", helps, AT_LEAST, most)
+    return (
+        compare_claims(result, "scaling", "constant", "return-std", "constant matches return-std", COMPARABLE)
+        + compare_claims(result, "scaling", "return-std", "none", helps, AT_LEAST, most)
+        + advantage_distribution.claims(result, SCALING_MATTERS_MOST)
+    )
 
 
 def figures(result: SweepResult, out: Path):
-    return figures_by_task(result, out, "scaling", "reward_scaling.png", "Reward scaling (Gaussian, clip)")
+    title = "Reward scaling (Gaussian, clip)"
+    return figures_by_task(result, out, "scaling", "reward_scaling.png", title) + advantage_distribution.figure(
+        result, out, title
+    )
+
+
+def report_sections(result: SweepResult, out: Path) -> str:
+    """report.md's section on the advantage distributions (experiments.advantage_distribution)."""
+    del out
+    return advantage_distribution.report_section(result)

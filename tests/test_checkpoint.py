@@ -425,5 +425,5 @@ def test_sigterm_finishes_chunk_checkpoints_and_says_how_to_resume(interrupted_r
     assert term["checkpoint"] == done
     with np.load(whole / "metrics.npz") as full:
         for name in full.files:
-            expected = full[name] if name == "seed" else full[name][:, :done]
+            expected = full[name] if name in ("seed", "advantage_hist_edges") else full[name][:, :done]
             np.testing.assert_array_equal(term["metrics"][name], expected, err_msg=name)
