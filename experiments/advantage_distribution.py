@@ -22,7 +22,7 @@ The paper's reading, checked (`claims`):
   from N(0, 1) with return-std scaling is below that without (95% bootstrap CI over seeds of the
   difference below 0: agrees; above 0: differs; else not resolved);
 - "the three tasks where scaling changes the return most are the ones where it changes the
-  distribution most": per task the return change is |mean final return with return-std - without|
+  distribution most": per task the return change is abs(mean final return with return-std - without)
   over the task's score range (experiments.mjx_sweep.score_range), the distribution change the
   total-variation distance between the two pooled histograms; the claim compares the top three
   tasks of each. Seeds are resampled within each configuration (the same seeds for a
@@ -200,7 +200,7 @@ CENTRES_RULE = (
     "differs if above 0, else -"
 )
 RANKING_RULE = (
-    f"return change: |mean final return, return-std - none| / the task's score range; distribution change: "
+    f"return change: abs(mean final return, return-std - none) / the task's score range; distribution change: "
     f"total-variation distance between the two pooled histograms; agrees if the top-{TOP} sets are the same "
     f"in >= {AGREE_SHARE:.0%} of {RESAMPLES} bootstrap replicates (seeds resampled per configuration), differs "
     f"if in <= {1 - AGREE_SHARE:.0%}, else -; needs all {len(PAPER_TASKS)} of the paper's tasks"
@@ -395,9 +395,10 @@ def report_section(result: SweepResult) -> str:
         return "\n".join(lines + ["Not measured: these runs recorded no advantage histogram (advantage_hist).", ""])
     lines += [
         "The advantages' z-scores counted over 42 bins (ppo_jax.core.advantage_histogram) at the 0-based "
-        "iterations 0, 10, ..., 100 that the runs did, pooled over seeds. d: total-variation distance from "
-        "N(0, 1) over the same bins, mean [95% bootstrap CI over seeds]; skew and excess kurtosis of the "
-        "histogram within [-5, 5]; to none: the distance to the histogram without scaling.",
+        "iterations 0, 10, ..., 100 that the runs did, pooled over seeds. d: total-variation distance of the "
+        "pooled histogram from N(0, 1)'s over the same bins [95% bootstrap CI over seeds]; skew and excess "
+        "kurtosis of the histogram within [-5, 5]; to none: its distance to the histogram without scaling. "
+        "Return change: abs(mean final return with return-std - without) over the task's score range.",
         "",
         "| task | scaling | seeds | iterations | d from N(0, 1) | skew | excess kurtosis | beyond ±5 | to none |",
         "|---|---|---|---|---|---|---|---|---|",

@@ -134,6 +134,8 @@ def test_smoothed_where_the_return_changes_most_agrees_with_the_paper():
         assert "iterations 0, 10, ..., 100" in centres.tolerance
     ranking = claims[A.RANKING_WHAT]
     assert ranking.agrees is True, ranking
+    texts = [t for c in claims.values() for t in (c.what, c.paper, c.measured, c.tolerance)]
+    assert not any("|" in t for t in texts)  # each is a cell of report.md's table
     assert ranking.measured.endswith(f"the same sets in 100% of {A.RESAMPLES} replicates")
     for task in MATTERS:
         assert task in ranking.measured.split(";")[0]

@@ -15,6 +15,7 @@ objectives, so it is also the packed-against-alone check of an MJX program.
 import dataclasses
 import json
 import os
+import shutil
 import subprocess
 import sys
 
@@ -170,6 +171,31 @@ def test_the_appendix_resumes_after_a_kill_without_redoing_a_finished_program(ap
     assert not (out / "programs").exists() or not any((out / "programs").iterdir())  # finished: checkpoints gone
 
 
+def test_the_appendix_draws_the_advantage_distributions_and_reports_their_claim(appendix, tmp_path):
+    # Every run records its advantage histogram; the report holds their table and the ranking claim,
+    # which one task of the paper's eight cannot settle; --replot draws the figure from the folder.
+    from experiments.advantage_distribution import FILENAME, RANKING_WHAT
+    from ppo_jax.cli import experiment as cli_experiment
+    from ppo_jax.core import advantage_histogram as H
+
+    out = appendix[0]
+    for path in (out / "metrics").glob("*.npz"):
+        with np.load(path) as data:
+            hist = data[H.METRIC]
+            np.testing.assert_array_equal(data[H.EDGES_NAME], H.EDGES)
+        assert hist.shape == (len(SEEDS), ITERATIONS, H.BINS), path.name
+        np.testing.assert_array_equal(hist.sum(axis=-1), QUICK_CONFIG["batch_size"])
+    report = (out / "report.md").read_text()
+    assert "## Normalised advantages in the first 100 iterations" in report
+    assert f"| {QUICK_TASK} | none | {len(SEEDS)} | 0 |" in report  # --quick: iteration 0 alone
+    (ranking,) = [line for line in report.splitlines() if f"reward-scaling: {RANKING_WHAT}" in line]
+    assert "| not measured: needs all 8 of the paper's tasks" in ranking and ranking.count("|") == 6
+    copy = tmp_path / "appendix"
+    shutil.copytree(out, copy)
+    assert cli_experiment.main(["--replot", str(copy)]) == 0
+    assert (copy / FILENAME).stat().st_size > 10_000 and f"({FILENAME})" in (copy / "report.md").read_text()
+
+
 def test_a_packed_mjx_program_gives_each_seed_what_it_gives_alone(run, appendix):
     # The appendix's Beta program packs the fixture's configuration (Beta, clip; the same config, env
     # and seeds) with kl-forward and kl-reverse: one program of six runs. Per seed, the clip share
@@ -190,7 +216,7 @@ def test_a_packed_mjx_program_gives_each_seed_what_it_gives_alone(run, appendix)
         clip = {name: data[name] for name in data.files}
     with np.load(out / "metrics" / f"{QUICK_TASK}_beta-kl-reverse.npz") as data:
         reverse = {name: data[name] for name in data.files}
-    assert sorted(clip) == sorted(metrics)
+    assert sorted(set(clip) - {"advantage_hist_edges"}) == sorted(metrics)  # the file also says the bins
     for name, alone in metrics.items():
         packed = clip[name]
         np.testing.assert_allclose(packed[:, :1], alone[:, :1], rtol=1e-6, atol=1e-7, err_msg=f"{name} @ 1")
