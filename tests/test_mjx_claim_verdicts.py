@@ -12,7 +12,14 @@ import types
 import numpy as np
 import pytest
 
-from experiments import advantage_normalization, beta_vs_gaussian, clip_vs_kl, kl_direction, mujoco_appendix
+from experiments import (
+    advantage_distribution,
+    advantage_normalization,
+    beta_vs_gaussian,
+    clip_vs_kl,
+    kl_direction,
+    mujoco_appendix,
+)
 from experiments.mjx_sweep import (
     AT_LEAST,
     BETTER,
@@ -276,6 +283,8 @@ def test_the_appendix_over_tied_runs_agrees_where_a_tie_bears_the_paper_out(monk
     unchecked = [c.what for c in claims if c.agrees is None]
     assert all(c.agrees is not False for c in claims), [c for c in claims if c.agrees is False]
     assert unchecked == [
+        # These runs recorded no advantage histogram (nor could one task settle the ranking).
+        f"reward-scaling: {advantage_distribution.RANKING_WHAT}",
         "advantage-normalization: inverted-pendulum: final return, on vs off",
         "advantage-normalization: tasks where on helps / hurts against off",
         "tasks not run yet: " + ", ".join(t for t in PAPER_TASKS if t != "inverted-pendulum"),
