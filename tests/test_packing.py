@@ -229,6 +229,11 @@ def test_reward_scaling_and_normalisation_variants_learn_differently(scalings):
     np.testing.assert_array_equal(
         np.asarray(scalings["none"].metrics["reward"])[:, 0], np.asarray(scalings["constant"].metrics["reward"])[:, 0]
     )
+    # The advantage histogram counts the z-score whether or not the loss normalises: the first
+    # rollout (the initial policy's) gives the same counts with normalisation off and on.
+    hist = {name: np.asarray(scalings[name].metrics["advantage_hist"]) for name in ("none", "normalised")}
+    np.testing.assert_array_equal(hist["none"][:, 0], hist["normalised"][:, 0])
+    assert not np.array_equal(hist["none"][:, 1:], hist["normalised"][:, 1:])  # then they learn apart
 
 
 # ---- 4. the plan: which configurations share a program ---------------------------------------------

@@ -111,6 +111,44 @@ def test_metrics_shapes_and_finite(vmapped):
     # The policy moved: the last iteration's entropy is below the uniform policy's log(10).
     assert np.all(metrics["entropy"][:, -1] < np.log(10) - 1e-3)
     assert np.asarray(state.params["policy"]["params"]["logits"]).shape == (3, 10)
+    assert metrics["advantage_hist"].shape == (3, ITERATIONS, 42)
+    np.testing.assert_array_equal(metrics["advantage_hist"].sum(axis=-1), BATCH)  # every sample, once
+
+
+def test_the_advantage_histogram_counts_the_batchs_normalised_advantages_as_numpy_does(small, vmapped):
+    # Each seed's first batch rebuilt from the trainer's pieces and keys (as Trainer._iteration
+    # splits them), its z-scores counted by numpy.histogram over the metric's edges.
+    from ppo_jax.core.advantage_histogram import EDGES
+    from ppo_jax.core.advantages import normalize
+
+    _, _, trainer = small
+    _, metrics = vmapped
+
+    def first_z_scores(key):
+        state = trainer.init(key)
+        _, unroll_key, _ = jax.random.split(state.key, 3)
+        _, _, transitions = trainer.rollout(state, unroll_key)
+        batch, _ = trainer.advantages.batch(None, transitions)
+        return normalize(batch["advantages"])
+
+    keys = seed_keys([0, 1, 2])
+    for k, z in enumerate(np.asarray(compile_(jax.vmap(first_z_scores), keys)(keys))):
+        expected, _ = np.histogram(z, EDGES)
+        np.testing.assert_array_equal(metrics["advantage_hist"][k, 0], expected)
+        assert np.count_nonzero(expected) >= 3
+    assert not np.array_equal(metrics["advantage_hist"][:, 1], metrics["advantage_hist"][:, 0])
+
+
+@pytest.mark.slow
+def test_recording_the_advantage_histogram_changes_no_other_metric_bit_for_bit(small, vmapped):
+    env, config, _ = small
+    trainer = ppo_jax.make_trainer(config.replace(advantage_histogram=False), env)
+    keys = seed_keys([0, 1, 2])
+    _, off = jax.device_get(compile_(jax.vmap(trainer.train), keys)(keys))
+    _, on = vmapped
+    assert set(on) - set(off) == {"advantage_hist"}
+    for name, value in off.items():
+        np.testing.assert_array_equal(on[name], value, err_msg=name)
 
 
 def test_vmapped_seed_equals_single_run(vmapped, single_train):
@@ -447,6 +485,8 @@ def test_brax_gaussian_trains_two_finite_iterations_on_a_bandit(network):
     for name, value in metrics.items():
         assert np.all(np.isfinite(np.asarray(value, np.float64))), name
     assert np.asarray(metrics["episode_return"]).shape == (2,)
+    # Four epochs of minibatches with advantages of their own (mlp) or the rollout's: each sample counted once.
+    np.testing.assert_array_equal(np.asarray(metrics["advantage_hist"]).sum(axis=-1), config.batch_size)
     if network == "tabular":
         raw = np.asarray(metrics["policy/scale_raw"])[:, 0]
         np.testing.assert_allclose(np.asarray(metrics["policy_std"]), np.logaddexp(0.0, raw) + 1e-3, rtol=1e-5)
@@ -512,6 +552,8 @@ def test_recomputed_advantages_match_the_rollouts_until_the_value_net_moves(mini
         trainer = ppo_jax.make_trainer(config.replace(recompute_advantages=recompute), env)
         state, metrics[recompute] = jax.device_get(compile_(trainer.train, key)(key))
         params[recompute] = jax.tree_util.tree_leaves(state.params)
+    # Each minibatch's own counts, summed over the epoch: every sample once.
+    np.testing.assert_array_equal(metrics[True]["advantage_hist"].sum(axis=-1), config.batch_size)
     gaps = [float(np.abs(a - b).max()) for a, b in zip(params[False], params[True])]
     # A recomputing run reports the minibatches' own advantages (before normalisation); with one
     # minibatch of the whole batch they are the rollout's.
@@ -526,6 +568,13 @@ def test_recomputed_advantages_match_the_rollouts_until_the_value_net_moves(mini
         assert max(gaps) > 1e-4
         # Later minibatches' advantages come from a value net already fitted to the earlier ones.
         assert np.abs(stats[True] - stats[False]).max() > 1e-3 and stats[True][1] > 0.1
+        # The per-minibatch counts are an output of the minibatch loop: without them, every
+        # other metric is the same, bit for bit.
+        trainer = ppo_jax.make_trainer(config.replace(recompute_advantages=True, advantage_histogram=False), env)
+        _, off = jax.device_get(compile_(trainer.train, key)(key))
+        assert set(metrics[True]) - set(off) == {"advantage_hist"}
+        for name, value in off.items():
+            np.testing.assert_array_equal(metrics[True][name], value, err_msg=name)
 
 
 # ---- a state-independent (tabular) policy: its distribution, KLs and entropy once per run ----
