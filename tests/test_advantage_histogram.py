@@ -10,6 +10,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from ppo_jax.core import advantage_histogram as H
 from ppo_jax.core.advantages import normalize
@@ -45,3 +46,18 @@ def test_normalized_counts_count_the_losss_z_score():
     a = jnp.asarray(np.random.default_rng(1).gamma(0.5, 3.0, size=(16, 8)), jnp.float32)  # skewed, not z-scored
     expected, _ = np.histogram(np.asarray(normalize(a)), H.EDGES)
     np.testing.assert_array_equal(np.asarray(H.normalized_counts(a)), expected)
+
+
+def test_metrics_files_carry_the_edges_and_a_reader_refuses_other_bins():
+    from ppo_jax.core.config import ConfigError
+    from ppo_jax.io.results import with_bin_edges, without_bin_edges
+
+    metrics = {"episode_return": np.zeros((2, 3)), H.METRIC: np.zeros((2, 3, H.BINS), np.int32)}
+    written = with_bin_edges(metrics)
+    np.testing.assert_array_equal(written[H.EDGES_NAME], H.EDGES)
+    assert H.EDGES_NAME not in with_bin_edges({"episode_return": np.zeros((2, 3))})  # no histogram, no edges
+    assert sorted(without_bin_edges(written, "metrics/x.npz")) == sorted(metrics)
+    other = dict(written, **{H.EDGES_NAME: np.linspace(-3.0, 3.0, H.BINS + 1)})
+    with pytest.raises(ConfigError, match=r"^metrics/x.npz counts advantages over other bins .*allowed: ") as err:
+        without_bin_edges(other, "metrics/x.npz")
+    assert "\n" not in str(err.value)

@@ -282,7 +282,8 @@ def test_tensorboard_event_files_hold_every_metric_per_iteration_per_seed(double
         logged = read_histograms(folder / f"seed_{s}")[advantage_histogram.METRIC]
         assert [step for step, _, _ in logged] == list(range(1, 7))
         for i, (_, limits, counts) in enumerate(logged):
-            np.testing.assert_array_equal(limits[:-1], advantage_histogram.EDGES[1:-1])
+            # Upper bucket limits: the inner edges, then the overflow bin's drawn one bin width past 5.
+            np.testing.assert_array_equal(limits, [*advantage_histogram.EDGES[1:-1], 5.25])
             np.testing.assert_array_equal(counts, metrics[advantage_histogram.METRIC][s, i])
     # metrics.npz says what the counts count; metrics.csv holds only the per-iteration scalars.
     np.testing.assert_array_equal(metrics[advantage_histogram.EDGES_NAME], advantage_histogram.EDGES)

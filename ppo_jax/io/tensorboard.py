@@ -78,8 +78,9 @@ def _counted(name: str, counts: np.ndarray) -> list:
     finite); the sums are of the bins' midpoints."""
     from tensorboardX.summary import histogram_raw
 
+    beyond = advantage_histogram.LIMIT + advantage_histogram.BIN_WIDTH
     edges = advantage_histogram.EDGES.copy()
-    edges[0], edges[-1] = -advantage_histogram.LIMIT - advantage_histogram.BIN_WIDTH, -edges[0]
+    edges[0], edges[-1] = -beyond, beyond
     counts = np.asarray(counts, np.float64).reshape(-1)
     filled = np.flatnonzero(counts)
     if not filled.size:
