@@ -50,7 +50,7 @@ def main(argv=None) -> int:
 
     import envs
     from ppo_jax.io.atomic import write_json
-    from ppo_jax.io.results import final_return
+    from ppo_jax.io.results import final_return, with_bin_edges
     from ppo_jax.io.stats import mean_ci
     from ppo_jax.run.runner import run_seeds
     from ppo_jax.run.runtime import configure_runtime
@@ -107,7 +107,7 @@ def main(argv=None) -> int:
             **result.timing(),
         }
         report["runs"].append(row)
-        np.savez_compressed(out / f"curves_{policy}.npz", **result.metrics)
+        np.savez_compressed(out / f"curves_{policy}.npz", **with_bin_edges(result.metrics))
         m, lo, hi = row["final_return_mean_ci95"]
         if not result.completed:
             print(f"stopped by SIGTERM at iteration {result.done} of {config.iterations}", flush=True)
