@@ -229,6 +229,11 @@ def test_reward_scaling_and_normalisation_variants_learn_differently(scalings):
     np.testing.assert_array_equal(
         np.asarray(scalings["none"].metrics["reward"])[:, 0], np.asarray(scalings["constant"].metrics["reward"])[:, 0]
     )
+    # The advantage histogram counts the z-score whether or not the loss normalises: the first
+    # rollout (the initial policy's) gives the same counts with normalisation off and on.
+    hist = {name: np.asarray(scalings[name].metrics["advantage_hist"]) for name in ("none", "normalised")}
+    np.testing.assert_array_equal(hist["none"][:, 0], hist["normalised"][:, 0])
+    assert not np.array_equal(hist["none"][:, 1:], hist["normalised"][:, 1:])  # then they learn apart
 
 
 # ---- 4. the plan: which configurations share a program ---------------------------------------------
@@ -444,6 +449,7 @@ def assert_same_sweep_metrics(a, b) -> None:
 @pytest.mark.slow
 def test_a_stopped_sweep_keeps_its_finished_program_and_runs_the_rest(sweep_runs):
     from experiments.sweep import group_programs, load_sweep
+    from ppo_jax.core import advantage_histogram
 
     sweep, first, second = sweep_runs["sweep"], sweep_runs["first"], sweep_runs["second"]
     programs = group_programs(sweep)
@@ -456,7 +462,9 @@ def test_a_stopped_sweep_keeps_its_finished_program_and_runs_the_rest(sweep_runs
     assert not any("done in an earlier run" in line for line in sweep_runs["first_log"])
     for name in done_first:  # the kept results are the first run's, unchanged
         before = np.load(io.BytesIO(sweep_runs["before"][name][1]))
-        for metric in before.files:
+        # The file also records the advantage histogram's bins, which load_sweep checks and leaves out.
+        np.testing.assert_array_equal(before[advantage_histogram.EDGES_NAME], advantage_histogram.EDGES)
+        for metric in set(before.files) - {advantage_histogram.EDGES_NAME}:
             np.testing.assert_array_equal(second.metrics[name][metric], before[metric])
     assert_same_sweep_metrics(second, sweep_runs["whole"])
     assert_same_sweep_metrics(load_sweep(sweep_runs["stopped_out"]), sweep_runs["whole"])
