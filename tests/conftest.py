@@ -41,6 +41,7 @@ SLOWEST_FIRST = (
     "test_train.py",
     "test_packing.py",
     "test_experiments.py",
+    "test_reward_landscapes.py",
     "test_checkpoint.py",
     "test_policies.py",
     "test_doc_examples.py",
@@ -48,6 +49,7 @@ SLOWEST_FIRST = (
     "test_notebooks.py",
     "test_distributed.py",
     "test_cli.py",
+    "test_registry.py",
 )
 
 
