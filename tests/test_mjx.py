@@ -167,7 +167,10 @@ def test_the_appendix_resumes_after_a_kill_without_redoing_a_finished_program(ap
     report = (out / "report.md").read_text()
     for section in ("beta-vs-gaussian:", "clip-vs-kl:", "kl-direction:", "reward-scaling:", "## Per task"):
         assert section in report
-    assert "## Programs" in report and report.count(f"| {QUICK_TASK}_") >= 2
+    assert "## What it cost" in report and report.count(f"| {QUICK_TASK}_") >= 2
+    # The wall time adds up both commands (the killed one saved its share with the first program).
+    saved = json.loads((out / "sweep.json").read_text())
+    assert saved["calls"] == 2 and "over 2 call(s)" in report and saved["wall_seconds"] > 0
     assert not (out / "programs").exists() or not any((out / "programs").iterdir())  # finished: checkpoints gone
 
 
