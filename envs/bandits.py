@@ -3,10 +3,10 @@
 - `SinglePeak`: reward 1 on (peak_low, peak_high), 0 elsewhere, plus N(0, noise^2).
 - `DoublePeak`: r(a) = 1.1 exp(-1.2 (a+2)^2) + 0.9 exp(-0.9 (a-1)^2), plus N(0, noise^2).
 - `DiscreteBandit`: n arms whose means are drawn once per run (the authors' recipe), permuted so
-  that the optimal arm's index carries no information, plus N(0, noise^2) per sample. A run may
-  use only its first k of the n arms (`sample_task(key, num_active=k)`, k traceable): the rest are
-  absent and a policy gives them no mass (`mask_absent_logits`), so runs with different arm counts
-  share one compiled program.
+  that the optimal arm's index carries no information, plus N(0, noise^2) per sample. A k-arm
+  bandit's task fits an n-arm one (`padded_task`: its k arms, then n - k absent ones, to which a
+  policy gives no mass, `mask_absent_logits`), so runs with different arm counts share one
+  compiled program.
 - `ContextualBandit`: the observation is a one-hot context drawn per episode and the optimal arm
   depends on it, so only an observation-dependent (MLP) policy can solve it.
 """
@@ -136,26 +136,35 @@ class DiscreteBandit(_ConstantObservationBandit):
     def action_space(self) -> Discrete:
         return Discrete(self.num_actions)
 
-    def sample_task(self, key: jax.Array, num_active: int | jax.Array | None = None) -> dict[str, jax.Array]:
-        """Arm means as in the authors' code: all 0.1 N(0,1); the first floor(k/2) redrawn as
-        0.5 + 0.1 N(0,1); arm 0 set to 1.0. Then a random permutation hides the optimal arm.
-
-        k is `num_active` (default: all n arms; it may be a traced integer in [2, n]); arms k..n-1
-        are absent (group ARM_ABSENT, mean 0). With k = n the draw is exactly the default one."""
+    def sample_task(self, key: jax.Array) -> dict[str, jax.Array]:
+        """Arm means as in the authors' code: all 0.1 N(0,1); the first floor(n/2) redrawn as
+        0.5 + 0.1 N(0,1); arm 0 set to 1.0. Then a random permutation hides the optimal arm."""
         n = self.num_actions
-        k = n if num_active is None else num_active
         k_means, k_perm = jax.random.split(key)
         z_zero, z_half = 0.1 * jax.random.normal(k_means, (2, n))
-        index = jnp.arange(n)
-        half = index < k // 2
-        absent = index >= k
-        means = jnp.where(half, 0.5 + z_half, z_zero)
-        means = jnp.where(absent, 0.0, means.at[0].set(1.0))
-        group = jnp.where(absent, ARM_ABSENT, jnp.where(half, ARM_HALF, ARM_ZERO).at[0].set(ARM_OPTIMAL))
+        half = jnp.arange(n) < n // 2
+        means = jnp.where(half, 0.5 + z_half, z_zero).at[0].set(1.0)
+        group = jnp.where(half, ARM_HALF, ARM_ZERO).at[0].set(ARM_OPTIMAL)
         if self.permute:
             order = jax.random.permutation(k_perm, n)
             means, group = means[order], group[order]
         return {"means": means.astype(jnp.float32), "group": group.astype(jnp.int32)}
+
+    def padded_task(self, task: dict[str, jax.Array]) -> dict[str, jax.Array]:
+        """The task of a bandit with fewer arms (the same recipe, k < n) as one of this bandit's:
+        its k arms first, arms k..n-1 absent (group ARM_ABSENT, mean 0). A policy that gives the
+        absent arms no mass (`mask_absent_logits`) plays the k-arm bandit, so runs with different
+        arm counts share one compiled program."""
+        pad = self.num_actions - task["means"].shape[-1]
+        if pad < 0:
+            raise ConfigError(
+                f"a task of {task['means'].shape[-1]} arms does not fit env.num_actions={self.num_actions}; "
+                "allowed: at most as many arms"
+            )
+        return {
+            "means": jnp.pad(task["means"], (0, pad), constant_values=0.0),
+            "group": jnp.pad(task["group"], (0, pad), constant_values=ARM_ABSENT),
+        }
 
     def mean_reward(self, action: jax.Array, task: Any) -> jax.Array:
         return task["means"][action]

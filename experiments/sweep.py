@@ -106,27 +106,37 @@ class SweepResult:
 # ---- env parameters that may vary inside one program ---------------------------------------------
 
 
-def _restrict_arms(env: Any, state: Any, num_active: Any) -> Any:
-    """One run's initial state on only `num_active` of the env's arms: a task drawn for that many
-    (from the run's own key) and the absent arms' logits masked, so that they are never sampled."""
+def _restrict_arms(env: Any, state: Any, key: Any, num_active: Any, counts: tuple[int, ...]) -> Any:
+    """One run's initial state on only `num_active` (one of `counts`) of the env's arms: the task a
+    bandit of that many arms draws alone from the run's key (ppo_jax.core.train.Trainer.task_key),
+    padded to the env's arms (DiscreteBandit.padded_task), and the absent arms' logits masked, so
+    that they are never sampled. Every count's task is drawn and the run's selected: the draw of
+    k arms is not a prefix of the draw of n (jax.random.normal's [2, n] and permutation's sort
+    keys depend on n), so no one draw of n arms gives each k's."""
     import jax
+    import jax.numpy as jnp
 
-    key, task_key = jax.random.split(state.key)
-    task = env.sample_task(task_key, num_active)
+    from ppo_jax.core.train import Trainer
+
+    task_key = Trainer.task_key(key)
+    drawn = [env.padded_task(dataclasses.replace(env, num_actions=k).sample_task(task_key)) for k in counts]
+    chosen = [num_active == k for k in counts[:-1]]
+    task = jax.tree_util.tree_map(lambda *tasks: jnp.select(chosen, tasks[:-1], tasks[-1]), *drawn)
     num_envs = state.env_state.obs.shape[0]
-    tasks = jax.tree_util.tree_map(lambda x: jax.numpy.broadcast_to(x, (num_envs,) + x.shape), task)
+    tasks = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (num_envs,) + x.shape), task)
     params = dict(state.params)
     policy = params["policy"]["params"]  # the tabular softmax's one table (flax's "params" collection)
     params["policy"] = {
         **params["policy"],
         "params": {**policy, "logits": env.mask_absent_logits(policy["logits"], task)},
     }
-    return state.replace(key=key, params=params, env_state=state.env_state.replace(task=tasks))
+    return state.replace(params=params, env_state=state.env_state.replace(task=tasks))
 
 
-# (env name, parameter) -> how to give each run of one program its own value of the parameter.
-# The program is built for the largest value; the function rewrites one run's initial state.
-VMAPPED_ENV_PARAMS: dict[tuple[str, str], Callable[[Any, Any, Any], Any]] = {
+# (env name, parameter) -> how to give each run of one program its own value of the parameter:
+# f(env, state, seed key, value, every value of the program) -> the run's initial state. The
+# program is built for the largest value; f rewrites one run's initial state.
+VMAPPED_ENV_PARAMS: dict[tuple[str, str], Callable[[Any, Any, Any, Any, tuple[Any, ...]], Any]] = {
     ("discrete-bandit", "num_actions"): _restrict_arms,
 }
 
@@ -194,12 +204,13 @@ def _setup_for(program: Program, env: Any) -> Callable[[Any], Any] | None:
 
     restrict = VMAPPED_ENV_PARAMS[(program.env_name, program.vmapped)]
     values = np.asarray([c.env_params[program.vmapped] for c in program.configurations for _ in c.seeds])
+    every = tuple(sorted({v.item() for v in values}))
 
-    def setup(states: Any) -> Any:
+    def setup(states: Any, keys: Any) -> Any:
         # The batch may be padded past the real runs to fill the devices: padding repeats the last value.
         batch = states.iteration.shape[0]
         per_run = jnp.asarray(np.concatenate([values, np.repeat(values[-1:], max(0, batch - len(values)))]))
-        return jax.vmap(lambda s, v: restrict(env, s, v))(states, per_run[:batch])
+        return jax.vmap(lambda s, k, v: restrict(env, s, k, v, every))(states, keys, per_run[:batch])
 
     return setup
 

@@ -428,6 +428,25 @@ def test_softmax_kl_vs_monte_carlo(softmax):
     _assert_mc(lp[a] - lq[a], float(D.kl(softmax, _jnp(S_P), _jnp(S_Q))))
 
 
+@pytest.mark.parametrize("k", [2, 10, 37])
+def test_softmax_draws_the_same_arms_with_absent_arms_appended(k):
+    """A k-arm softmax and its logits padded to 100 arms with the absent arms' logit draw the same
+    arm for every sample of a batch: what lets a k-arm bandit inside a program of 100 arms act
+    as it does alone (experiments.sweep). It rests on JAX's PRNG giving arm j's noise for
+    sample i the same place in the stream whatever the arm count, which this checks."""
+    from envs.bandits import ABSENT_LOGIT
+
+    logits = np.random.default_rng(k).normal(size=(64, k)).astype(np.float32)
+    padded = np.concatenate([logits, np.full((64, 100 - k), ABSENT_LOGIT, np.float32)], axis=1)
+    small, large = _family("softmax", Discrete(k)), _family("softmax", Discrete(100))
+    for seed in range(3):
+        key = jax.random.key(seed)
+        alone = np.asarray(small.sample({"logits": jnp.asarray(logits)}, key))
+        inside = np.asarray(large.sample({"logits": jnp.asarray(padded)}, key))
+        np.testing.assert_array_equal(alone, inside)
+        assert len(np.unique(alone)) > 1
+
+
 # ---------------------------------------------------------------------------------------------
 # Discretized (independent categorical per dimension over a uniform grid)
 # ---------------------------------------------------------------------------------------------

@@ -33,27 +33,51 @@ def run_cli(*args: str) -> int:
 # ---- the padded bandit ---------------------------------------------------------------------------
 
 
-def test_all_arms_active_is_exactly_the_default_draw():
-    env = envs.make("discrete-bandit", num_actions=100)
-    key = jax.random.key(3)
-    plain, padded = env.sample_task(key), env.sample_task(key, jnp.int32(100))
-    for name in ("means", "group"):
-        np.testing.assert_array_equal(np.asarray(plain[name]), np.asarray(padded[name]))
-
-
 @pytest.mark.parametrize("k", [2, 10, 37])
-def test_fewer_arms_follow_the_recipe_and_the_rest_are_absent(k):
-    env = envs.make("discrete-bandit", num_actions=100)
-    draw = jax.jit(lambda key, k: env.sample_task(key, k))
-    task = jax.device_get(draw(jax.random.key(k), jnp.int32(k)))
+def test_a_padded_task_is_the_k_arm_bandits_and_the_rest_are_absent(k):
+    env, small = envs.make("discrete-bandit", num_actions=100), envs.make("discrete-bandit", num_actions=k)
+    own = jax.jit(small.sample_task)(jax.random.key(k))
+    task = jax.device_get(jax.jit(env.padded_task)(own))
     group, means = task["group"], task["means"]
-    assert np.sum(group == ARM_OPTIMAL) == 1 and np.sum(group == ARM_ABSENT) == 100 - k
+    np.testing.assert_array_equal(means[:k], np.asarray(own["means"]))
+    assert np.sum(group == ARM_OPTIMAL) == 1 and np.all(group[k:] == ARM_ABSENT) and np.all(means[k:] == 0.0)
     assert np.sum(group == ARM_HALF) == k // 2 - 1 and np.sum(group == ARM_ZERO) == k - k // 2
-    assert means[group == ARM_OPTIMAL][0] == 1.0 and np.all(means[group == ARM_ABSENT] == 0.0)
     logits = env.mask_absent_logits(jnp.zeros(100), task)
     probs = np.asarray(jax.nn.softmax(logits))
-    assert np.all(probs[group == ARM_ABSENT] == 0.0)
-    np.testing.assert_allclose(probs[group != ARM_ABSENT], 1.0 / k, rtol=1e-6)
+    assert np.all(probs[k:] == 0.0)
+    np.testing.assert_allclose(probs[:k], 1.0 / k, rtol=1e-6)
+
+
+def test_a_padded_run_starts_on_the_task_it_draws_alone():
+    """Each run of a program of several arm counts starts on the task (and with the state key) that
+    the same seed's run of its arm count draws alone, and its absent arms' logits are masked."""
+    from experiments.sweep import Configuration, Program, _setup_for
+    from ppo_jax.core.train import make_trainer
+    from ppo_jax.run.runner import seed_keys
+    from ppo_jax.run.runtime import compiler_options
+
+    def compiled(init, keys):  # as run_seeds compiles its init
+        return jax.device_get(jax.jit(init).lower(keys).compile(compiler_options())(keys))
+
+    config = envs.get_spec("discrete-bandit").default_config()
+    counts, seeds = (10, 100), (0, 1, 2)
+    program = Program(
+        tuple(Configuration(f"n{n}", {}, "discrete-bandit", {"num_actions": n}, config, seeds) for n in counts),
+        {"num_actions": 100},
+        "num_actions",
+    )
+    env = envs.make("discrete-bandit", num_actions=100)
+    keys = seed_keys(seeds * len(counts))
+    padded = compiled(lambda keys: _setup_for(program, env)(jax.vmap(make_trainer(config, env).init)(keys), keys), keys)
+    for i, n in enumerate(counts):
+        alone = compiled(jax.vmap(make_trainer(config, envs.make("discrete-bandit", num_actions=n)).init), keys[:3])
+        rows = slice(3 * i, 3 * i + 3)
+        for name in ("means", "group"):
+            np.testing.assert_array_equal(padded.env_state.task[name][rows, :, :n], alone.env_state.task[name])
+        assert np.all(padded.env_state.task["group"][rows, :, n:] == ARM_ABSENT)
+        np.testing.assert_array_equal(jax.random.key_data(padded.key[rows]), jax.random.key_data(alone.key))
+        logits = padded.params["policy"]["params"]["logits"][rows]
+        assert np.all(logits[:, n:] < -1e8) and np.all(logits[:, :n] == 0.0)
 
 
 def test_arm_counts_and_objectives_share_one_program():
@@ -118,6 +142,60 @@ def test_replot_redraws_from_the_folder_alone(discrete, capsys):
     assert (discrete / "failure_discrete.png").exists() and (discrete / "report.md").exists()
     assert "P(converge), n = 100, kl-reverse" in capsys.readouterr().out
     assert load_sweep(discrete).sweep.experiment == "failure-discrete"
+
+
+# ---- one configuration and seed, one run, by every entry point ----------------------------------
+
+OBJECTIVES = ("clip", "kl-forward", "kl-reverse")
+ROLLOUT = ("reward", "episode_return", "episodes")  # what the first rollout alone decides
+
+
+@pytest.fixture(scope="module")
+def entry_points(tmp_path_factory):
+    """failure-discrete with all ten arm counts in one program (600 runs: 20 seeds, 3 iterations),
+    and the quick start (`ppo-jax train discrete-bandit --objective all`, 60 runs) on the same seeds."""
+    from experiments.sweep import run_sweep
+    from ppo_jax.cli import main as cli
+
+    options = registry.Options(seeds=20, config_sets={"iterations": "3"})
+    sweep = run_sweep(registry.get("failure-discrete").plan(options), log=lambda line: None)
+    out = tmp_path_factory.mktemp("quickstart") / "run"
+    argv = ["train", "discrete-bandit", "--objective", "all", "--seeds", "20", "--iterations", "3"]
+    assert cli.main([*argv, "--out", str(out), "--no-progress"]) == 0
+    quick = {}
+    for objective in OBJECTIVES:
+        with np.load(out / f"{objective}_softmax" / "metrics.npz") as f:
+            quick[objective] = {k: f[k] for k in f.files if k != "seed"}
+    return sweep.metrics, quick
+
+
+def test_the_quick_start_is_the_experiments_n100_runs_bit_for_bit(entry_points):
+    """Seed k of the quick start is seed k of failure-discrete's n = 100 configuration, every metric
+    at every iteration, though the experiment's program holds 600 runs of ten arm counts and the
+    quick start's 60 of one (the task each run draws and XLA's reductions make it so)."""
+    experiment, quick = entry_points
+    for objective in OBJECTIVES:
+        mine = experiment[f"{objective}_n100"]
+        assert set(quick[objective]) <= set(mine)
+        for name, values in quick[objective].items():
+            np.testing.assert_array_equal(values, mine[name], err_msg=f"{objective} {name}")
+
+
+def test_fewer_arms_in_the_experiments_program_start_as_they_do_alone(entry_points):
+    """A 10-arm configuration inside the 100-arm program: its first rollout (task, actions, rewards)
+    is that of the 10-arm bandit alone, bit for bit; its updates sum over 100 padded arms and round
+    otherwise (docs/design.md, Determinism)."""
+    from ppo_jax.run.packed import run_packed
+
+    experiment, _ = entry_points
+    base = envs.get_spec("discrete-bandit").default_config().replace(iterations=3)
+    configs = [base.replace(objective=o) for o in OBJECTIVES]
+    alone = run_packed(configs, envs.make("discrete-bandit", num_actions=10), [range(20)] * 3)
+    for objective, result in zip(OBJECTIVES, alone, strict=True):
+        padded = experiment[f"{objective}_n10"]
+        for name in ROLLOUT:
+            np.testing.assert_array_equal(result.metrics[name][:, 0], padded[name][:, 0], err_msg=name)
+        assert np.all(padded["policy/logits"][..., 10:] < -1e8)  # the 90 absent arms stay masked
 
 
 # ---- single peak and score weighting ------------------------------------------------------------

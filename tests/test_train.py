@@ -126,6 +126,34 @@ def test_vmapped_seed_equals_single_run(vmapped, single_train):
     # return 1.002 vmapped and 0.953 alone, and seeds can flip between on and off the peak.
 
 
+def test_a_runs_sums_do_not_depend_on_how_many_runs_share_its_program():
+    """With the runner's CPU options a vmapped reduction sums each run's values in the same order in
+    a batch of 2 as in a batch of 600 (XLA's default hands reductions of 4096 elements or more to
+    YNNPACK, which sums in another order: the quick start's 60 runs and failure-discrete's 600 then
+    rounded apart from iteration 1)."""
+    x = np.random.default_rng(0).normal(size=(600, 32)).astype(np.float32)
+    row_sums = lambda batch: compile_(jax.vmap(jnp.sum), batch)(batch)  # noqa: E731
+    np.testing.assert_array_equal(np.asarray(row_sums(x))[:2], np.asarray(row_sums(x[:2])))
+
+
+@pytest.mark.slow
+def test_the_api_compiled_as_run_seeds_compiles_is_run_seeds_bit_for_bit(small, vmapped):
+    """`jax.jit(jax.vmap(make_train(config, env)))` compiled with compiler_options() and given the
+    Hyperparams (rather than folding the config's floats in as constants) is the program run_seeds
+    runs, bit for bit (docs/design.md, Determinism). The fixture's program folds them in: it trains
+    alike here (the same rewards), though its loss metrics may round otherwise."""
+    env, config, trainer = small
+    keys = seed_keys([0, 1, 2])
+    hparams = stack([ppo_jax.Hyperparams.from_config(config)] * 3)
+    _, metrics = jax.device_get(compile_(jax.vmap(ppo_jax.make_train(config, env)), keys, hparams)(keys, hparams))
+    result = ppo_jax.run_seeds(config, env, [0, 1, 2])
+    assert sorted(metrics) == sorted(result.metrics)
+    for name, values in metrics.items():
+        np.testing.assert_array_equal(np.asarray(values), result.metrics[name], err_msg=name)
+    _, folded = vmapped
+    np.testing.assert_array_equal(folded["reward"], result.metrics["reward"])
+
+
 def test_same_key_same_result_different_keys_differ(vmapped, single_train):
     key = seed_keys([1])[0]
     _, m1 = jax.device_get(single_train(key))

@@ -201,6 +201,14 @@ class Softmax(_OnDistrax):
     def distribution(self, params: Params) -> distrax.Distribution:
         return distrax.Categorical(logits=params["logits"])
 
+    def sample(self, params: Params, key: jax.Array) -> jax.Array:
+        # jax.random.categorical with the arms as the leading axis: its Gumbel noise is drawn
+        # arm-major ([n, *batch]), so arm j's noise for sample i sits at the same place of the
+        # stream whatever n is, and a k-arm bandit padded to n arms (the rest masked,
+        # envs.bandits.DiscreteBandit.padded_task) draws the very actions the k-arm bandit draws
+        # alone. distrax's sample draws it sample-major ([*batch, n]), where it moves with n.
+        return jax.random.categorical(key, jnp.moveaxis(params["logits"], -1, 0), axis=0)
+
     def env_action(self, sample: jax.Array) -> jax.Array:
         return sample
 

@@ -117,6 +117,12 @@ class Trainer:
         """`init`'s keys from a seed's: the state's own, the networks', the task's, the envs'."""
         return jax.random.split(key, 4)
 
+    @classmethod
+    def task_key(cls, key: jax.Array) -> jax.Array:
+        """The key `init(key)` draws the run's task with (`env.sample_task(task_key(key))`), for a
+        caller that gives a run its task itself (experiments.sweep's runs of several arm counts)."""
+        return cls._init_keys(key)[2]
+
     def init_params(self, key: jax.Array) -> Any:
         """The network parameters `init(key)` starts from, without the environment: on MJX this
         program has no physics in it and compiles in a fraction of an init's time."""

@@ -220,16 +220,15 @@ def seed_keys(seeds: Sequence[int]) -> jax.Array:
 # ---- the pieces of a run, in the order run_seeds uses them ------------------------------------------
 
 InitFn = Callable[[jax.Array, Any], TrainState]  # (keys [S], hyperparameters [S] or None) -> states [S]
+Setup = Callable[[TrainState, jax.Array], TrainState]  # (states [S], the seeds' keys [S]) -> states [S]
 
 
-def vmapped_init(
-    trainer: Trainer, hparams: Hyperparams | None, setup: Callable[[TrainState], TrainState] | None = None
-) -> InitFn:
+def vmapped_init(trainer: Trainer, hparams: Hyperparams | None, setup: Setup | None = None) -> InitFn:
     """`trainer.init` over a batch of seeds (and of `hparams`, when given), followed by `setup`."""
     vinit = jax.vmap(trainer.init, in_axes=(0, None if hparams is None else 0))
     if setup is None:
         return vinit
-    return lambda keys, hp: setup(vinit(keys, hp))
+    return lambda keys, hp: setup(vinit(keys, hp), keys)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -554,7 +553,7 @@ def run_seeds(
     should_stop: Callable[[], bool] | None = None,
     devices: int | None = None,
     env_shards: int | None = None,
-    setup: Callable[[TrainState], TrainState] | None = None,
+    setup: Setup | None = None,
     packing: Packing | None = None,
     groups: Sequence[Sequence[int]] | None = None,
     while_compiling: Callable[[], None] | None = None,
@@ -567,9 +566,10 @@ def run_seeds(
     flight is finished, checkpointed (with `checkpoints`) and the run returns early.
     `devices` (default: all local ones) and `env_shards` lay the seeds and envs over a mesh
     (ppo_jax.run.sharding); in a multi-process run the result holds this process's seeds.
-    `setup(states) -> states` (optional, pure) rewrites the batch of initial states (leading axis:
-    seeds, padded to fill the devices) inside the compiled init, e.g. to give each seed its own
-    task so that a sweep over an environment parameter runs in one program (experiments.sweep).
+    `setup(states, keys) -> states` (optional, pure) rewrites the batch of initial states (leading
+    axis: seeds, padded to fill the devices; `keys`: each one's seed key, as `init` got it) inside
+    the compiled init, e.g. to give each seed its own task so that a sweep over an environment
+    parameter runs in one program (experiments.sweep).
     `packing` and `groups` make a packed program (ppo_jax.run.packed builds them): the choices
     its runs select by their `hparams`, and which runs belong to one configuration; `seeds` may
     then repeat (each run's key is its seed's), and `RunResult.diverged` and `stopped_groups`

@@ -7,6 +7,7 @@ its clients); `compiler_options()` is what every ahead-of-time `compile()` in th
 
 from __future__ import annotations
 
+import functools
 import os
 from pathlib import Path
 from typing import Any
@@ -76,10 +77,36 @@ def run_cpu_computations_inline() -> None:
     jax.config.update("jax_cpu_enable_async_dispatch", False)
 
 
+# The YNNPACK fusions XLA:CPU (jaxlib 0.10.2) makes by default, less its reductions: YNNPACK sums a
+# reduction of 4096 elements or more in an order of its own, so that under vmap a run's sums (a
+# batch mean, a softmax's normaliser) would round otherwise once enough runs share its program
+# (the quick start's 60 runs and failure-discrete's 600 differed from iteration 1). XLA's own
+# reductions give every run what it gets in a batch of any size (tests/test_train.py).
+YNN_FUSIONS_KEPT = "LIBRARY_FUSION_TYPE_INDIVIDUAL_DOT,LIBRARY_FUSION_TYPE_INDIVIDUAL_CONVOLUTION"
+
+
 def compiler_options() -> dict[str, Any] | None:
-    """On the CPU, XLA's backend optimisation level 1, which compiles these programs about 40%
-    faster than the default at the same run time (on the bandits); elsewhere XLA's defaults."""
-    return {"xla_backend_optimization_level": 1} if jax.default_backend() == "cpu" else None
+    """On the CPU: XLA's backend optimisation level 1, which compiles these programs about 40%
+    faster than the default at the same run time (on the bandits), and reductions by XLA itself
+    rather than YNNPACK (`YNN_FUSIONS_KEPT`: a run's result does not depend on how many runs
+    share its program), where this XLA knows the option; elsewhere XLA's defaults."""
+    if jax.default_backend() != "cpu":
+        return None
+    return {"xla_backend_optimization_level": 1, **_cpu_reduction_options()}
+
+
+@functools.cache
+def _cpu_reduction_options() -> dict[str, Any]:
+    """`xla_cpu_experimental_ynn_fusion_type` set to `YNN_FUSIONS_KEPT`, if a one-line program
+    compiles with it (an XLA that lacks the option, or the fusion types, refuses it)."""
+    import jax.numpy as jnp
+
+    options = {"xla_cpu_experimental_ynn_fusion_type": YNN_FUSIONS_KEPT}
+    try:
+        jax.jit(jnp.negative).lower(jnp.zeros((), jnp.float32)).compile(options)
+    except jax.errors.JaxRuntimeError:  # INVALID_ARGUMENT: an option or value this XLA does not know
+        return {}
+    return options
 
 
 def device_description() -> str:
