@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 from scipy import special, stats
 
-from ppo_jax.io.stats import mean_ci_along, wilson_ci
+from ppo_jax.io.stats import bootstrap_ci_along, wilson_ci
 
 OBJECTIVE_COLORS = {"clip": "#d62728", "kl-forward": "#1f77b4", "kl-reverse": "#2ca02c", "none": "#7f7f7f"}
 POLICY_COLORS = {"gaussian": "#d62728", "beta": "#2ca02c", "discretized": "#9467bd", "softmax": "#1f77b4"}
@@ -114,8 +114,9 @@ def heatmap_label(low: float, high: float, cells: int = 120) -> str:
 
 
 def band(ax: Any, x: np.ndarray, values: np.ndarray, label: str, color: str | None = None) -> None:
-    """Mean over seeds (axis 0) with its 95% t-interval as a band."""
-    mean, low, high = mean_ci_along(values)
+    """Mean over seeds (axis 0) with its 95% percentile-bootstrap interval as a band (inside the
+    seeds' range: a probability's band stays in [0, 1])."""
+    mean, low, high = bootstrap_ci_along(values)
     (line,) = ax.plot(x, mean, label=f"{label} (n={values.shape[0]})", lw=1.6, color=color)
     ax.fill_between(x, low, high, color=line.get_color(), alpha=0.2, lw=0)
 

@@ -61,6 +61,25 @@ def test_the_train_summary_and_the_experiments_use_the_same_final_return():
     np.testing.assert_array_equal(values["final_eval_return"], summary["final_eval_return"])
 
 
+def test_the_summarys_intervals_stay_inside_the_seeds_range():
+    """A bandit's returns here are at most 1: the t interval of 19 converged seeds and one stuck one
+    reaches above 1; summary.json's (the percentile bootstrap's) stays inside the seeds' range."""
+    config = PPOConfig(iterations=2, batch_size=32, num_envs=None, minibatches=1)
+    final = np.array([1.0] * 19 + [0.45])
+    metrics = {
+        "episode_return": np.stack([np.full(20, 0.3), final], axis=1),
+        "eval_return": np.stack([np.full(20, np.nan), final], axis=1),
+        "p_optimal": np.stack([np.full(20, 0.01), final], axis=1),
+    }
+    summary = results.summarize("discrete-bandit", config, metrics, list(range(20)), {})
+    for key in ("final_return_mean_ci95", "final_eval_return_mean_ci95"):
+        mean, low, high = summary[key]
+        assert 0.45 <= low <= mean <= high <= 1.0, key
+        assert mean == pytest.approx(final.mean())
+    rate, low, high = summary["converged_fraction_ci95"]
+    assert rate == 0.95 and 0.0 <= low < rate < high <= 1.0
+
+
 # ---- config.json --------------------------------------------------------------------------------
 
 

@@ -1,4 +1,6 @@
-"""Figures that read like a paper's: mean over seeds with a 95% band, one line per configuration."""
+"""Figures that read like a paper's: mean over seeds with a 95% band (the percentile bootstrap of
+the mean, ppo_jax.io.stats.bootstrap_ci_along, which stays inside the seeds' range), one line per
+configuration."""
 
 from __future__ import annotations
 
@@ -7,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ppo_jax.io.stats import mean_ci_along
+from ppo_jax.io.stats import bootstrap_ci_along
 
 LABELS = {
     "episode_return": "mean episode return",
@@ -59,7 +61,7 @@ def plot_curves(
                 continue
             values = np.asarray(data[metric], dtype=np.float64)
             steps = np.arange(1, values.shape[1] + 1) * batch
-            mean, low, high = mean_ci_along(values)
+            mean, low, high = bootstrap_ci_along(values)
             (line,) = ax.plot(steps, mean, label=f"{label} (n={values.shape[0]})", lw=1.6)
             ax.fill_between(steps, low, high, color=line.get_color(), alpha=0.2, lw=0)
         ax.set_xlabel("environment steps per seed")

@@ -23,7 +23,7 @@ import numpy as np
 
 from ppo_jax.io import run_folder
 from ppo_jax.io.atomic import atomic_write
-from ppo_jax.io.stats import mean_ci, wilson_ci
+from ppo_jax.io.stats import bootstrap_ci, wilson_ci
 
 CONVERGED_THRESHOLD = 0.95  # p(optimal arm) at the end of a run that counts as converged (the paper's)
 
@@ -89,7 +89,9 @@ def summarize(
     diverged: Mapping[int, int] | None = None,
     window: int = 1,
 ) -> dict[str, Any]:
-    """The run's `summary.json`: per-seed final values and their mean with a 95% interval.
+    """The run's `summary.json`: per-seed final values and their mean with a 95% interval: the
+    percentile bootstrap's (ppo_jax.io.stats.bootstrap_ci), inside the seeds' range, for returns;
+    Wilson's for the converged fraction.
 
     `diverged` ({seed: first iteration with a NaN/Inf}) leaves those seeds out of the means and
     rates (their per-seed values stay listed, non-finite ones as null) and lists them. The final
@@ -108,7 +110,7 @@ def summarize(
         "iterations_done": int(np.asarray(metrics["episode_return"]).shape[1]),
         "env_steps": config.env_steps,
         "final_return": returns.tolist(),
-        "final_return_mean_ci95": list(mean_ci(returns[healthy])) if healthy.any() else [None] * 3,
+        "final_return_mean_ci95": list(bootstrap_ci(returns[healthy])) if healthy.any() else [None] * 3,
         "final_return_window": window,
         **timing,
     }
@@ -117,7 +119,9 @@ def summarize(
         final_eval, iteration = evaluated
         summary["eval_iteration"] = iteration
         summary["final_eval_return"] = final_eval.tolist()
-        summary["final_eval_return_mean_ci95"] = list(mean_ci(final_eval[healthy])) if healthy.any() else [None] * 3
+        summary["final_eval_return_mean_ci95"] = (
+            list(bootstrap_ci(final_eval[healthy])) if healthy.any() else [None] * 3
+        )
     if diverged:
         summary["diverged_seeds"] = sorted(diverged)
         summary["diverged_at_iteration"] = {str(seed): int(diverged[seed]) for seed in sorted(diverged)}

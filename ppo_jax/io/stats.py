@@ -1,5 +1,12 @@
-"""Summaries over seeds: mean with a Student-t 95% interval, bootstrap intervals (of a mean, of a
-difference of two means), and Wilson's for rates."""
+"""Summaries over seeds: mean with a Student-t 95% interval, percentile-bootstrap intervals (of a
+mean, of every column's mean at once, of a difference of two means), and Wilson's for rates.
+
+Which to use: a percentile-bootstrap interval lies inside the range of the values it resamples,
+so the mean of a bounded quantity (a probability, a bandit's return) gets an interval inside its
+bounds without the bounds being stated; the t interval (mean +- t * sem) does not (0.972
+[0.935, 1.009] for returns of at most 1). Wilson's interval of a rate lies in [0, 1]. With few
+seeds (under about 10) a percentile bootstrap is narrower than the t interval and covers less
+often than its level says; with one seed every interval is the value itself."""
 
 from __future__ import annotations
 
@@ -44,6 +51,36 @@ def bootstrap_ci(
     return mean, float(low), float(high)
 
 
+def bootstrap_ci_along(
+    values: np.ndarray, level: float = 0.95, resamples: int = 10_000, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(mean, low, high) over axis 0 (seeds) for every column at once: the percentile-bootstrap
+    interval of each column's mean, from one set of resampled seeds shared by the columns (a
+    curve's band: each iteration's interval is that iteration's bootstrap); fixed seed. A NaN in
+    a column makes its interval NaN; for one seed the interval is the mean itself."""
+    x = np.asarray(values, dtype=np.float64)
+    mean = np.mean(x, axis=0)
+    n = x.shape[0]
+    if n < 2:
+        return mean, mean.copy(), mean.copy()
+    rng = np.random.default_rng(seed)
+    # A resample as how often it draws each seed: its mean is counts @ x / n, [resamples, columns]
+    # from one product rather than an [resamples, n, columns] gather.
+    counts = rng.multinomial(n, np.full(n, 1.0 / n), size=resamples).astype(np.float64)
+    flat = x.reshape(n, -1)
+    low, high = np.empty(flat.shape[1]), np.empty(flat.shape[1])
+    for start in range(0, flat.shape[1], 256):  # columns in blocks: [resamples, 256] at a time
+        block = flat[:, start : start + 256]
+        means = counts @ block / n
+        low[start : start + 256], high[start : start + 256] = np.quantile(
+            means, [0.5 - level / 2, 0.5 + level / 2], axis=0
+        )
+    # A mean of equal values can round one ulp outside them: the interval stays in the data's range.
+    smallest, largest = flat.min(axis=0), flat.max(axis=0)
+    low, high = np.clip(low, smallest, largest), np.clip(high, smallest, largest)
+    return mean, low.reshape(mean.shape), high.reshape(mean.shape)
+
+
 def bootstrap_difference_ci(
     a: Sequence[float], b: Sequence[float], level: float = 0.95, resamples: int = 10_000, seed: int = 0
 ) -> tuple[float, float, float]:
@@ -74,7 +111,10 @@ def wilson_ci(successes: int, trials: int, level: float = 0.95) -> tuple[float, 
     denom = 1 + z * z / trials
     centre = (p + z * z / (2 * trials)) / denom
     half = z * math.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials)) / denom
-    return p, max(0.0, centre - half), min(1.0, centre + half)
+    # At 0 or all successes the bound is exactly 0 or 1 (the formula rounds it an ulp inside the rate).
+    low = 0.0 if successes == 0 else max(0.0, centre - half)
+    high = 1.0 if successes == trials else min(1.0, centre + half)
+    return p, low, high
 
 
 def format_ci(mean: float, low: float, high: float, digits: int = 3) -> str:
