@@ -28,6 +28,8 @@ _EXPORTS = {
     "run_seeds": "ppo_jax.run.runner",
     "run_packed": "ppo_jax.run.packed",
     "seed_keys": "ppo_jax.run.runner",
+    "GridRuns": "ppo_jax.run.grid",
+    "grid_runs": "ppo_jax.run.grid",
     "load_run": "ppo_jax.io.results",
     "Policy": "ppo_jax.io.policies",
     "load_policy": "ppo_jax.io.policies",

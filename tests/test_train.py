@@ -236,26 +236,46 @@ def readme_grid_example() -> str:
 
 
 @pytest.mark.slow
-def test_readme_grid_example_runs_each_row_as_that_row_alone(small):
-    """Issue 21: the README's grid trains in one vmapped program, and each row is the run of the
-    same seed and hyperparameters alone (iteration 1, to float32 rounding: XLA may vectorise a
-    batch differently, and PPO on a bandit amplifies rounding over iterations)."""
-    env, config, _ = small
-    namespace = {"jax": jax, "ppo_jax": ppo_jax, "envs": envs, "env": env, "config": config, "print": lambda *a: None}
+def test_readme_grid_example_runs_every_point_on_the_same_seeds_each_run_as_alone(small):
+    """The README's grid trains in one vmapped program every grid point on the same seeds (so that
+    points differ in their values, not their seeds' luck), each run as the same seed and values
+    alone (iteration 1, to float32 rounding: PPO on a bandit amplifies rounding over iterations),
+    and summarises each point over its seeds."""
+    env, small_config, _ = small
+    config = small_config.replace(objective="kl-reverse")  # the README's objective, which reads kl_beta
+    namespace = {
+        "jax": jax,
+        "ppo_jax": ppo_jax,
+        "envs": envs,
+        "env": env,
+        "config": config,
+        "print": lambda *a, **k: None,
+    }
     exec(readme_grid_example(), namespace)
-    grid, metrics = namespace["grid"], jax.device_get(namespace["metrics"])
-    rows = len(grid.lr)
-    assert rows >= 2 and all(np.shape(x) == (rows,) for x in grid)
+    grid, runs, metrics = namespace["grid"], namespace["runs"], jax.device_get(namespace["metrics"])
+    points, seeds = len(grid.lr), len(runs.seeds)
+    assert points >= 2 and seeds >= 2 and metrics["lr"].shape[0] == points * seeds
+    for p in range(points):
+        rows = slice(p * seeds, (p + 1) * seeds)
+        np.testing.assert_array_equal(jax.random.key_data(runs.keys[rows]), jax.random.key_data(seed_keys(runs.seeds)))
+        for name in ("lr", "kl_beta"):
+            np.testing.assert_array_equal(
+                np.asarray(getattr(runs.hparams, name))[rows], np.asarray(getattr(grid, name))[p]
+            )
     trainer = ppo_jax.make_trainer(config, env)
-    keys = seed_keys(range(rows))
-    alone = compile_(trainer.train, keys[0], take(grid, 0))
+    alone = compile_(trainer.train, runs.keys[0], take(runs.hparams, 0))
     first = lambda tree: jax.tree_util.tree_map(lambda x: np.asarray(x)[0], tree)  # noqa: E731
-    for i in range(rows):
-        _, m = jax.device_get(alone(keys[i], take(grid, i)))
-        assert_trees_close(first(m), first(take(metrics, i)), rtol=1e-5, atol=1e-6)
-        np.testing.assert_allclose(metrics["lr"][i], np.asarray(grid.lr)[i], rtol=1e-6)
-    # The rows are different runs, so the loop above compared each row with its own hyperparameters.
-    assert len({float(x) for x in np.asarray(metrics["policy_loss"])[:, 0]}) == rows
+    for r in (0, seeds - 1, seeds, points * seeds - 1):  # the first and last seed of two points
+        _, m = jax.device_get(alone(runs.keys[r], take(runs.hparams, r)))
+        assert_trees_close(first(m), first(take(metrics, r)), rtol=1e-5, atol=1e-6)
+    # Points with other values are other runs: seed 0 of each point trains otherwise.
+    assert len({float(x) for x in np.asarray(metrics["policy_loss"])[::seeds, 0]}) == points
+    summary = runs.summary(metrics["p_optimal"][:, -1])
+    assert [(s["lr"], s["kl_beta"]) for s in summary] == [(0.1, 1.0), (0.1, 3.0), (0.03, 1.0), (0.03, 3.0)]
+    for p, s in enumerate(summary):
+        values = metrics["p_optimal"][p * seeds : (p + 1) * seeds, -1]
+        assert s["seeds"] == seeds and s["mean"] == pytest.approx(float(np.mean(values)))
+        assert values.min() <= s["ci95"][0] <= s["mean"] <= s["ci95"][1] <= values.max()
 
 
 def test_hyperparams_from_config_broadcasts_the_fields_not_swept_so_vmap_takes_them(small):
@@ -295,6 +315,45 @@ def test_hyperparams_refuse_what_vmap_could_not_take_in_one_line(small, changes,
             assert name in message, (name, message)
 
 
+@pytest.mark.parametrize(
+    "objective, scaling, changes, names",
+    [
+        ("clip", "none", dict(kl_beta=[1.0, 3.0]), ("kl_beta", "objective='clip'", "lr, clip_eps, entropy_coef")),
+        ("kl-reverse", "none", dict(clip_eps=[0.1, 0.2]), ("clip_eps", "objective='kl-reverse'", "clip_fraction")),
+        ("none", "none", dict(lr=[0.1, 0.03], kl_beta=[1.0, 3.0]), ("kl_beta", "objective='none'")),
+        ("kl-forward", "return-std", dict(reward_scale=[1.0, 10.0]), ("reward_scale", "reward_scaling='return-std'")),
+    ],
+)
+def test_a_sweep_of_a_float_the_training_does_not_read_is_refused_in_one_line(
+    small, objective, scaling, changes, names
+):
+    """Its runs would be one run, silently: kl_beta under the clipped objective, clip_eps under a KL
+    penalty, reward_scale without constant reward scaling."""
+    from ppo_jax.core.config import ConfigError
+
+    config = small[1].replace(objective=objective, reward_scaling=scaling)
+    for build in ("from_config", "grid"):
+        with pytest.raises(ConfigError) as err:
+            getattr(ppo_jax.Hyperparams, build)(config, **changes)
+        message = str(err.value)
+        assert "\n" not in message and "allowed" in message and "one run" in message, message
+        for name in names:
+            assert name in message, (name, message)
+
+
+def test_a_sweep_of_the_floats_the_training_reads_is_taken(small):
+    _, config, _ = small
+    kl = config.replace(objective="kl-forward")
+    np.testing.assert_array_equal(
+        ppo_jax.Hyperparams.grid(kl, lr=[0.1, 0.03], kl_beta=[1.0, 3.0]).kl_beta, [1, 3, 1, 3]
+    )
+    # Held at one value (a list of one, or equal values) an unread float is no sweep.
+    assert ppo_jax.Hyperparams.grid(config, lr=[0.1, 0.03], kl_beta=[2.0]).kl_beta.tolist() == [2.0, 2.0]
+    assert ppo_jax.Hyperparams.from_config(config, lr=[0.1, 0.03], kl_beta=[2.0, 2.0]).kl_beta.tolist() == [2.0, 2.0]
+    constant = config.replace(reward_scaling="constant")
+    assert ppo_jax.Hyperparams.from_config(constant, reward_scale=[1.0, 10.0]).reward_scale.tolist() == [1.0, 10.0]
+
+
 def test_hyperparams_grid_is_the_cartesian_product_in_field_order(small):
     import itertools
 
@@ -308,7 +367,8 @@ def test_hyperparams_grid_is_the_cartesian_product_in_field_order(small):
     np.testing.assert_array_equal(np.asarray(grid.clip_eps), expected[:, 1])
     np.testing.assert_array_equal(np.asarray(grid.kl_beta), np.full(6, config.kl_beta, np.float32))
     np.testing.assert_array_equal(np.asarray(grid.entropy_coef), np.full(6, 0.01, np.float32))
-    three = ppo_jax.Hyperparams.grid(config, lr=[1.0, 2.0], kl_beta=[3.0, 4.0, 5.0], entropy_coef=[0.0, 0.5])
+    kl = config.replace(objective="kl-forward")  # an objective that reads kl_beta
+    three = ppo_jax.Hyperparams.grid(kl, lr=[1.0, 2.0], kl_beta=[3.0, 4.0, 5.0], entropy_coef=[0.0, 0.5])
     assert np.shape(three.lr) == (12,)
     np.testing.assert_array_equal(np.asarray(three.kl_beta)[:6], [3, 3, 4, 4, 5, 5])
     np.testing.assert_array_equal(np.asarray(three.entropy_coef)[:4], [0, 0.5, 0, 0.5])

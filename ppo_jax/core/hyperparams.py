@@ -14,7 +14,10 @@ field an [n] array, one row per run), so that
 
 trains four runs in one program, run i with lr[i] and the config's other values.
 `Hyperparams.grid(config, lr=[...], clip_eps=[...])` is the Cartesian product of several value
-lists as one such batch. Bad values are a one-line `ConfigError` before anything is traced.
+lists as one such batch. Bad values are a one-line `ConfigError` before anything is traced, and so
+is a sweep of a float the config's training does not read (kl_beta under the clip objective,
+clip_eps under a KL penalty, reward_scale without constant reward scaling): its runs would all be
+one run. To give every grid point several seeds, see ppo_jax.run.grid.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ppo_jax.core.config import OBJECTIVES, REWARD_SCALINGS, SWEEPABLE, ConfigError, PPOConfig
 
@@ -63,6 +67,7 @@ class Hyperparams(NamedTuple):
                     f"{name} has {length} values but {first} has {n}; allowed: every swept field "
                     f"with {n} values (one per run), or a number"
                 )
+        _check_read(config, {name: values[name] for name in lengths})
         return cls(**{name: jnp.broadcast_to(v, (n,)) for name, v in values.items()})
 
     @classmethod
@@ -99,6 +104,37 @@ def _choices(config: PPOConfig) -> dict[str, jax.Array]:
         "reward_scaling": jnp.asarray(REWARD_SCALINGS.index(config.reward_scaling), jnp.int32),
         "normalize_advantages": jnp.asarray(config.normalize_advantages, bool),
     }
+
+
+def unread_floats(config: PPOConfig) -> dict[str, str]:
+    """The sweepable floats `config`'s training does not read, each with the reason."""
+    from ppo_jax.core.objectives import READS
+
+    reads = READS[config.objective]
+    unread = {}
+    if "kl_beta" not in reads:
+        unread["kl_beta"] = f"objective={config.objective!r} does not read it"
+    if "clip_eps" not in reads:
+        unread["clip_eps"] = f"objective={config.objective!r} does not read it (only the clip_fraction metric does)"
+    if config.reward_scaling != "constant":
+        unread["reward_scale"] = f"reward_scaling={config.reward_scaling!r} does not read it"
+    return unread
+
+
+def _check_read(config: PPOConfig, swept: dict[str, jax.Array]) -> None:
+    """ConfigError for a swept field (name -> its values) of more than one value that `config` does
+    not read. Values traced under jit cannot be counted and pass."""
+    unread = unread_floats(config)
+    for name, values in swept.items():
+        if name not in unread or isinstance(values, jax.core.Tracer):
+            continue
+        count = len(set(np.asarray(values).tolist()))
+        if count > 1:
+            read = [n for n in SWEEPABLE if n not in unread]
+            raise ConfigError(
+                f"{name} is swept ({count} values) but {unread[name]}: runs that differ only in it are one run; "
+                f"allowed: a sweep of {', '.join(read)}, or a config that reads {name}"
+            )
 
 
 def _check_names(changes: dict[str, Any]) -> None:
