@@ -111,8 +111,8 @@ def _restrict_arms(env: Any, state: Any, key: Any, num_active: Any, counts: tupl
     bandit of that many arms draws alone from the run's key (ppo_jax.core.train.Trainer.task_key),
     padded to the env's arms (DiscreteBandit.padded_task), and the absent arms' logits masked, so
     that they are never sampled. Every count's task is drawn and the run's selected: the draw of
-    k arms is not a prefix of the draw of n (jax.random.normal's [2, n] and permutation's sort
-    keys depend on n), so no one draw of n arms gives each k's."""
+    k arms is not a prefix of the draw of n (jax.random.normal's [2, n] draw and a permutation of
+    n depend on n), so no one draw of n arms gives each k's."""
     import jax
     import jax.numpy as jnp
 
