@@ -56,6 +56,8 @@ ERRORS = {
     "lr zero": (DB + ["--set", "lr=0"], ["lr=0"]),
     "lr negative": (DB + ["--set", "lr=-1"], ["lr=-1"]),
     "lr nan": (DB + ["--set", "lr=nan"], ["lr=nan"]),
+    # Runs that would differ in nothing: kl_beta swept under clip (--objective all includes it).
+    "kl_beta swept under clip": (DB + ["--objective", "all", "--set", "kl_beta=1,3"], ["kl_beta=1,3", "clip"]),
     "seeds zero": (DB + ["--seeds", "0"], ["--seeds 0"]),
     "seeds not an integer": (DB + ["--seeds", "two"], ["--seeds", "'two'"]),
     "gamma above 1": (DB + ["--set", "gamma=2"], ["gamma=2"]),

@@ -46,6 +46,7 @@ from ppo_jax.core.config import (
     describe_fields,
     field_hints,
     parse_value,
+    unread_floats,
 )
 from ppo_jax.io import run_folder
 
@@ -170,6 +171,13 @@ def plan_train(args: argparse.Namespace) -> TrainPlan:
 
     objectives = _choices(args.objective, base.objective, OBJECTIVES, "--objective", ALL_OBJECTIVES)
     policies = _choices(args.policy, base.policy, POLICIES, "--policy", _policies_for(env))
+    for objective in objectives:  # runs that would differ in nothing: refused before they are written
+        for key, reason in unread_floats(base.replace(objective=objective)).items():
+            if key in sweeps:
+                raise ConfigError(
+                    f"--set {key}={','.join(f'{v:g}' for v in sweeps[key])} sweeps a value the {objective} runs do not "
+                    f"read ({reason}); allowed: one value, or objectives that read it"
+                )
     configs = []
     for policy in policies:
         for objective in objectives:

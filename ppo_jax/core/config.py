@@ -361,6 +361,29 @@ class PPOConfig:
         return self
 
 
+# The sweepable floats each objective's loss reads (the others it ignores; clip_eps also sets the
+# clip_fraction diagnostic under every objective).
+OBJECTIVE_READS: dict[str, tuple[str, ...]] = {
+    "clip": ("clip_eps",),
+    "kl-forward": ("kl_beta",),
+    "kl-reverse": ("kl_beta",),
+    "none": (),
+}
+
+
+def unread_floats(config: PPOConfig) -> dict[str, str]:
+    """The sweepable floats `config`'s training does not read, each with the reason."""
+    reads = OBJECTIVE_READS[config.objective]
+    unread = {}
+    if "kl_beta" not in reads:
+        unread["kl_beta"] = f"objective={config.objective!r} does not read it"
+    if "clip_eps" not in reads:
+        unread["clip_eps"] = f"objective={config.objective!r} does not read it (only the clip_fraction metric does)"
+    if config.reward_scaling != "constant":
+        unread["reward_scale"] = f"reward_scaling={config.reward_scaling!r} does not read it"
+    return unread
+
+
 def check_seeds(seeds: int) -> None:
     """The `--seeds` bound of every command (MAX_SEEDS), as one line naming the value."""
     if not 1 <= seeds <= MAX_SEEDS:

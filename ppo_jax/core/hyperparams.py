@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ppo_jax.core.config import OBJECTIVES, REWARD_SCALINGS, SWEEPABLE, ConfigError, PPOConfig
+from ppo_jax.core.config import OBJECTIVES, REWARD_SCALINGS, SWEEPABLE, ConfigError, PPOConfig, unread_floats
 
 _ALLOWED_VALUE = "a number, or a 1-d array of values (one per run)"
 
@@ -104,21 +104,6 @@ def _choices(config: PPOConfig) -> dict[str, jax.Array]:
         "reward_scaling": jnp.asarray(REWARD_SCALINGS.index(config.reward_scaling), jnp.int32),
         "normalize_advantages": jnp.asarray(config.normalize_advantages, bool),
     }
-
-
-def unread_floats(config: PPOConfig) -> dict[str, str]:
-    """The sweepable floats `config`'s training does not read, each with the reason."""
-    from ppo_jax.core.objectives import READS
-
-    reads = READS[config.objective]
-    unread = {}
-    if "kl_beta" not in reads:
-        unread["kl_beta"] = f"objective={config.objective!r} does not read it"
-    if "clip_eps" not in reads:
-        unread["clip_eps"] = f"objective={config.objective!r} does not read it (only the clip_fraction metric does)"
-    if config.reward_scaling != "constant":
-        unread["reward_scale"] = f"reward_scaling={config.reward_scaling!r} does not read it"
-    return unread
 
 
 def _check_read(config: PPOConfig, swept: dict[str, jax.Array]) -> None:

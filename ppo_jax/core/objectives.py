@@ -56,16 +56,6 @@ OBJECTIVES: dict[str, Callable[[SurrogateInputs, jax.Array, jax.Array], jax.Arra
 }
 
 
-# The floats of ppo_jax.core.hyperparams.Hyperparams each objective's loss reads (the others it
-# ignores; clip_eps also sets the clip_fraction diagnostic under every objective).
-READS: dict[str, tuple[str, ...]] = {
-    "clip": ("clip_eps",),
-    "kl-forward": ("kl_beta",),
-    "kl-reverse": ("kl_beta",),
-    "none": (),
-}
-
-
 def surrogate_loss(objective: str, inputs: SurrogateInputs, clip_eps: jax.Array, kl_beta: jax.Array) -> jax.Array:
     """The negated surrogate objective `objective` (a static string) of one minibatch."""
     return OBJECTIVES[objective](inputs, clip_eps, kl_beta)
