@@ -162,10 +162,13 @@ def entry_points(tmp_path_factory):
     out = tmp_path_factory.mktemp("quickstart") / "run"
     argv = ["train", "discrete-bandit", "--objective", "all", "--seeds", "20", "--iterations", "3"]
     assert cli.main([*argv, "--out", str(out), "--no-progress"]) == 0
+    from ppo_jax.io.results import without_bin_edges
+
     quick = {}
     for objective in OBJECTIVES:
         with np.load(out / f"{objective}_softmax" / "metrics.npz") as f:
-            quick[objective] = {k: f[k] for k in f.files if k != "seed"}
+            metrics = without_bin_edges({k: f[k] for k in f.files if k != "seed"}, "metrics.npz")
+            quick[objective] = metrics
     return sweep.metrics, quick
 
 
