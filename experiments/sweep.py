@@ -38,9 +38,8 @@ SWEEP_VERSION = 1
 PROGRESS_SECONDS = 30.0
 PROGRAM_WORKERS = 2  # programs in flight at once by default (see run_sweep); one on a single-core CPU
 # The most programs in flight that `run_sweep` accepts. One process's programs share its devices'
-# compute stream and Python's lock: past two, a program in flight only waits (for its turn on the
-# device, or for the lock while the others trace), and with 16 the appendix printed nothing for
-# 560 s, every program still tracing or compiling (docs/mujoco.md, "What the appendix costs").
+# compute stream and Python's lock: two already slow each other, and with 16 the appendix printed
+# nothing for 560 s on an H100 (docs/mujoco.md, "What the appendix costs").
 MAX_PROGRAM_WORKERS = 4
 
 
@@ -361,8 +360,8 @@ def check_workers(workers: int) -> None:
 
     if isinstance(workers, bool) or not isinstance(workers, int) or not 1 <= workers <= MAX_PROGRAM_WORKERS:
         raise ConfigError(
-            f"--in-flight {workers!r} is invalid; allowed: an integer in [1, {MAX_PROGRAM_WORKERS}] (more programs "
-            "in flight in one process only wait: for the device's one stream and Python's lock)"
+            f"--in-flight {workers!r} is invalid; allowed: an integer in [1, {MAX_PROGRAM_WORKERS}] (the programs "
+            "in flight in one process share the device's one stream and Python's lock)"
         )
 
 

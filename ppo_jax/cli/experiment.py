@@ -73,7 +73,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         type=int,
         metavar="N",
         help="programs run at once in this process (default 2: one traces while another runs; at most "
-        "4, since more only wait for the device's one stream and Python's lock)",
+        "4: they share the device's one stream and Python's lock)",
     )
     p.add_argument(
         "--compile-processes",
