@@ -195,6 +195,13 @@ def test_stop_then_resume_in_process_is_bit_identical(small, reference, tmp_path
     assert seen[:2] == ["host work", 4] and seen.count("host work") == 1
     assert resumed.completed and resumed.resumed_from == 4 and resumed.iterations_done == ITERATIONS
     assert_same_run(resumed, reference)
+    # The resumed run's cost adds the stopped call's, as its checkpoint recorded it (that call's
+    # compile whole; its run up to the checkpoint, written at the stop).
+    total, before = resumed.cost(), stopped.cost()
+    assert total["calls"] == 2 and before["calls"] == 1 and before["checkpoints"] == 1
+    assert total["compile_seconds"] == pytest.approx(stopped.compile_seconds + resumed.compile_seconds)
+    assert stopped.run_seconds * 0.5 < total["run_seconds"] - resumed.run_seconds <= stopped.run_seconds
+    assert total["checkpoints"] == 1 + resumed.checkpoints and resumed.checkpoints >= 1
 
 
 def test_restore_refuses_a_checkpoint_of_another_shape(small, checkpointed):

@@ -25,7 +25,7 @@ import hashlib
 import json
 import os
 import shutil
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -185,11 +185,12 @@ def save(
     chunk: int,
     run_config: Mapping[str, Any],
     keep: int = 3,
-    extra: Mapping[str, Any] | None = None,
+    extra: Callable[[], Mapping[str, Any]] | None = None,
 ) -> Path:
     """Writes `state` (any pytree of arrays, typed PRNG keys included) and `metrics` as the
-    checkpoint of `iteration`, marks it complete, then prunes to the newest `keep`. `extra`
-    (JSON-able) is kept in the manifest under "extra" (the runner records the run's cost so far)."""
+    checkpoint of `iteration`, marks it complete, then prunes to the newest `keep`. `extra()`
+    (JSON-able), asked once the arrays are written, is kept in the manifest under "extra" (the
+    runner records the run's cost so far, this write's included)."""
     import jax
     import numpy as np
 
@@ -234,7 +235,7 @@ def save(
             {"name": k, "dtype": str(a.dtype), "shape": list(a.shape)} for k, a in zip(metric_names, metric_arrays)
         ],
         "jax_version": jax.__version__,
-        "extra": dict(extra or {}),
+        "extra": dict(extra() if extra is not None else {}),
         "files": _file_digests(folder),
     }
     atomic_write(folder / MARKER, lambda f: json.dump(jsonable(manifest), f, indent=1))

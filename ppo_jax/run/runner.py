@@ -106,10 +106,10 @@ class RunResult:
         train = self.run_seconds - self.eval_seconds - self.checkpoint_seconds
         return train / done if done > 0 else float("nan")
 
-    def cost(self) -> dict[str, float]:
-        """What the run cost over every call that worked on it (this one and those it resumed
-        from): compile, run, evaluation and checkpoint seconds, evaluations and calls."""
-        now = {
+    def call_cost(self) -> dict[str, float]:
+        """What this call spent on the run: compile, run (evaluations and checkpoint writes
+        included), evaluation and checkpoint seconds, and their counts."""
+        return {
             "compile_seconds": self.compile_seconds,
             "run_seconds": self.run_seconds,
             "eval_seconds": self.eval_seconds,
@@ -117,20 +117,17 @@ class RunResult:
             "eval_steps": self.eval_steps,
             "checkpoint_seconds": self.checkpoint_seconds,
             "checkpoints": self.checkpoints,
-            "calls": 1,
         }
-        return {k: self.cost_before.get(k, 0) + v for k, v in now.items()}
+
+    def cost(self) -> dict[str, float]:
+        """call_cost summed over every call that worked on the run (this one and those it resumed
+        from), with their number, `calls`."""
+        return added(self.cost_before, {**self.call_cost(), "calls": 1})
 
     def timing(self) -> dict[str, Any]:
         return {
             "steps_per_second": self.steps_per_second,
-            "compile_seconds": self.compile_seconds,
-            "run_seconds": self.run_seconds,
-            "eval_seconds": self.eval_seconds,
-            "evaluations": self.evaluations,
-            "eval_steps": self.eval_steps,
-            "checkpoint_seconds": self.checkpoint_seconds,
-            "checkpoints": self.checkpoints,
+            **self.call_cost(),
             "seconds_per_iteration": self.seconds_per_iteration,
             "total": self.cost(),
             "device": device_description(),
@@ -139,6 +136,12 @@ class RunResult:
             "compile_breakdown": self.compile_breakdown,
             "program_runs": len(self.seeds) if self.program_runs is None else self.program_runs,
         }
+
+
+def added(*costs: dict[str, float]) -> dict[str, float]:
+    """Costs (RunResult.call_cost's keys, and `calls`) summed key by key."""
+    keys = dict.fromkeys(k for cost in costs for k in cost)
+    return {k: sum(cost.get(k, 0) for cost in costs) for k in keys}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -558,9 +561,10 @@ def run_chunks(
     chunk (`Outcome.stopped_groups`), and the run goes on until every group has stopped or the
     end. A group already bad in a restored checkpoint's metrics counts as stopped where it went bad.
 
-    `cost_so_far()` (optional) is what the run has cost before the chunks' own evaluations and
-    checkpoints (RunResult.cost's keys); each checkpoint records it with those added, so that a
-    resumed run's cost covers every call."""
+    `cost_so_far()` (optional) is what this call has spent on the run besides the chunks' own
+    evaluations and checkpoints (its compile and run seconds so far, RunResult.call_cost's keys);
+    each checkpoint records the run's cost so far, the calls before this one (`start.cost_before`)
+    included, so that a resumed run's cost covers every call."""
     layout = placement.layout
     groups = [list(range(len(seeds)))] if groups is None else [list(g) for g in groups]
     stopped = _stopped_before(start, groups, seeds) if len(groups) > 1 else {}
@@ -569,8 +573,7 @@ def run_chunks(
     spent = {"eval_seconds": 0.0, "evaluations": 0, "eval_steps": 0, "checkpoint_seconds": 0.0, "checkpoints": 0}
 
     def cost() -> dict[str, float]:
-        base = dict(cost_so_far()) if cost_so_far is not None else {}
-        return {**base, **{k: base.get(k, 0) + v for k, v in spent.items()}}
+        return added(start.cost_before, cost_so_far() if cost_so_far is not None else {}, spent, {"calls": 1})
 
     save = None if checkpoints is None else _saver(checkpoints, layout, programs.chunk, cost, spent)
     pieces, checkpoint, saved = list(start.pieces), start.checkpoint, start.done
@@ -651,11 +654,15 @@ def _saver(
     spent: dict[str, float],
 ) -> Callable[..., Path]:
     """`save(state, done, pieces) -> checkpoint folder`: the unpadded state and the host metrics so
-    far, with the run's `cost()` so far in the manifest; the write's time goes to
-    `spent["checkpoint_seconds"]`."""
+    far, with the run's `cost()` so far in the manifest (this write's time and count included, up to
+    the manifest's own write); the write's time goes to `spent["checkpoint_seconds"]`."""
 
     def save(state: TrainState, done: int, pieces: list[dict[str, np.ndarray]]) -> Path:
         begin = time.perf_counter()
+
+        def recorded() -> dict[str, Any]:
+            return {"cost": added(cost(), {"checkpoint_seconds": time.perf_counter() - begin, "checkpoints": 1})}
+
         folder = ckpt.save(
             plan.directory,
             layout.unpad(state),
@@ -664,7 +671,7 @@ def _saver(
             chunk=chunk,
             run_config=plan.run_config,
             keep=plan.keep,
-            extra={"cost": cost()},
+            extra=recorded,
         )
         spent["checkpoint_seconds"] += time.perf_counter() - begin
         spent["checkpoints"] += 1
@@ -758,17 +765,7 @@ def run_seeds(
     begin = time.perf_counter()
 
     def cost_so_far() -> dict[str, float]:
-        before = start.cost_before
-        return {
-            "compile_seconds": before.get("compile_seconds", 0.0) + compile_seconds,
-            "run_seconds": before.get("run_seconds", 0.0) + time.perf_counter() - begin,
-            "eval_seconds": before.get("eval_seconds", 0.0),
-            "evaluations": before.get("evaluations", 0),
-            "eval_steps": before.get("eval_steps", 0),
-            "checkpoint_seconds": before.get("checkpoint_seconds", 0.0),
-            "checkpoints": before.get("checkpoints", 0),
-            "calls": before.get("calls", 0) + 1,
-        }
+        return {"compile_seconds": compile_seconds, "run_seconds": time.perf_counter() - begin}
 
     end = run_chunks(
         programs,
