@@ -440,3 +440,26 @@ def test_programs_compiled_in_processes_of_their_own_are_loaded_and_give_the_sam
     for name, metrics in alone.metrics.items():
         for key, value in metrics.items():
             np.testing.assert_array_equal(precompiled.metrics[name][key], value, err_msg=f"{name}: {key}")
+
+
+def test_the_solver_check_plans_both_settings_and_reads_speed_and_learning_from_a_sweep():
+    # Nothing compiled: the plan's two settings per task, then its summary of a sweep result made
+    # here (capped twice as fast, the same final returns within noise: "within").
+    from experiments.benchmarks import solver_check
+    from experiments.sweep import SweepResult
+
+    sweep = solver_check.plan(("hopper",), seeds=4, iterations=12, caps=(2, 8))
+    brax, capped = sweep.configurations
+    assert (brax.labels["setting"], capped.labels["setting"]) == ("brax", "capped")
+    assert brax.env_params["ls_iterations"] is None and capped.env_params["ls_iterations"] == 8
+    assert brax.config.eval_envs == 0 and brax.config.iterations == 12 and brax.seeds == (0, 1, 2, 3)
+    rng = np.random.default_rng(0)
+    returns = {c.name: 100 + rng.normal(0, 1, (4, 12)) for c in sweep.configurations}
+    timing = {brax.name: {"seconds_per_iteration": 0.6}, capped.name: {"seconds_per_iteration": 0.3}}
+    result = SweepResult(sweep, {n: {"episode_return": r} for n, r in returns.items()}, timing)
+    row = solver_check.summarize(result)["tasks"]["hopper"]
+    assert row["speedup"] == pytest.approx(2.0)
+    assert row["difference"]["within"]
+    returns[capped.name] += 50  # capped learns otherwise: the CI of the difference leaves 0
+    shifted = SweepResult(sweep, {n: {"episode_return": r} for n, r in returns.items()}, timing)
+    assert not solver_check.summarize(shifted)["tasks"]["hopper"]["difference"]["within"]
