@@ -199,6 +199,7 @@ def main(argv: list[str] | None = None) -> int:
             out,
             spec["checkpoints_per_run"],
             compile_only=True,
+            clean_lowering=True,
         )
     except ConfigError as err:
         print(f"ppo-jax: {err}", file=sys.stderr)

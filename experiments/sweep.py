@@ -321,7 +321,9 @@ def run_sweep(
         precompiled = compiled.wait(index)
         if stop():
             return None
-        part = _run_program(index, program, len(programs), log, stop, out, checkpoints_per_run)
+        part = _run_program(
+            index, program, len(programs), log, stop, out, checkpoints_per_run, clean_lowering=processes > 0
+        )
         if part is None:
             return None
         if precompiled is not None:  # what its compile process took (it ran before this program's compile)
@@ -424,10 +426,12 @@ def _run_program(
     out: Path | None = None,
     checkpoints_per_run: int | None = None,
     compile_only: bool = False,
+    clean_lowering: bool = False,
 ) -> tuple[dict[str, dict[str, np.ndarray]], dict[str, dict[str, Any]]] | None:
     """One program through run_packed; its metrics and timing split back per configuration (None if it
     was stopped before its first iteration). `compile_only`: its programs compiled, nothing run
-    (experiments.precompile), None."""
+    (experiments.precompile), None. `clean_lowering`: lowered as a compile process lowers them
+    (ppo_jax.run.lowering), so that the run finds what those processes compiled."""
     from envs.registry import make
     from ppo_jax.run import checkpoint as ckpt
     from ppo_jax.run.packed import run_packed
@@ -478,6 +482,7 @@ def _run_program(
         should_stop=should_stop,
         checkpoints=checkpoints,
         compile_only=compile_only,
+        clean_lowering=clean_lowering,
     )
     if compile_only:
         return None

@@ -50,7 +50,7 @@ def run_packed(
 ) -> list[RunResult]:
     """Trains every configuration's seeds in one program (ppo_jax.run.runner.run_seeds with
     `packing` and `groups`); `run_options` go to run_seeds (progress, chunk, checkpoints,
-    should_stop, devices, setup, while_compiling, compile_only). One configuration alone runs exactly
+    should_stop, devices, setup, while_compiling, compile_only, clean_lowering). One configuration alone runs exactly
     as run_seeds would run it; packed, each configuration's final state comes back on the default
     device. With compile_only=True nothing runs and the list is empty."""
     configs = list(configs)

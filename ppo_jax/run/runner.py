@@ -47,6 +47,7 @@ from ppo_jax.core.packing import Packing
 from ppo_jax.core.train import Hyperparams, Trainer, TrainState, make_trainer
 from ppo_jax.run import checkpoint as ckpt
 from ppo_jax.run import sharding
+from ppo_jax.run.lowering import Compiler
 from ppo_jax.run.runtime import compiler_options, device_description
 
 
@@ -214,7 +215,7 @@ _EVAL_STREAM = 0x65766131
 
 
 def _compile_evaluation(
-    config: PPOConfig, trainer: Any, template: TrainState, keys: jax.Array, options: dict[str, Any] | None
+    config: PPOConfig, trainer: Any, template: TrainState, keys: jax.Array, compiler: Compiler
 ) -> Callable:
     """`evaluate(states, seed_keys, iteration) -> {"eval_return": [S], "eval_length": [S]}`, compiled:
     the mean over `config.eval_envs` episodes of each seed's current policy (ppo_jax.core.evaluation)."""
@@ -231,8 +232,7 @@ def _compile_evaluation(
             "eval_steps": out["steps"],
         }
 
-    program = jax.jit(jax.vmap(one_seed, in_axes=(0, 0, None)))
-    return program.lower(template, keys, jnp.int32(0)).compile(options)
+    return compiler(jax.jit(jax.vmap(one_seed, in_axes=(0, 0, None))), template, keys, jnp.int32(0))
 
 
 EVALUATED = ("eval_return", "eval_length")
@@ -336,10 +336,10 @@ class Start:
     cost_before: dict[str, float] = dataclasses.field(default_factory=dict)  # the checkpoint's (RunResult.cost)
 
 
-def fresh_start(vinit: InitFn, placement: Placement, chunk: int, options: dict[str, Any] | None) -> Start:
+def fresh_start(vinit: InitFn, placement: Placement, chunk: int, compiler: Compiler) -> Start:
     """Every seed's initial state, from a compiled init: iteration 0 of a fresh run."""
     begin = time.perf_counter()
-    init = jax.jit(vinit, out_shardings=placement.shardings).lower(placement.keys, placement.hparams).compile(options)
+    init = compiler(jax.jit(vinit, out_shardings=placement.shardings), placement.keys, placement.hparams)
     compiled = time.perf_counter()
     state = jax.block_until_ready(init(placement.keys, placement.hparams))
     seconds = {"init_compile": compiled - begin, "init_run": time.perf_counter() - compiled}
@@ -383,7 +383,7 @@ class Programs:
 
 
 def compile_programs(
-    config: PPOConfig, trainer: Trainer, placement: Placement, chunk: int, options: dict[str, Any] | None
+    config: PPOConfig, trainer: Trainer, placement: Placement, chunk: int, compiler: Compiler
 ) -> Programs:
     """A chunk of `chunk` iterations, the divergence guard and (with `config.eval_envs`) the
     evaluation, compiled for `placement.template`."""
@@ -394,7 +394,7 @@ def compile_programs(
 
         def compile_evaluation() -> Callable:
             begin = time.perf_counter()
-            program = _compile_evaluation(config, trainer, template, placement.keys, options)
+            program = _compile_evaluation(config, trainer, template, placement.keys, compiler)
             seconds["eval_compile"] = time.perf_counter() - begin
             return program
 
@@ -404,15 +404,14 @@ def compile_programs(
             compile_evaluation
         )
     begin = time.perf_counter()
-    step = (
-        jax.jit(jax.vmap(lambda s: trainer.run(s, chunk)), out_shardings=(placement.shardings, placement.by_seed))
-        .lower(template)
-        .compile(options)
+    step = compiler(
+        jax.jit(jax.vmap(lambda s: trainer.run(s, chunk)), out_shardings=(placement.shardings, placement.by_seed)),
+        template,
     )
     seconds["step_compile"] = time.perf_counter() - begin
     # A program of its own (rather than another output of `step`), so that the guard cannot
     # change how XLA fuses the training computation.
-    finite = jax.jit(jax.vmap(_all_finite)).lower(template.params).compile(options)
+    finite = compiler(jax.jit(jax.vmap(_all_finite)), template.params)
     evaluate = None
     if evaluating is not None:
         evaluate = _Deferred(evaluating) if _evaluation_compiles_beside_the_run() else evaluating.result()
@@ -426,7 +425,7 @@ def _compile_only(
     placement: Placement,
     checkpoints: CheckpointPlan | None,
     chunk: int | None,
-    options: dict[str, Any] | None,
+    compiler: Compiler,
 ) -> None:
     """run_seeds' programs compiled and not run: the init (a fresh run's) and compile_programs for
     the chunk length that run_seeds would choose (a resumed run's comes from its checkpoint)."""
@@ -436,8 +435,8 @@ def _compile_only(
     else:
         every = None if checkpoints is None else checkpoints.every
         length = chunk or chunk_length(config.iterations, dividing=every)
-        jax.jit(vinit, out_shardings=placement.shardings).lower(placement.keys, placement.hparams).compile(options)
-    programs = compile_programs(config, trainer, placement, length, options)
+        compiler(jax.jit(vinit, out_shardings=placement.shardings), placement.keys, placement.hparams)
+    programs = compile_programs(config, trainer, placement, length, compiler)
     if isinstance(programs.evaluate, _Deferred):
         programs.evaluate.ready()
 
@@ -697,6 +696,7 @@ def run_seeds(
     groups: Sequence[Sequence[int]] | None = None,
     while_compiling: Callable[[], None] | None = None,
     compile_only: bool = False,
+    clean_lowering: bool = False,
 ) -> RunResult | None:
     """Trains every seed in one vmapped program; `hparams` (optional) has a leading seeds axis.
 
@@ -719,11 +719,13 @@ def run_seeds(
     `compile_only=True` compiles what this call would run (the init, the chunk of the run or of its
     checkpoint, the guard and the evaluation) and returns None without running anything: with the
     persistent compilation cache on, another process then finds them compiled
-    (experiments.precompile)."""
+    (experiments.precompile). `clean_lowering=True` lowers each program from empty trace caches
+    (ppo_jax.run.lowering), so that this process and another one lower it to the same module and
+    the same cache key: what the compile processes and the run they compile for both need."""
     trainer = make_trainer(config, env, packing)
     seeds = [int(s) for s in seeds]
     keys = seed_keys(seeds)
-    options = compiler_options()
+    compiler = Compiler(compiler_options(), clean_lowering)
 
     # Compile time: everything up to the first chunk's dispatch, less what `while_compiling` took
     # once the programs and the initial state were ready, plus the device's wait for a deferred
@@ -732,11 +734,11 @@ def run_seeds(
     vinit = vmapped_init(trainer, hparams, setup)
     placement = place_run(vinit, keys, hparams, config.envs_per_seed, devices, env_shards)
     if compile_only:
-        _compile_only(config, trainer, vinit, placement, checkpoints, chunk, options)
+        _compile_only(config, trainer, vinit, placement, checkpoints, chunk, compiler)
         return None
     if checkpoints is not None and checkpoints.resume:
         start = restored_start(checkpoints.directory, placement, config.iterations)
-        programs = compile_programs(config, trainer, placement, start.chunk, options)
+        programs = compile_programs(config, trainer, placement, start.chunk, compiler)
         jax.block_until_ready(start.state)
         ready = time.perf_counter()
         if while_compiling is not None:
@@ -746,13 +748,13 @@ def run_seeds(
         length = chunk or chunk_length(config.iterations, dividing=every)
 
         def compile_and_time() -> tuple[Programs, float]:
-            return compile_programs(config, trainer, placement, length, options), time.perf_counter()
+            return compile_programs(config, trainer, placement, length, compiler), time.perf_counter()
 
         # The chunk compiles in another thread while this one compiles and runs the init: both are
         # lowered from abstract values, and XLA compiles each module on one core.
         with concurrent.futures.ThreadPoolExecutor(1) as pool:
             compiling = pool.submit(compile_and_time)
-            start = fresh_start(vinit, placement, length, options)  # returns once the state is ready
+            start = fresh_start(vinit, placement, length, compiler)  # returns once the state is ready
             initialized = time.perf_counter()
             if while_compiling is not None:
                 while_compiling()

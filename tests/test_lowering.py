@@ -1,0 +1,61 @@
+"""ppo_jax.run.lowering: clean lowering starts from empty trace caches, one lowering at a time, and
+changes no result."""
+
+import gc
+import threading
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from envs.registry import make
+from ppo_jax.core.config import PPOConfig
+from ppo_jax.run.lowering import Compiler, clean_traces
+from ppo_jax.run.runner import run_seeds
+
+
+def test_clean_traces_empties_the_trace_cache_and_pauses_the_collector():
+    program = jax.jit(lambda x: jnp.sin(x) * 2)
+    x = jnp.ones(3)
+    first = program.trace(x).jaxpr.jaxpr
+    assert program.trace(x).jaxpr.jaxpr is first  # cached: a later program would share its lowering
+    with clean_traces():
+        assert not gc.isenabled()
+        assert program.trace(x).jaxpr.jaxpr is not first
+    assert gc.isenabled()
+
+
+def test_clean_lowerings_of_one_process_take_turns():
+    spans = []
+
+    def lower() -> None:
+        with clean_traces():
+            begin = time.perf_counter()
+            time.sleep(0.2)
+            spans.append((begin, time.perf_counter()))
+
+    threads = [threading.Thread(target=lower) for _ in range(3)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    spans.sort()
+    assert len(spans) == 3
+    assert all(later[0] >= earlier[1] for earlier, later in zip(spans, spans[1:]))
+
+
+def test_compiler_compiles_the_same_program_either_way():
+    program = jax.jit(lambda x: jnp.cumsum(x) ** 2)
+    x = jnp.arange(5.0)
+    np.testing.assert_array_equal(Compiler(clean=True)(program, x)(x), Compiler()(program, x)(x))
+
+
+def test_a_run_lowered_clean_equals_the_run_lowered_as_usual():
+    config = PPOConfig(iterations=3, num_envs=16, batch_size=64, minibatches=2, epochs=2, lr=0.1)
+    env = make("single-peak")
+    usual = run_seeds(config, env, [0, 1])
+    clean = run_seeds(config, env, [0, 1], clean_lowering=True)
+    assert clean.metrics.keys() == usual.metrics.keys()
+    for name, values in usual.metrics.items():
+        np.testing.assert_array_equal(clean.metrics[name], values, err_msg=name)
