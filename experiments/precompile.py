@@ -63,11 +63,22 @@ def most_processes(programs: int) -> int:
 class Precompiling:
     """The compile processes of one sweep: `wait(index)` for a program's, `close()` to end them."""
 
-    def __init__(self, futures: Mapping[int, Future], procs: dict[int, subprocess.Popen], folder: Path | None):
+    def __init__(
+        self,
+        futures: Mapping[int, Future],
+        procs: dict[int, subprocess.Popen],
+        folder: Path | None,
+        where: Path | None = None,
+    ):
         self._futures = dict(futures)
         self._procs = procs
-        self._folder = folder
+        self._folder = folder  # removed by close()
+        self._where = where  # the processes' specs, logs and compiled programs
         self._closed = threading.Event()
+
+    def executables(self, index: int) -> Path | None:
+        """The folder program `index`'s process wrote its compiled programs to (None: it has none)."""
+        return None if self._where is None or index not in self._futures else executables_folder(self._where, index)
 
     def wait(self, index: int) -> dict[str, Any] | None:
         """{"seconds": the process's wall time, "ok": whether it compiled} once program `index`'s
@@ -127,13 +138,13 @@ def start(
     folder.mkdir(parents=True, exist_ok=True)
     env = dict(os.environ, PPO_JAX_CACHE=cache, XLA_PYTHON_CLIENT_PREALLOCATE="false")
     procs: dict[int, subprocess.Popen] = {}
-    compiling = Precompiling({}, procs, None if kept else folder)
+    compiling = Precompiling({}, procs, None if kept else folder, folder)
 
     def compile_one(index: int, program: Any) -> dict[str, Any]:
         if compiling.closed or should_stop():
             return {"seconds": 0.0, "ok": False}
         spec = folder / f"{index}.json"
-        spec.write_text(json.dumps(_spec(index, program, out, checkpoints_per_run, count)))
+        spec.write_text(json.dumps(_spec(index, program, out, checkpoints_per_run, count, folder)))
         begin = time.perf_counter()
         with open(folder / f"{index}.log", "wb") as output:
             proc = subprocess.Popen(
@@ -156,8 +167,11 @@ def start(
     return compiling
 
 
-def _spec(index: int, program: Any, out: Path | None, checkpoints_per_run: int | None, count: int) -> dict[str, Any]:
+def _spec(
+    index: int, program: Any, out: Path | None, checkpoints_per_run: int | None, count: int, folder: Path
+) -> dict[str, Any]:
     return {
+        "executables": str(executables_folder(folder, index)),
         "index": index,
         "count": count,
         "program": program.record(),
@@ -165,6 +179,10 @@ def _spec(index: int, program: Any, out: Path | None, checkpoints_per_run: int |
         "out": None if out is None else str(Path(out).absolute()),
         "checkpoints_per_run": checkpoints_per_run,
     }
+
+
+def executables_folder(folder: Path, index: int) -> Path:
+    return folder / f"{index}-executables"
 
 
 def _last_line(path: Path) -> str:
@@ -200,6 +218,7 @@ def main(argv: list[str] | None = None) -> int:
             spec["checkpoints_per_run"],
             compile_only=True,
             clean_lowering=True,
+            executables=Path(spec["executables"]),
         )
     except ConfigError as err:
         print(f"ppo-jax: {err}", file=sys.stderr)

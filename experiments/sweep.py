@@ -322,7 +322,15 @@ def run_sweep(
         if stop():
             return None
         part = _run_program(
-            index, program, len(programs), log, stop, out, checkpoints_per_run, clean_lowering=processes > 0
+            index,
+            program,
+            len(programs),
+            log,
+            stop,
+            out,
+            checkpoints_per_run,
+            clean_lowering=processes > 0,
+            executables=compiled.executables(index) if precompiled is not None and precompiled["ok"] else None,
         )
         if part is None:
             return None
@@ -427,11 +435,13 @@ def _run_program(
     checkpoints_per_run: int | None = None,
     compile_only: bool = False,
     clean_lowering: bool = False,
+    executables: Path | None = None,
 ) -> tuple[dict[str, dict[str, np.ndarray]], dict[str, dict[str, Any]]] | None:
     """One program through run_packed; its metrics and timing split back per configuration (None if it
     was stopped before its first iteration). `compile_only`: its programs compiled, nothing run
     (experiments.precompile), None. `clean_lowering`: lowered as a compile process lowers them
-    (ppo_jax.run.lowering), so that the run finds what those processes compiled."""
+    (ppo_jax.run.lowering), so that the run finds what those processes compiled. `executables`: the
+    folder its compile process wrote its compiled programs to (written there with compile_only)."""
     from envs.registry import make
     from ppo_jax.run import checkpoint as ckpt
     from ppo_jax.run.packed import run_packed
@@ -483,6 +493,7 @@ def _run_program(
         checkpoints=checkpoints,
         compile_only=compile_only,
         clean_lowering=clean_lowering,
+        executables=executables,
     )
     if compile_only:
         return None
@@ -503,6 +514,7 @@ def _run_program(
             "stop_reason": result.stop_reason,
             "seconds_per_iteration": result.seconds_per_iteration,
             "total": result.cost(),
+            **({"loaded": list(result.loaded)} if result.loaded else {}),
         }
     first = results[0]
     returns = np.concatenate([np.asarray(r.metrics["episode_return"])[:, -1] for r in results])

@@ -416,10 +416,11 @@ def test_paper_preset_plot_draws_every_curve_and_rejects_a_bad_with(tmp_path):
 @pytest.mark.slow
 def test_programs_compiled_in_processes_of_their_own_are_loaded_and_give_the_same_results():
     # Two programs (one per family), one in flight at a time, each compiled first in a process of
-    # its own (experiments.precompile) into this worker's compilation cache: the run loads what
-    # those processes compiled (the init and the chunk of each program, at least), and its results
-    # are bit for bit those of the same sweep compiled in its own thread. 5 seeds: programs of a
-    # shape no other test compiles, so the hits are the compile processes' entries.
+    # its own (experiments.precompile) into this worker's compilation cache: the run finds what
+    # those processes compiled (the init and the chunk of each program, at least) there, and its
+    # results are bit for bit those of the same sweep compiled in its own thread. On a CPU the run
+    # does not load the programs the processes wrote (ppo_jax.run.lowering says why). 5 seeds:
+    # programs of a shape no other test compiles, so the hits are the compile processes' entries.
     from experiments import sweep as sweeps
 
     sweep = registry.get("failure-double-peak").plan(registry.Options(seeds=5, quick=True))
@@ -436,6 +437,7 @@ def test_programs_compiled_in_processes_of_their_own_are_loaded_and_give_the_sam
     assert events.count("/jax/compilation_cache/cache_hits") >= 4
     assert all(precompiled.timing[c.name]["precompile"]["ok"] for c in sweep.configurations)
     alone = sweeps.run_sweep(sweep, log=lambda line: None, workers=2, compile_processes=0)
+    assert not any("loaded" in run.timing[c.name] for run in (precompiled, alone) for c in sweep.configurations)
     assert set(alone.metrics) == set(precompiled.metrics) == {c.name for c in sweep.configurations}
     for name, metrics in alone.metrics.items():
         for key, value in metrics.items():

@@ -2,6 +2,8 @@
 changes no result."""
 
 import gc
+import subprocess
+import sys
 import threading
 import time
 
@@ -48,7 +50,7 @@ def test_clean_lowerings_of_one_process_take_turns():
 def test_compiler_compiles_the_same_program_either_way():
     program = jax.jit(lambda x: jnp.cumsum(x) ** 2)
     x = jnp.arange(5.0)
-    np.testing.assert_array_equal(Compiler(clean=True)(program, x)(x), Compiler()(program, x)(x))
+    np.testing.assert_array_equal(Compiler(clean=True)("p", program, x)(x), Compiler()("p", program, x)(x))
 
 
 def test_a_run_lowered_clean_equals_the_run_lowered_as_usual():
@@ -59,3 +61,43 @@ def test_a_run_lowered_clean_equals_the_run_lowered_as_usual():
     assert clean.metrics.keys() == usual.metrics.keys()
     for name, values in usual.metrics.items():
         np.testing.assert_array_equal(clean.metrics[name], values, err_msg=name)
+
+
+# Loading runs in a fresh interpreter: on a CPU an executable loaded into a process that has
+# compiled a similar program fails when called (ppo_jax.run.lowering), so `load=True` there is for
+# a process that compiled nothing like it, as a GPU run's loads need no such care.
+LOAD_CHECK = """
+import sys
+from pathlib import Path
+import jax, jax.numpy as jnp, numpy as np
+from ppo_jax.run.lowering import Compiler
+folder, step = Path(sys.argv[1]), sys.argv[2]
+program = jax.jit(lambda x: jnp.cumsum(x) * 3)
+x = jnp.arange(4.0)
+if step == "save":
+    Compiler(executables=folder, save=True)("p", program, x)
+    default = Compiler(executables=folder)
+    default("p", program, x)
+    assert default.loaded == [], default.loaded  # a CPU does not load by default
+elif step == "load":
+    loading = Compiler(executables=folder, load=True)
+    np.testing.assert_array_equal(loading("p", program, x)(x), np.cumsum(np.arange(4.0)) * 3)
+    assert loading.loaded == ["p"], loading.loaded
+    other = Compiler(executables=folder, load=True)
+    np.testing.assert_array_equal(other("p", program, jnp.arange(5.0))(jnp.arange(5.0)), np.cumsum(np.arange(5.0)) * 3)
+    assert other.loaded == [], other.loaded  # another shape: compiled here
+    (folder / "p.xla").write_bytes(b"not a program")
+    broken = Compiler(executables=folder, load=True)
+    np.testing.assert_array_equal(broken("p", program, x)(x), np.cumsum(np.arange(4.0)) * 3)
+    assert broken.loaded == [], broken.loaded
+print("ok")
+"""
+
+
+def test_a_saved_program_loads_only_for_the_arguments_it_was_compiled_for(tmp_path):
+    for step in ("save", "load"):
+        done = subprocess.run(
+            [sys.executable, "-c", LOAD_CHECK, str(tmp_path), step], capture_output=True, text=True, timeout=300
+        )
+        assert done.returncode == 0 and done.stdout.strip() == "ok", done.stdout + done.stderr
+    assert Compiler().load is None and not Compiler(executables=tmp_path).loaded

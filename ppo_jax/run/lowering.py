@@ -1,4 +1,5 @@
-"""Lowering and compiling a run's programs, optionally to the same module in any process.
+"""Lowering and compiling a run's programs: to the same module in any process, or loaded as
+another process compiled them.
 
 JAX lowers one private function for all calls whose jaxprs are the same object, and whether two
 calls get the same object depends on its trace caches (LRU, weakly keyed), so on everything the
@@ -12,6 +13,16 @@ weakly keyed cache entries at times that depend on the process's history); the m
 depends only on the program. It is what compile processes and the run they serve use
 (experiments.precompile); elsewhere it is off, as clearing JAX's caches costs other code in the
 process (a notebook's jitted functions) a retrace.
+
+Even with every module in the persistent cache, tracing and lowering a program takes its process
+tens of seconds (Hopper's appendix program on an H200 host: about 30 s of its 46 s compile, its
+chunk's XLA compile 17 s), under Python's lock. So a compile process also writes each program it
+compiled to a folder (`Compiler(executables=DIR, save=True)`, jax.experimental.serialize_executable),
+and the run loads it from there (`Compiler(executables=DIR)`) without tracing, when the file was
+made for the same arguments (their tree, shapes, dtypes and shardings), JAX and device; otherwise it
+compiles as usual. Not on a CPU: there an executable loaded into a process that has compiled a
+similar program fails when called (jax 0.10.2: "Function iota_concatenate_fusion not found"), so a
+CPU run finds its modules in the persistent cache instead (as they lower alike, above).
 """
 
 from __future__ import annotations
@@ -19,8 +30,11 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import gc
+import os
+import pickle
 import threading
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import jax
@@ -48,17 +62,70 @@ def clean_traces() -> Iterator[None]:
 
 @dataclasses.dataclass(frozen=True)
 class Compiler:
-    """`compiler(jitted, *args)`: `jitted.lower(*args).compile(options)`, lowered under
+    """`compiler(name, jitted, *args)`: `jitted.lower(*args).compile(options)`, lowered under
     `clean_traces()` when `clean`. XLA's compile itself runs outside the lock, so programs lowered
-    one at a time still compile side by side."""
+    one at a time still compile side by side. With `executables`, the program `name` is loaded from
+    that folder when it holds one made for these arguments (`loaded` then names it), and with `save`
+    it is written there once compiled. `load` (default: on any backend but the CPU's, see above)
+    says whether programs are loaded from `executables`."""
 
     options: dict[str, Any] | None = None
     clean: bool = False
+    executables: Path | None = None
+    save: bool = False
+    load: bool | None = None
+    loaded: list[str] = dataclasses.field(default_factory=list)
 
-    def __call__(self, jitted: Any, *args: Any) -> Any:
+    def __call__(self, name: str, jitted: Any, *args: Any) -> Any:
+        path = None if self.executables is None else Path(self.executables) / f"{name}.xla"
+        loads = self.load if self.load is not None else jax.default_backend() != "cpu"
+        if path is not None and not self.save and loads:
+            program = load_executable(path, args)
+            if program is not None:
+                self.loaded.append(name)
+                return program
         if self.clean:
             with clean_traces():
                 lowered = jitted.lower(*args)
         else:
             lowered = jitted.lower(*args)
-        return lowered.compile(self.options)
+        program = lowered.compile(self.options)
+        if path is not None and self.save:
+            save_executable(path, program, args)
+        return program
+
+
+def signature(args: Any) -> tuple:
+    """What a compiled program is for: the arguments' tree and each leaf's shape, dtype and sharding
+    (abstract or concrete alike), the JAX version and the devices'."""
+    leaves, tree = jax.tree.flatten(args)
+    shapes = tuple((tuple(x.shape), str(x.dtype), str(getattr(x, "sharding", None))) for x in leaves)
+    devices = tuple(d.device_kind for d in jax.devices())
+    return (jax.__version__, jax.default_backend(), devices, str(tree), shapes)
+
+
+def save_executable(path: Path, program: Any, args: Any) -> None:
+    """`program` (compiled for `args`) written to `path`, whole or not at all."""
+    from jax.experimental import serialize_executable
+
+    payload, in_tree, out_tree = serialize_executable.serialize(program)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.with_name(path.name + f".{os.getpid()}.partial")
+    partial.write_bytes(pickle.dumps((signature(args), payload, in_tree, out_tree)))
+    os.replace(partial, path)
+
+
+def load_executable(path: Path, args: Any) -> Any | None:
+    """The program at `path` if it was compiled for `args` (`signature`) and loads; else None."""
+    from jax.experimental import serialize_executable
+
+    try:
+        made_for, payload, in_tree, out_tree = pickle.loads(path.read_bytes())
+    except (OSError, pickle.UnpicklingError, EOFError, ValueError, TypeError, AttributeError, ImportError):
+        return None
+    if made_for != signature(args):
+        return None
+    try:
+        return serialize_executable.deserialize_and_load(payload, in_tree, out_tree)
+    except Exception:  # an executable this runtime cannot load is compiled anew
+        return None

@@ -83,6 +83,8 @@ class RunResult:
     # What the calls before this one spent on the run (a resumed run; from its checkpoint), and
     # how many there were: RunResult.cost() adds this call's.
     cost_before: dict[str, float] = dataclasses.field(default_factory=dict)
+    # The programs loaded as another process compiled them (run_seeds' `executables`), not compiled.
+    loaded: tuple[str, ...] = ()
 
     @property
     def done(self) -> int:
@@ -232,7 +234,7 @@ def _compile_evaluation(
             "eval_steps": out["steps"],
         }
 
-    return compiler(jax.jit(jax.vmap(one_seed, in_axes=(0, 0, None))), template, keys, jnp.int32(0))
+    return compiler("evaluate", jax.jit(jax.vmap(one_seed, in_axes=(0, 0, None))), template, keys, jnp.int32(0))
 
 
 EVALUATED = ("eval_return", "eval_length")
@@ -339,7 +341,7 @@ class Start:
 def fresh_start(vinit: InitFn, placement: Placement, chunk: int, compiler: Compiler) -> Start:
     """Every seed's initial state, from a compiled init: iteration 0 of a fresh run."""
     begin = time.perf_counter()
-    init = compiler(jax.jit(vinit, out_shardings=placement.shardings), placement.keys, placement.hparams)
+    init = compiler("init", jax.jit(vinit, out_shardings=placement.shardings), placement.keys, placement.hparams)
     compiled = time.perf_counter()
     state = jax.block_until_ready(init(placement.keys, placement.hparams))
     seconds = {"init_compile": compiled - begin, "init_run": time.perf_counter() - compiled}
@@ -405,13 +407,14 @@ def compile_programs(
         )
     begin = time.perf_counter()
     step = compiler(
+        f"chunk-{chunk}",
         jax.jit(jax.vmap(lambda s: trainer.run(s, chunk)), out_shardings=(placement.shardings, placement.by_seed)),
         template,
     )
     seconds["step_compile"] = time.perf_counter() - begin
     # A program of its own (rather than another output of `step`), so that the guard cannot
     # change how XLA fuses the training computation.
-    finite = compiler(jax.jit(jax.vmap(_all_finite)), template.params)
+    finite = compiler("finite", jax.jit(jax.vmap(_all_finite)), template.params)
     evaluate = None
     if evaluating is not None:
         evaluate = _Deferred(evaluating) if _evaluation_compiles_beside_the_run() else evaluating.result()
@@ -435,7 +438,7 @@ def _compile_only(
     else:
         every = None if checkpoints is None else checkpoints.every
         length = chunk or chunk_length(config.iterations, dividing=every)
-        compiler(jax.jit(vinit, out_shardings=placement.shardings), placement.keys, placement.hparams)
+        compiler("init", jax.jit(vinit, out_shardings=placement.shardings), placement.keys, placement.hparams)
     programs = compile_programs(config, trainer, placement, length, compiler)
     if isinstance(programs.evaluate, _Deferred):
         programs.evaluate.ready()
@@ -697,6 +700,7 @@ def run_seeds(
     while_compiling: Callable[[], None] | None = None,
     compile_only: bool = False,
     clean_lowering: bool = False,
+    executables: Path | None = None,
 ) -> RunResult | None:
     """Trains every seed in one vmapped program; `hparams` (optional) has a leading seeds axis.
 
@@ -721,11 +725,14 @@ def run_seeds(
     persistent compilation cache on, another process then finds them compiled
     (experiments.precompile). `clean_lowering=True` lowers each program from empty trace caches
     (ppo_jax.run.lowering), so that this process and another one lower it to the same module and
-    the same cache key: what the compile processes and the run they compile for both need."""
+    the same cache key: what the compile processes and the run they compile for both need.
+    `executables` (a folder): with `compile_only`, each compiled program is also written there;
+    otherwise a program found there, made for this run's inputs, is loaded instead of compiled
+    (RunResult.loaded names them; ppo_jax.run.lowering)."""
     trainer = make_trainer(config, env, packing)
     seeds = [int(s) for s in seeds]
     keys = seed_keys(seeds)
-    compiler = Compiler(compiler_options(), clean_lowering)
+    compiler = Compiler(compiler_options(), clean_lowering, executables, save=compile_only)
 
     # Compile time: everything up to the first chunk's dispatch, less what `while_compiling` took
     # once the programs and the initial state were ready, plus the device's wait for a deferred
@@ -812,6 +819,7 @@ def run_seeds(
         evaluations=end.evaluations,
         eval_steps=end.eval_steps,
         checkpoint_seconds=end.checkpoint_seconds,
+        loaded=tuple(sorted(compiler.loaded)),
         checkpoints=end.checkpoints,
         cost_before=start.cost_before,
     )
