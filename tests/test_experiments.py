@@ -417,9 +417,9 @@ def test_paper_preset_plot_draws_every_curve_and_rejects_a_bad_with(tmp_path):
 def test_programs_compiled_in_processes_of_their_own_are_loaded_and_give_the_same_results():
     # Two programs (one per family), one in flight at a time, each compiled first in a process of
     # its own (experiments.precompile) into this worker's compilation cache: the run finds what
-    # those processes compiled (the init and the chunk of each program, at least) there, and its
-    # results are bit for bit those of the same sweep compiled in its own thread. On a CPU the run
-    # does not load the programs the processes wrote (ppo_jax.run.lowering says why). 5 seeds:
+    # those processes compiled there, and its results are bit for bit those of the same sweep
+    # compiled in its own thread. On a CPU the run does not load the programs the processes wrote
+    # (ppo_jax.run.lowering says why). 5 seeds:
     # programs of a shape no other test compiles, so the hits are the compile processes' entries.
     from experiments import sweep as sweeps
 
@@ -434,7 +434,9 @@ def test_programs_compiled_in_processes_of_their_own_are_loaded_and_give_the_sam
     finally:
         jax.monitoring.unregister_event_listener(listener)
     assert any("process(es) of their own" in line for line in lines), lines
-    assert events.count("/jax/compilation_cache/cache_hits") >= 4
+    # Each program's init, at least (its chunk may compile under the cache's 0.5 s threshold, and so
+    # not be written, on a busy host).
+    assert events.count("/jax/compilation_cache/cache_hits") >= 2
     assert all(precompiled.timing[c.name]["precompile"]["ok"] for c in sweep.configurations)
     alone = sweeps.run_sweep(sweep, log=lambda line: None, workers=2, compile_processes=0)
     assert not any("loaded" in run.timing[c.name] for run in (precompiled, alone) for c in sweep.configurations)
