@@ -1,27 +1,29 @@
-"""A sweep's programs compiled in processes of their own, side by side, into the persistent compilation cache.
+"""A sweep's programs compiled in processes of their own, side by side, for the run to load.
 
 Tracing and lowering a program run Python code under one process's lock, so the threads of one
 process compile one program at a time whatever the host's cores (the appendix's humanoid programs,
 two in flight: 148-191 s each, against 60-80 s alone). Processes do not share that lock. Each one
 runs `python -m experiments.precompile SPEC`: it rebuilds its program from the program's record and
 calls experiments.sweep._run_program with compile_only=True, the code path of the run itself, so it
-compiles the same modules (init, chunk, guard, evaluation) for the same inputs, and the run finds
-them in the cache. The run still traces and lowers its programs (seconds, against tens of seconds
-of XLA's compile), and compiles those too small for the cache (under its 0.5 s threshold).
+compiles the same modules (init, chunk, guard, evaluation) for the same inputs. Both lower them from
+empty trace caches (ppo_jax.run.lowering), so they make the same modules and cache keys; the process
+also writes each compiled program to a folder of its own, and the run loads it from there on a GPU
+(no tracing: on an H200 host Hopper's run spent about 30 s of its 46 s compile outside XLA, two of
+its three large modules found in the cache) and finds it in the persistent cache on a CPU.
 
     compiled = start(programs, processes, out, checkpoints_per_run, log, should_stop, count)
-    compiled.wait(index)   # once program `index`'s process has ended: {"seconds", "ok"}, or None
-    compiled.close()       # ends the processes still compiling (a stopped sweep)
+    compiled.wait(index)         # once program `index`'s process has ended: {"seconds", "ok"}, or None
+    compiled.executables(index)  # the folder it wrote its compiled programs to
+    compiled.close()             # ends the processes still compiling (a stopped sweep)
 
 A process that fails costs nothing but its time: the run then compiles that program itself.
 
 Measured (docs/mujoco.md, "What the appendix costs"): on a 2-core CPU the run finds a bandit
 sweep's programs in the cache and its results are bit for bit those of a sweep that compiles in
-its threads; on an H100/H200 host of 16 cores, 15 processes compiled the appendix's 16 programs in
-241-286 s each side by side (one alone takes 50-120 s), but the runs found only their init programs
-in the cache: the chunk's and the evaluation's modules lowered to other computations in the run
-than in the compile process (their cache keys' computation hashes differ; the compile options
-agree). So it is off unless asked for (`--compile-processes N`).
+its threads. On an H100/H200 host of 16 cores, before the clean lowering, 15 processes compiled the
+appendix's 16 programs in 241-286 s each side by side, but the runs missed the cache for their
+chunk and evaluation modules (lowered to other modules than in the compile processes), so it is off
+unless asked for (`--compile-processes N`).
 """
 
 from __future__ import annotations

@@ -72,8 +72,36 @@ from pathlib import Path
 import jax, jax.numpy as jnp, numpy as np
 from ppo_jax.run.lowering import Compiler
 folder, step = Path(sys.argv[1]), sys.argv[2]
-program = jax.jit(lambda x: jnp.cumsum(x) * 3)
-x = jnp.arange(4.0)
+
+
+# Static data that compares by value and prints as its address (another in each process), as MJX's
+# array wrappers do: a program is found by its arguments' tree, not by the tree's text.
+class Aux:
+    def __init__(self, value):
+        self.value = value
+
+    def __eq__(self, other):
+        return isinstance(other, Aux) and other.value == self.value
+
+    def __hash__(self):
+        return hash(self.value)
+
+
+@jax.tree_util.register_pytree_node_class
+class Box:
+    def __init__(self, x, aux):
+        self.x, self.aux = x, aux
+
+    def tree_flatten(self):
+        return (self.x,), self.aux
+
+    @classmethod
+    def tree_unflatten(cls, aux, children):
+        return cls(children[0], aux)
+
+
+program = jax.jit(lambda box: jnp.cumsum(box.x) * 3 * box.aux.value)
+x = Box(jnp.arange(4.0), Aux(1))
 if step == "save":
     Compiler(executables=folder, save=True)("p", program, x)
     default = Compiler(executables=folder)
@@ -84,7 +112,8 @@ elif step == "load":
     np.testing.assert_array_equal(loading("p", program, x)(x), np.cumsum(np.arange(4.0)) * 3)
     assert loading.loaded == ["p"], loading.loaded
     other = Compiler(executables=folder, load=True)
-    np.testing.assert_array_equal(other("p", program, jnp.arange(5.0))(jnp.arange(5.0)), np.cumsum(np.arange(5.0)) * 3)
+    y = Box(jnp.arange(5.0), Aux(1))
+    np.testing.assert_array_equal(other("p", program, y)(y), np.cumsum(np.arange(5.0)) * 3)
     assert other.loaded == [], other.loaded  # another shape: compiled here
     (folder / "p.xla").write_bytes(b"not a program")
     broken = Compiler(executables=folder, load=True)

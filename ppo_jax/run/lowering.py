@@ -14,9 +14,10 @@ depends only on the program. It is what compile processes and the run they serve
 (experiments.precompile); elsewhere it is off, as clearing JAX's caches costs other code in the
 process (a notebook's jitted functions) a retrace.
 
-Even with every module in the persistent cache, tracing and lowering a program takes its process
-tens of seconds (Hopper's appendix program on an H200 host: about 30 s of its 46 s compile, its
-chunk's XLA compile 17 s), under Python's lock. So a compile process also writes each program it
+Even with its modules in the persistent cache, tracing and lowering a program takes its process
+tens of seconds under Python's lock (Hopper's appendix program on an H200 host: about 30 s of its
+46 s compile outside XLA, with its init and evaluation modules found in the cache and its chunk's
+XLA compile 17 s). So a compile process also writes each program it
 compiled to a folder (`Compiler(executables=DIR, save=True)`, jax.experimental.serialize_executable),
 and the run loads it from there (`Compiler(executables=DIR)`) without tracing, when the file was
 made for the same arguments (their tree, shapes, dtypes and shardings), JAX and device; otherwise it
@@ -38,6 +39,7 @@ from pathlib import Path
 from typing import Any
 
 import jax
+import numpy as np
 
 # The trace caches are the process's, so lowering from empty ones excludes every other lowering
 # in it for that time: a lock of the process, not of a run.
@@ -97,11 +99,16 @@ class Compiler:
 
 def signature(args: Any) -> tuple:
     """What a compiled program is for: the arguments' tree and each leaf's shape, dtype and sharding
-    (abstract or concrete alike), the JAX version and the devices'."""
+    (abstract or concrete alike), the JAX version and the devices'. The tree itself, not its text:
+    MJX's nodes carry arrays in wrappers whose text is their address, another in every process,
+    while they compare by value."""
     leaves, tree = jax.tree.flatten(args)
-    shapes = tuple((tuple(x.shape), str(x.dtype), str(getattr(x, "sharding", None))) for x in leaves)
+    shapes = tuple(
+        (tuple(np.shape(x)), str(getattr(x, "dtype", type(x).__name__)), str(getattr(x, "sharding", None)))
+        for x in leaves
+    )
     devices = tuple(d.device_kind for d in jax.devices())
-    return (jax.__version__, jax.default_backend(), devices, str(tree), shapes)
+    return (jax.__version__, jax.default_backend(), devices, tree, shapes)
 
 
 def save_executable(path: Path, program: Any, args: Any) -> None:
