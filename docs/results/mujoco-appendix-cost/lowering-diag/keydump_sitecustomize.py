@@ -44,7 +44,9 @@ if base:
     import jax._src.compiler as jc
 
     hits: dict[int, str] = {}
-    original_hit, original_miss, original_compile = jc.log_persistent_cache_hit, jc.log_persistent_cache_miss, jc.compile_or_get_cached
+    original_hit = jc.log_persistent_cache_hit
+    original_miss = jc.log_persistent_cache_miss
+    original_compile = jc.compile_or_get_cached
 
     def log_hit(module_name, cache_key):
         hits[threading.get_ident()] = "hit"
@@ -66,4 +68,6 @@ if base:
             f.write(f"{time.time():.1f} {name} {hits.get(threading.get_ident())} {time.perf_counter() - begin:.2f}\n")
         return result
 
-    jc.log_persistent_cache_hit, jc.log_persistent_cache_miss, jc.compile_or_get_cached = log_hit, log_miss, compile_or_get_cached
+    jc.log_persistent_cache_hit = log_hit
+    jc.log_persistent_cache_miss = log_miss
+    jc.compile_or_get_cached = compile_or_get_cached
