@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -107,8 +108,6 @@ class Precompiling:
             except subprocess.TimeoutExpired:
                 proc.kill()
         if self._folder is not None:
-            import shutil
-
             shutil.rmtree(self._folder, ignore_errors=True)
 
     @property
@@ -146,6 +145,8 @@ def start(
         if compiling.closed or should_stop():
             return {"seconds": 0.0, "ok": False}
         spec = folder / f"{index}.json"
+        # Only what this process writes may be loaded by the run (a kept folder may hold another sweep's).
+        shutil.rmtree(executables_folder(folder, index), ignore_errors=True)
         spec.write_text(json.dumps(_spec(index, program, out, checkpoints_per_run, count, folder)))
         begin = time.perf_counter()
         with open(folder / f"{index}.log", "wb") as output:

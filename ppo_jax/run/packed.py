@@ -50,9 +50,10 @@ def run_packed(
 ) -> list[RunResult]:
     """Trains every configuration's seeds in one program (ppo_jax.run.runner.run_seeds with
     `packing` and `groups`); `run_options` go to run_seeds (progress, chunk, checkpoints,
-    should_stop, devices, setup, while_compiling, compile_only, clean_lowering). One configuration alone runs exactly
-    as run_seeds would run it; packed, each configuration's final state comes back on the default
-    device. With compile_only=True nothing runs and the list is empty."""
+    should_stop, devices, setup, while_compiling, compile_only, clean_lowering, executables). One
+    configuration alone runs exactly as run_seeds would run it; packed, each configuration's final
+    state comes back on the default device. With compile_only=True nothing runs and the list is
+    empty."""
     configs = list(configs)
     seeds_per_config = [[int(s) for s in seeds] for seeds in seeds_per_config]
     if len(configs) != len(seeds_per_config) or not configs:
