@@ -329,7 +329,7 @@ def run_sweep(
             stop,
             out,
             checkpoints_per_run,
-            clean_lowering=processes > 0,
+            clean_lowering=precompiled is not None,  # lowered as its compile process lowered it
             executables=compiled.executables(index) if precompiled is not None and precompiled["ok"] else None,
         )
         if part is None:

@@ -31,7 +31,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import gc
-import os
 import pickle
 import threading
 from collections.abc import Iterator
@@ -40,6 +39,8 @@ from typing import Any
 
 import jax
 import numpy as np
+
+from ppo_jax.io.atomic import atomic_write
 
 # The trace caches are the process's, so lowering from empty ones excludes every other lowering
 # in it for that time: a lock of the process, not of a run.
@@ -116,10 +117,8 @@ def save_executable(path: Path, program: Any, args: Any) -> None:
     from jax.experimental import serialize_executable
 
     payload, in_tree, out_tree = serialize_executable.serialize(program)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    partial = path.with_name(path.name + f".{os.getpid()}.partial")
-    partial.write_bytes(pickle.dumps((signature(args), payload, in_tree, out_tree)))
-    os.replace(partial, path)
+    record = pickle.dumps((signature(args), payload, in_tree, out_tree))
+    atomic_write(path, lambda f: f.write(record), binary=True)
 
 
 def load_executable(path: Path, args: Any) -> Any | None:
