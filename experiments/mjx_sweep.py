@@ -61,7 +61,7 @@ EVALUATION = dict(num_evals=1, eval_envs=16)
 # and --quick keeps brax's.
 SOLVER_CAPS: dict[str, dict[str, int]] = {
     task: {"solver_iterations": 2, "ls_iterations": 8}
-    for task in ("hopper", "inverted-double-pendulum", "inverted-pendulum", "reacher", "swimmer")
+    for task in ("hopper", "inverted-double-pendulum", "walker2d", "swimmer")
 }
 
 

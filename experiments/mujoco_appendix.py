@@ -326,9 +326,11 @@ def cost_lines(result: SweepResult) -> list[str]:
                 if projection["parallel"]
                 else "the programs' compiles one after another"
             )
-            + f") and {projection['run_seconds']:.0f} s running the programs one after another, each "
-            f"{projection['iterations']} times its seconds "
-            "per iteration plus its evaluations and checkpoints at their measured cost. An evaluation of a "
+            + f") and {projection['run_seconds']:.0f} s running the programs {projection['in_flight']} at a time "
+            "as here (each "
+            f"{projection['iterations']} times its seconds per iteration plus its evaluations and checkpoints at "
+            f"their measured cost, summed and divided by {projection['in_flight']}: each program's seconds were "
+            f"measured with {projection['in_flight']} in flight). An evaluation of a "
             "trained policy can run longer than this run's (up to the episode limit, 1000 steps), so the "
             "evaluations are projected at 1000 steps each from their measured seconds per step.",
         ]
@@ -340,7 +342,9 @@ def projected_cost(result: SweepResult) -> dict[str, Any] | None:
     the paper preset's), None for a full run: compile = the longest program's compile (they compile
     side by side in processes of their own, else the sum), run = the sum over programs of
     iterations x s per iteration + an evaluation per num_evals at 1000 steps + a checkpoint write per
-    CHECKPOINTS_PER_RUN at the measured cost."""
+    CHECKPOINTS_PER_RUN at the measured cost, divided by the programs in flight (`in_flight`, 1 where
+    not recorded): each program's seconds were measured with that many sharing the device, so they
+    ran at the same time, not one after another. It assumes the whole run keeps them in flight."""
     from ppo_jax.cli.experiment import CHECKPOINTS_PER_RUN
     from ppo_jax.core.config import PRESETS
 
@@ -364,12 +368,15 @@ def projected_cost(result: SweepResult) -> dict[str, Any] | None:
         runs.append(iterations * per_iteration + config.num_evals * limit * per_step + CHECKPOINTS_PER_RUN * per_save)
     parallel = all(t.get("precompile", {}).get("ok") for t in programs.values())
     compile_seconds = max(compiles) if parallel else sum(compiles)
+    in_flight = min(int(t.get("in_flight", 1)) for t in programs.values())
+    run_seconds = float(np.nansum(runs)) / in_flight
     return {
         "iterations": iterations,
         "parallel": parallel,
+        "in_flight": in_flight,
         "compile_seconds": compile_seconds,
-        "run_seconds": float(np.nansum(runs)),
-        "seconds": compile_seconds + float(np.nansum(runs)),
+        "run_seconds": run_seconds,
+        "seconds": compile_seconds + run_seconds,
     }
 
 

@@ -334,8 +334,10 @@ def run_sweep(
         )
         if part is None:
             return None
-        if precompiled is not None:  # what its compile process took (it ran before this program's compile)
-            for timing in part[1].values():
+        for timing in part[1].values():
+            # How many programs shared the device: its seconds per iteration were measured beside them.
+            timing["in_flight"] = min(workers, len(to_run))
+            if precompiled is not None:  # what its compile process took (it ran before this program's compile)
                 timing["precompile"] = precompiled
         if all(_finished(c, part[1][c.name]) for c in program.configurations):
             finished(program, part)

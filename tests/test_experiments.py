@@ -9,6 +9,7 @@ against the paper's failure modes. The one MJX run of the suite is the mjx_train
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 
 import jax
@@ -269,18 +270,59 @@ def test_mjx_experiments_evaluate_once_and_cap_the_solver_where_the_check_chose_
     from experiments.mjx_sweep import EVALUATION, SOLVER_CAPS
 
     appendix = registry.get("mujoco-appendix")
-    full = appendix.plan(registry.Options(tasks=("hopper", "walker2d")))
+    full = appendix.plan(registry.Options(tasks=("hopper", "halfcheetah")))
     for c in full.configurations:
         assert (c.config.num_evals, c.config.eval_envs) == (EVALUATION["num_evals"], EVALUATION["eval_envs"])
         caps = SOLVER_CAPS.get(c.labels["task"], {"solver_iterations": None, "ls_iterations": None})
         assert {k: c.env_params[k] for k in caps} == caps, c.name
     assert full.configurations[0].env_params["ls_iterations"] == 8  # hopper's caps
-    assert full.configurations[-1].env_params["ls_iterations"] is None  # walker2d keeps brax's
+    assert full.configurations[-1].env_params["ls_iterations"] is None  # halfcheetah keeps brax's
     # --set env.KEY overrides the table; --quick keeps brax's settings and evaluates nothing.
     mine = appendix.plan(registry.Options(tasks=("hopper",), env_sets={"ls_iterations": "16"}))
     assert {c.env_params["ls_iterations"] for c in mine.configurations} == {16}
     quick = appendix.plan(registry.Options(quick=True))
     assert all(c.env_params["ls_iterations"] is None and c.config.eval_envs == 0 for c in quick.configurations)
+
+
+def test_the_appendix_projection_counts_programs_in_flight_as_running_at_once():
+    # Two programs of 9 iterations, measured two in flight: the run phase is their projected seconds
+    # summed and halved (they shared the device the whole time), the compile the longer one's when
+    # each compiled in a process of its own, else both one after another.
+    from experiments.mujoco_appendix import projected_cost
+    from experiments.sweep import SweepResult
+    from ppo_jax.cli.experiment import CHECKPOINTS_PER_RUN
+
+    plan = registry.get("mujoco-appendix").plan(registry.Options(tasks=("hopper",)))
+    programs = {c.name: ("g" if c.config.policy == "gaussian" else "b") for c in plan.configurations}
+    cost = {"g": (1.0, 0.5, 100, 4.0, 2), "b": (2.0, 1.0, 200, 6.0, 3)}  # s/it, eval s, eval steps, ckpt s, writes
+
+    def timing(p, in_flight, precompiled):
+        per_it, eval_s, steps, ckpt_s, writes = cost[p]
+        total = {"compile_seconds": 10.0 if p == "g" else 30.0, "eval_seconds": eval_s, "eval_steps": steps}
+        total |= {"checkpoint_seconds": ckpt_s, "checkpoints": writes}
+        out = {"program": p, "seconds_per_iteration": per_it, "total": total, "in_flight": in_flight}
+        return out | ({"precompile": {"seconds": 100.0, "ok": True}} if precompiled else {})
+
+    config = plan.configurations[0].config
+    assert config.iterations == 489 and config.eval_envs > 0
+    short = dataclasses.replace(
+        plan,
+        configurations=tuple(
+            dataclasses.replace(c, config=dataclasses.replace(c.config, iterations=9)) for c in plan.configurations
+        ),
+    )
+
+    def each(p):  # 489 iterations, num_evals evaluations of 1000 steps, CHECKPOINTS_PER_RUN writes
+        per_it, eval_s, steps, ckpt_s, writes = cost[p]
+        return 489 * per_it + config.num_evals * 1000 * eval_s / steps + CHECKPOINTS_PER_RUN * ckpt_s / writes
+
+    two = projected_cost(SweepResult(short, {}, {n: timing(p, 2, True) for n, p in programs.items()}))
+    assert two["in_flight"] == 2 and two["parallel"]
+    assert two["run_seconds"] == pytest.approx((each("g") + each("b")) / 2)
+    assert two["compile_seconds"] == pytest.approx(130.0)  # the longer compile process and its run's compile
+    one = projected_cost(SweepResult(short, {}, {n: timing(p, 1, False) for n, p in programs.items()}))
+    assert one["run_seconds"] == pytest.approx(each("g") + each("b")) and one["compile_seconds"] == pytest.approx(40.0)
+    assert projected_cost(SweepResult(plan, {}, {n: timing(p, 2, True) for n, p in programs.items()})) is None
 
 
 @pytest.mark.parametrize(

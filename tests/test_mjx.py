@@ -171,6 +171,13 @@ def test_the_appendix_resumes_after_a_kill_without_redoing_a_finished_program(ap
     # The wall time adds up both commands (the killed one saved its share with the first program).
     saved = json.loads((out / "sweep.json").read_text())
     assert saved["calls"] == 2 and "over 2 call(s)" in report and saved["wall_seconds"] > 0
+    # The first command had both programs to run, the rerun one: how many shared the device.
+    from experiments.sweep import PROGRAM_WORKERS
+
+    in_flight = {c["name"]: c["timing"]["in_flight"] for c in saved["configurations"]}
+    first = min(PROGRAM_WORKERS, 2) if (os.cpu_count() or 1) >= 2 else 1
+    assert {in_flight[name] for name in kept} == {first}
+    assert {n for name, n in in_flight.items() if name not in kept} == {1}
     assert not (out / "programs").exists() or not any((out / "programs").iterdir())  # finished: checkpoints gone
 
 

@@ -33,6 +33,9 @@ def _pyplot():
             "axes.grid": True,
             "grid.alpha": 0.3,
             "figure.dpi": 120,
+            # Step counts of 10^4 and more as a x10^k offset, so a narrow panel's ticks do not run together.
+            "axes.formatter.limits": (-3, 4),
+            "axes.formatter.use_mathtext": True,
         }
     )
     return plt
