@@ -308,6 +308,7 @@ def figures_by_task(
     """One panel per task: mean episode return over env steps, one line per value of `label`, with a
     95% t-band over seeds; `extra_metric` adds a second row (e.g. advantage_std)."""
     from experiments.bandit_plots import pyplot, save
+    from ppo_jax.io.plotting import drawn
 
     plt = pyplot()
     tasks = tasks_of(result)
@@ -320,7 +321,7 @@ def figures_by_task(
         for row, metric in enumerate(["episode_return"] + ([extra_metric] if extra_metric else [])):
             ax = axes[r * rows + row][col]
             for c in result.select(task=task):
-                values = np.asarray(result.metrics[c.name][metric], np.float64)
+                values = drawn(metric, result.metrics[c.name])
                 steps = np.arange(1, values.shape[1] + 1) * c.config.batch_size
                 mean, low, high = mean_ci_along(values)
                 (line,) = ax.plot(steps, mean, lw=1.4, label=f"{c.labels[label]} (n={values.shape[0]})")

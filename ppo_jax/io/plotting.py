@@ -46,6 +46,17 @@ def preload() -> None:
     _pyplot()
 
 
+def drawn(metric: str, data: Mapping[str, np.ndarray]) -> np.ndarray:
+    """`data[metric]` [S, I] as a figure draws it: the episode return is NaN (not drawn) at the
+    iterations before every seed has ended an episode, where the trainer reports its initial 0
+    (an MJX task without termination ends its first episodes at the 1000-step limit)."""
+    values = np.asarray(data[metric], dtype=np.float64)
+    if metric == "episode_return" and "episodes" in data:
+        started = np.all(np.cumsum(np.asarray(data["episodes"]), axis=1) > 0, axis=0)
+        values = np.where(started[None, :], values, np.nan)
+    return values
+
+
 def plot_curves(
     runs: Sequence[tuple[str, Mapping[str, np.ndarray], int]],
     path: Path,
@@ -62,7 +73,7 @@ def plot_curves(
         for label, data, batch in runs:
             if metric not in data:
                 continue
-            values = np.asarray(data[metric], dtype=np.float64)
+            values = drawn(metric, data)
             steps = np.arange(1, values.shape[1] + 1) * batch
             mean, low, high = bootstrap_ci_along(values)
             (line,) = ax.plot(steps, mean, label=f"{label} (n={values.shape[0]})", lw=1.6)
