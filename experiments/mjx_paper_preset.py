@@ -123,6 +123,7 @@ def main(argv=None) -> int:
 
 def plot(out: Path, extra: list[str], parser: argparse.ArgumentParser) -> int:
     from experiments.bandit_plots import POLICY_COLORS, band, pyplot, save
+    from ppo_jax.io.plotting import drawn
 
     curves = {path.stem.removeprefix("curves_"): path for path in sorted(out.glob("curves_*.npz"))}
     for item in extra:
@@ -143,7 +144,7 @@ def plot(out: Path, extra: list[str], parser: argparse.ArgumentParser) -> int:
             metrics = {k: data[k] for k in data.files}
         color = POLICY_COLORS.get(label.split(" ")[0].lower())
         steps = np.arange(1, metrics["episode_return"].shape[1] + 1) * STEPS_PER_ITERATION
-        band(axes[0], steps, metrics["episode_return"], label, color)
+        band(axes[0], steps, drawn("episode_return", metrics), label, color)
         evaluated = np.all(np.isfinite(metrics["eval_return"]), axis=0)
         band(axes[1], steps[evaluated], metrics["eval_return"][:, evaluated], label, color)
     axes[0].set(xlabel="environment steps per seed", ylabel="episode return", title=f"{env}: training episodes")
