@@ -117,13 +117,14 @@ assert run.returncode == 0, run.stderr[-3000:]"""),
         new_code_cell("""import numpy as np
 from experiments.sweep import load_sweep
 from experiments.bandit_plots import POLICY_COLORS, band, pyplot
+from ppo_jax.io.plotting import drawn
 
 result = load_sweep(OUT / "mjx_training")
 assert {c.labels["policy"] for c in result.sweep.configurations} == {"beta", "gaussian"}
 plt = pyplot()
 fig, ax = plt.subplots(figsize=(6, 3.8), dpi=DPI)
 for c in result.sweep.configurations:
-    returns = result.metrics[c.name]["episode_return"]
+    returns = drawn("episode_return", result.metrics[c.name])  # from where every seed has ended an episode
     steps = np.arange(1, returns.shape[1] + 1) * c.config.batch_size
     band(ax, steps, returns, c.labels["policy"], POLICY_COLORS[c.labels["policy"]])
 ax.set(xlabel="environment steps per seed", ylabel="mean episode return", title=f"{TASK}: Beta vs Gaussian (clip)")
