@@ -202,9 +202,20 @@ def _aggregate_claims(result: SweepResult) -> list[Claim]:
             )
         ]
     probability = table["probability_of_improvement"]
+    values = per_task_values(result)
     out = []
     for (x, y), (relation, paper) in zip(PAIRS, PAIR_READINGS, strict=True):
         p = probability[f"{x} vs {y}"]
+        per_task = ", ".join(
+            f"{t} {task_probability(values[t][x]['final_return'], values[t][y]['final_return']):.2f}"
+            for t in table["tasks"]
+        )
+        excepted = "humanoid" in table["tasks"] and "kl" in x
+        note = f"P({x} > {y}) per task: {per_task}." + (
+            " The paper excepts Humanoid from KL being comparable to clip (its Beta clip-vs-KL figure)."
+            if excepted
+            else ""
+        )
         out.append(
             Claim(
                 f"P({x} > {y}) across {len(table['tasks'])} task(s), final return",
@@ -212,9 +223,18 @@ def _aggregate_claims(result: SweepResult) -> list[Claim]:
                 fmt_ci(p["p"], p["ci95"]),
                 probability_verdict(*p["ci95"], relation),
                 PROBABILITY_RULES[relation],
+                note,
             )
         )
     return out
+
+
+def task_probability(x: np.ndarray, y: np.ndarray) -> float:
+    """P(X > Y) on one task: the share of (run of X, run of Y) pairs where X's score is higher, ties
+    counting a half (what rliable's probability of improvement averages over tasks), at the
+    thousandth of a return unit that aggregate_scores_table rounds to."""
+    x, y = (np.round(np.asarray(v, np.float64), 3) for v in (x, y))
+    return float(np.mean((x[:, None] > y[None, :]) + 0.5 * (x[:, None] == y[None, :])))
 
 
 def probability_verdict(low: float, high: float, relation: str) -> bool | None:
@@ -277,7 +297,7 @@ def report_sections(result: SweepResult, out: Path) -> str:
 # ---- what the programs cost ------------------------------------------------------------------------
 
 COST_HEADER = (
-    "| program | runs | iterations | compile s | in its own process s | s per iteration | evaluations | "
+    "| program | card | runs | iterations | compile s | in its own process s | s per iteration | evaluations | "
     "eval s | checkpoints s | run s | calls |"
 )
 
@@ -288,26 +308,30 @@ def cost_lines(result: SweepResult) -> list[str]:
     and run seconds, each summed over the calls that worked on it; then the command's wall time
     over those calls; and for a short probe (`--set iterations=K`) the whole appendix projected."""
     programs = _programs(result)
+    devices = sorted({t.get("device") or result.device for t in programs.values()} - {""}) or [result.device]
     lines = [
         "## What it cost",
         "",
-        f"Device: {result.device or 'not recorded'}. Wall time of the command: "
+        f"Device{'s' if len(devices) > 1 else ''}: {', '.join(d for d in devices if d) or 'not recorded'}. "
+        "Wall time of the command: "
         + (
             f"{result.wall_seconds:.0f} s over {max(result.calls, 1)} call(s)."
             if result.wall_seconds
             else "not recorded."
         ),
         "",
-        "Per program, summed over the calls that worked on it (s per iteration: training only, in the last call).",
+        "Per program, summed over the calls that worked on it (card and s per iteration: training only, in the "
+        "last call).",
         "",
         COST_HEADER,
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for program, timing in programs.items():
         total = timing.get("total", {})
         own = timing.get("precompile", {}).get("seconds")
         lines.append(
-            f"| {program} | {timing.get('program_runs', '')} | {timing.get('iterations_done', '')} | "
+            f"| {program} | {_card(timing.get('device') or result.device)} | {timing.get('program_runs', '')} | "
+            f"{timing.get('iterations_done', '')} | "
             f"{_num(total.get('compile_seconds', timing.get('compile_seconds')))} | {_num(own)} | "
             f"{_num(timing.get('seconds_per_iteration'), 3)} | {total.get('evaluations', '-')} | "
             f"{_num(total.get('eval_seconds'))} | {_num(total.get('checkpoint_seconds'))} | "
@@ -378,6 +402,11 @@ def projected_cost(result: SweepResult) -> dict[str, Any] | None:
         "run_seconds": run_seconds,
         "seconds": compile_seconds + run_seconds,
     }
+
+
+def _card(device: str) -> str:
+    """'gpu:NVIDIA H100 80GB HBM3 x1' -> 'NVIDIA H100 80GB HBM3 x1'; '-' where not recorded."""
+    return device.split(":", 1)[-1] if device else "-"
 
 
 def _num(value: Any, digits: int = 1) -> str:

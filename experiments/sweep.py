@@ -337,6 +337,7 @@ def run_sweep(
         for timing in part[1].values():
             # How many programs shared the device: its seconds per iteration were measured beside them.
             timing["in_flight"] = min(workers, len(to_run))
+            timing["device"] = device  # a run resumed over several calls may change cards: the last one's
             if precompiled is not None:  # what its compile process took (it ran before this program's compile)
                 timing["precompile"] = precompiled
         if all(_finished(c, part[1][c.name]) for c in program.configurations):

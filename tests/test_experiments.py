@@ -509,3 +509,20 @@ def test_the_solver_check_plans_both_settings_and_reads_speed_and_learning_from_
     returns[capped.name] += 50  # capped learns otherwise: the CI of the difference leaves 0
     shifted = SweepResult(sweep, {n: {"episode_return": r} for n, r in returns.items()}, timing)
     assert not solver_check.summarize(shifted)["tasks"]["hopper"]["difference"]["within"]
+
+
+def test_a_stop_counts_only_this_commands_configurations_as_cut_short_or_not_run():
+    # The folder's other --tasks (here: held results of the other family, finished) are part of the
+    # result but neither cut short nor "not run" by this command.
+    from experiments.sweep import SweepResult
+    from ppo_jax.cli.experiment import stopped_summary
+
+    planned = registry.get("beta-vs-gaussian").plan(registry.Options(quick=True))
+    beta, gaussian = (next(c for c in planned.configurations if c.labels["policy"] == p) for p in ("beta", "gaussian"))
+    this = dataclasses.replace(planned, configurations=(beta,))
+    held_only = dataclasses.replace(planned, configurations=(gaussian,))
+    done = {"iterations_done": gaussian.config.iterations}
+    timing = {gaussian.name: done, beta.name: {"iterations_done": 1}}
+    result = SweepResult(planned, {gaussian.name: {}, beta.name: {}}, timing)
+    assert stopped_summary(this, result) == ([beta.name], 0)
+    assert stopped_summary(this, SweepResult(held_only, {gaussian.name: {}}, {gaussian.name: done})) == ([], 1)

@@ -269,10 +269,47 @@ def test_the_appendix_gives_its_probability_claims_verdicts(monkeypatch):
         },
     }
     monkeypatch.setattr(mujoco_appendix, "aggregate_scores_table", lambda result: table)
-    claims = mujoco_appendix._aggregate_claims(None)
+    variants = [labels["variant"] for labels, _ in mujoco_appendix.VARIANTS]
+    result = sweep_result({(t, v): [1.0, 2.0, 3.0] for t in table["tasks"] for v in variants}, label="variant")
+    claims = mujoco_appendix._aggregate_claims(result)
     assert [c.agrees for c in claims] == [True, False, True]
     assert claims[0].tolerance.startswith("agrees if the 95% CI lies above 0.5")
     assert claims[1].tolerance == "agrees if the 95% CI holds 0.5"
+    # The note (shown where a claim differs) gives each task's P: equal runs tie at 0.5.
+    assert claims[1].note == "P(beta-kl-reverse > beta-clip) per task: hopper 0.50, walker2d 0.50."
+
+
+def test_a_tasks_probability_of_improvement_is_mann_whitneys_u_over_the_pairs():
+    from scipy.stats import mannwhitneyu
+
+    rng = np.random.default_rng(3)
+    x, y = rng.normal(1.0, 1.0, 7), np.append(rng.normal(0.0, 1.0, 5), 0.25)
+    x[0] = 0.25  # one tie, counted a half
+    u = mannwhitneyu(x, y).statistic
+    assert mujoco_appendix.task_probability(x, y) == pytest.approx(u / (x.size * y.size))
+    assert mujoco_appendix.task_probability([1000.0000061] * 2, [1000.0] * 3) == 0.5  # float noise ties
+
+
+def test_the_appendix_names_humanoid_as_the_papers_exception_where_kl_falls_behind_clip(monkeypatch):
+    table = {
+        "tasks": ["humanoid", "hopper"],
+        "probability_of_improvement": {
+            "beta-clip vs gaussian-clip": {"p": 0.7, "ci95": [0.6, 0.8]},
+            "beta-kl-reverse vs beta-clip": {"p": 0.25, "ci95": [0.2, 0.3]},
+            "gaussian-kl-reverse vs gaussian-clip": {"p": 0.25, "ci95": [0.2, 0.3]},
+        },
+    }
+    monkeypatch.setattr(mujoco_appendix, "aggregate_scores_table", lambda result: table)
+    variants = [labels["variant"] for labels, _ in mujoco_appendix.VARIANTS]
+    finals = {v: [1.0, 2.0] for v in variants} | {"beta-kl-reverse": [0.0, 0.5], "gaussian-kl-reverse": [0.0, 0.5]}
+    result = sweep_result(
+        {(t, v): finals[v] if t == "humanoid" else [1.0, 2.0] for t in table["tasks"] for v in variants},
+        label="variant",
+    )
+    beta_vs_gaussian, beta_kl, gaussian_kl = mujoco_appendix._aggregate_claims(result)
+    assert beta_kl.note.startswith("P(beta-kl-reverse > beta-clip) per task: humanoid 0.00, hopper 0.50.")
+    assert "excepts Humanoid" in beta_kl.note and "excepts Humanoid" in gaussian_kl.note
+    assert "excepts" not in beta_vs_gaussian.note
 
 
 def test_the_appendix_over_tied_runs_agrees_where_a_tie_bears_the_paper_out(monkeypatch):

@@ -26,9 +26,13 @@ import shlex
 import signal
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ppo_jax.cli import common
 from ppo_jax.core.config import ConfigError
+
+if TYPE_CHECKING:
+    from experiments.sweep import Sweep, SweepResult
 
 # MuJoCo programs checkpoint about this often per run, so that a machine taken back mid-run loses
 # at most a quarter of a program (a stop by SIGINT or SIGTERM checkpoints where it stops); a
@@ -197,12 +201,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         + (f"; figures: {', '.join(str(f) for f in figures)}" if figures else "; no figures drawn")
     )
     if received:
-        left = len(sweep.configurations) - len(result.sweep.configurations)
-        cut = [
-            c.name
-            for c in result.sweep.configurations
-            if result.timing[c.name].get("iterations_done", c.config.iterations) < c.config.iterations
-        ]
+        cut, left = stopped_summary(sweep, result)
         print(
             f"ppo-jax: experiment stopped by {signal.Signals(received[0]).name}: {len(cut)} configuration(s) cut "
             f"short ({', '.join(cut) or 'none'}), {left} not run; what ran is in {out}/",
@@ -210,6 +209,18 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         )
         return 128 + received[0]
     return 0
+
+
+def stopped_summary(sweep: Sweep, result: SweepResult) -> tuple[list[str], int]:
+    """Of this command's configurations (`sweep`; the folder's other --tasks are not counted), those
+    cut short in `result` and how many did not run."""
+    cut = [
+        c.name
+        for c in sweep.configurations
+        if c.name in result.metrics
+        and result.timing.get(c.name, {}).get("iterations_done", c.config.iterations) < c.config.iterations
+    ]
+    return cut, sum(c.name not in result.metrics for c in sweep.configurations)
 
 
 def _replot(args: argparse.Namespace) -> int:
