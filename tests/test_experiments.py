@@ -325,6 +325,28 @@ def test_the_appendix_projection_counts_programs_in_flight_as_running_at_once():
     assert projected_cost(SweepResult(plan, {}, {n: timing(p, 2, True) for n, p in programs.items()})) is None
 
 
+def test_the_appendix_cost_table_names_each_programs_card():
+    # Calls of one appendix land on different cards: each program's row shows the one it ran on
+    # (its timing's `device`), a program of an older folder without one the folder's.
+    from experiments.mujoco_appendix import cost_lines
+    from experiments.sweep import SweepResult
+
+    plan = registry.get("mujoco-appendix").plan(registry.Options(tasks=("hopper",)))
+    cards = {"gaussian": "gpu:NVIDIA H100 80GB HBM3 x1", "beta": None}
+    timing = {
+        c.name: {"program": c.config.policy, **({"device": cards[c.config.policy]} if cards[c.config.policy] else {})}
+        for c in plan.configurations
+    }
+    lines = cost_lines(SweepResult(plan, {}, timing, device="gpu:NVIDIA H200 x1"))
+    assert lines[2].startswith("Devices: gpu:NVIDIA H100 80GB HBM3 x1, gpu:NVIDIA H200 x1.")
+    rows = {
+        line.split(" | ")[0][2:]: line.split(" | ")[1]
+        for line in lines
+        if line.startswith("| gaussian") or line.startswith("| beta")
+    }
+    assert rows == {"gaussian": "NVIDIA H100 80GB HBM3 x1", "beta": "NVIDIA H200 x1"}
+
+
 @pytest.mark.parametrize(
     "args, words",
     [

@@ -178,6 +178,7 @@ def test_the_appendix_resumes_after_a_kill_without_redoing_a_finished_program(ap
     first = min(PROGRAM_WORKERS, 2) if (os.cpu_count() or 1) >= 2 else 1
     assert {in_flight[name] for name in kept} == {first}
     assert {n for name, n in in_flight.items() if name not in kept} == {1}
+    assert {c["timing"]["device"] for c in saved["configurations"]} == {saved["device"]}  # each program's card
     assert not (out / "programs").exists() or not any((out / "programs").iterdir())  # finished: checkpoints gone
 
 
