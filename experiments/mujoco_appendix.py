@@ -33,7 +33,7 @@ import numpy as np
 
 from experiments.mjx_sweep import FINAL_WINDOW, PAPER_TASKS, plan_tasks, tasks_of
 from experiments.registry import Options
-from experiments.report import Claim, fmt_ci
+from experiments.report import Claim, devices_of, fmt_ci
 from experiments.sweep import SweepResult, final_values
 
 NAME = "mujoco-appendix"
@@ -308,7 +308,7 @@ def cost_lines(result: SweepResult) -> list[str]:
     and run seconds, each summed over the calls that worked on it; then the command's wall time
     over those calls; and for a short probe (`--set iterations=K`) the whole appendix projected."""
     programs = _programs(result)
-    devices = sorted({t.get("device") or result.device for t in programs.values()} - {""}) or [result.device]
+    devices = devices_of(result)
     lines = [
         "## What it cost",
         "",

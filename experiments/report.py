@@ -114,10 +114,17 @@ def _scalar(v: Any) -> Any:
     return int(v) if isinstance(v, bool) else v
 
 
+def devices_of(result: SweepResult) -> list[str]:
+    """The cards the results ran on: each configuration's (its timing's `device`, recorded per call
+    that ran it), else the folder's (the last command's), sorted."""
+    return sorted(({t.get("device") or result.device for t in result.timing.values()} | {result.device}) - {""})
+
+
 def report_text(
     module: ModuleType, result: SweepResult, figures: list[Path], out: Path, missing: str | None = None
 ) -> str:
     claims = module.claims(result)
+    devices = devices_of(result)
     mark = {True: "yes", False: "**no**", None: "-"}
     lines = [
         f"# {result.sweep.experiment}",
@@ -125,7 +132,11 @@ def report_text(
         module.DESCRIPTION,
         "",
         f"- command: `{result.command}`" if result.command else "- command: (not recorded)",
-        f"- device: {result.device}; "
+        (
+            f"- devices: {', '.join(devices)} (the last command's: {result.device}); "
+            if len(devices) > 1
+            else f"- device: {result.device}; "
+        )
         + (
             f"wall time {result.wall_seconds:.0f} s (compilation included)"
             + (f", summed over {result.calls} command(s)" if result.calls > 1 else "")

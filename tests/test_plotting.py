@@ -56,3 +56,16 @@ def test_the_return_is_drawn_from_the_first_iteration_every_seed_has_ended_an_ep
     np.testing.assert_array_equal(np.isnan(mean_return), [True, True, False, False, False])
     np.testing.assert_allclose(mean_return[2:], [-290.0, -200.0, -75.0])
     assert not np.isnan(mean_reward).any()
+
+
+def test_a_figure_drawn_again_from_the_same_data_is_the_same_svg(tmp_path):
+    # Committed figures are redrawn by --replot: the same data must leave the same bytes (no date,
+    # no random element ids), and other data other bytes.
+    rng = np.random.default_rng(0)
+    returns = rng.normal(size=(5, 20)).cumsum(axis=1)
+    svgs = []
+    for name, data in (("a", returns), ("b", returns), ("c", returns + 1.0)):
+        path = plotting.plot_curves([("clip", {"episode_return": data}, 32)], tmp_path / f"{name}.png")
+        svgs.append(path.with_suffix(".svg").read_bytes())
+    assert svgs[0] == svgs[1] and svgs[0] != svgs[2]
+    assert b"<dc:date>" not in svgs[0]

@@ -86,7 +86,11 @@ def plot_curves(
 
 def save_figure(fig, path: Path, title: str | None = None) -> Path:
     """Lays `fig` out (under `title`, when given), writes `path` (PNG) and the same name with .svg,
-    each atomically, and closes the figure; returns `path`."""
+    each atomically, and closes the figure; returns `path`. The SVG is the same bytes for the same
+    figure (no date, fixed element ids), so a redrawn figure that did not change leaves no diff."""
+    import matplotlib
+    import matplotlib.pyplot as plt  # already imported by whoever drew `fig`
+
     from ppo_jax.io.atomic import atomic_write
 
     if title:
@@ -94,8 +98,9 @@ def save_figure(fig, path: Path, title: str | None = None) -> Path:
     fig.tight_layout()
     path = Path(path)
     atomic_write(path, lambda f: fig.savefig(f, format="png"), binary=True)
-    atomic_write(path.with_suffix(".svg"), lambda f: fig.savefig(f, format="svg"), binary=True)
-    import matplotlib.pyplot as plt  # already imported by whoever drew `fig`
+    with matplotlib.rc_context({"svg.hashsalt": "ppo-jax"}):
+        svg = path.with_suffix(".svg")
+        atomic_write(svg, lambda f: fig.savefig(f, format="svg", metadata={"Date": None}), binary=True)
 
     plt.close(fig)
     return path
