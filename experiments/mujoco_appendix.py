@@ -168,9 +168,7 @@ def aggregate_scores_table(result: SweepResult, metric: str = "final_return") ->
     ]
     if not tasks or len({len(values[t][variants[0]][metric]) for t in tasks}) != 1:
         return None
-    # Rounded to a thousandth of a return unit: float32 sums of 1000 rewards of 1 come out as
-    # 1000.0000061 on some seeds, which would count as wins over 1000.0 instead of ties.
-    raw = {v: np.round(np.stack([values[t][v][metric] for t in tasks], axis=1).astype(np.float64), 3) for v in variants}
+    raw = {v: scores(np.stack([values[t][v][metric] for t in tasks], axis=1)) for v in variants}
     key = (tuple(tasks), tuple((v, x.shape, x.tobytes()) for v, x in raw.items()))
     try:
         return _aggregate_table(key)
@@ -229,11 +227,17 @@ def _aggregate_claims(result: SweepResult) -> list[Claim]:
     return out
 
 
+def scores(returns: Any) -> np.ndarray:
+    """Returns as the cross-task comparisons compare them, rounded to a thousandth of a return unit:
+    float32 sums of 1000 rewards of 1 come out as 1000.0000061 on some seeds, which would count as
+    wins over 1000.0 instead of ties."""
+    return np.round(np.asarray(returns, np.float64), 3)
+
+
 def task_probability(x: np.ndarray, y: np.ndarray) -> float:
     """P(X > Y) on one task: the share of (run of X, run of Y) pairs where X's score is higher, ties
-    counting a half (what rliable's probability of improvement averages over tasks), at the
-    thousandth of a return unit that aggregate_scores_table rounds to."""
-    x, y = (np.round(np.asarray(v, np.float64), 3) for v in (x, y))
+    counting a half (what rliable's probability of improvement averages over tasks), on `scores`."""
+    x, y = scores(x), scores(y)
     return float(np.mean((x[:, None] > y[None, :]) + 0.5 * (x[:, None] == y[None, :])))
 
 
@@ -312,7 +316,7 @@ def cost_lines(result: SweepResult) -> list[str]:
     lines = [
         "## What it cost",
         "",
-        f"Device{'s' if len(devices) > 1 else ''}: {', '.join(d for d in devices if d) or 'not recorded'}. "
+        f"Device{'s' if len(devices) > 1 else ''}: {', '.join(devices) or 'not recorded'}. "
         "Wall time of the command: "
         + (
             f"{result.wall_seconds:.0f} s over {max(result.calls, 1)} call(s)."

@@ -259,15 +259,21 @@ def test_probability_of_improvement_verdicts(reading, ci, expected):
     assert mujoco_appendix.probability_verdict(*ci, reading) is expected
 
 
-def test_the_appendix_gives_its_probability_claims_verdicts(monkeypatch):
-    table = {
-        "tasks": ["hopper", "walker2d"],
+def probability_table(tasks, beta_kl, gaussian_kl) -> dict:
+    """An aggregate table as aggregate_scores_table gives it: P(Beta clip > Gaussian clip) 0.7
+    [0.6, 0.8], and the two KL pairs' (p, ci95)."""
+    return {
+        "tasks": list(tasks),
         "probability_of_improvement": {
             "beta-clip vs gaussian-clip": {"p": 0.7, "ci95": [0.6, 0.8]},
-            "beta-kl-reverse vs beta-clip": {"p": 0.3, "ci95": [0.2, 0.4]},
-            "gaussian-kl-reverse vs gaussian-clip": {"p": 0.5, "ci95": [0.4, 0.6]},
+            "beta-kl-reverse vs beta-clip": {"p": beta_kl[0], "ci95": list(beta_kl[1])},
+            "gaussian-kl-reverse vs gaussian-clip": {"p": gaussian_kl[0], "ci95": list(gaussian_kl[1])},
         },
     }
+
+
+def test_the_appendix_gives_its_probability_claims_verdicts(monkeypatch):
+    table = probability_table(["hopper", "walker2d"], (0.3, (0.2, 0.4)), (0.5, (0.4, 0.6)))
     monkeypatch.setattr(mujoco_appendix, "aggregate_scores_table", lambda result: table)
     variants = [labels["variant"] for labels, _ in mujoco_appendix.VARIANTS]
     result = sweep_result({(t, v): [1.0, 2.0, 3.0] for t in table["tasks"] for v in variants}, label="variant")
@@ -291,14 +297,7 @@ def test_a_tasks_probability_of_improvement_is_mann_whitneys_u_over_the_pairs():
 
 
 def test_the_appendix_names_humanoid_as_the_papers_exception_where_kl_falls_behind_clip(monkeypatch):
-    table = {
-        "tasks": ["humanoid", "hopper"],
-        "probability_of_improvement": {
-            "beta-clip vs gaussian-clip": {"p": 0.7, "ci95": [0.6, 0.8]},
-            "beta-kl-reverse vs beta-clip": {"p": 0.25, "ci95": [0.2, 0.3]},
-            "gaussian-kl-reverse vs gaussian-clip": {"p": 0.25, "ci95": [0.2, 0.3]},
-        },
-    }
+    table = probability_table(["humanoid", "hopper"], (0.25, (0.2, 0.3)), (0.25, (0.2, 0.3)))
     monkeypatch.setattr(mujoco_appendix, "aggregate_scores_table", lambda result: table)
     variants = [labels["variant"] for labels, _ in mujoco_appendix.VARIANTS]
     finals = {v: [1.0, 2.0] for v in variants} | {"beta-kl-reverse": [0.0, 0.5], "gaussian-kl-reverse": [0.0, 0.5]}
