@@ -7,7 +7,8 @@ the Pearson correlation of the two KLs' logarithms over all (seed, iteration) pa
 configuration: the figure's log-log axes. The KLs span many orders of magnitude (a clipped
 Gaussian that drifts to the action bounds shrinks its std until one update's KL reaches 1e13), so
 the correlation of the raw values is that of the few largest pairs; the report gives it beside.
-(The paper measures it on MuJoCo; the MJX experiments' results hold the same two metrics.)
+The paper measures it on MuJoCo: the mujoco-appendix experiment reports the same claims on its
+clip runs (Gaussian and Beta) of each task, one figure panel per task with both policies.
 """
 
 from __future__ import annotations
@@ -72,48 +73,89 @@ def seed_values(result: SweepResult, configuration: Configuration) -> dict[str, 
     }
 
 
+def where(c: Configuration) -> str:
+    """What a configuration measured on: its task (MJX) or bandit, and its policy."""
+    return f"{c.labels.get('task', c.labels.get('env'))} / {c.labels['policy']}"
+
+
 def claims(result: SweepResult) -> list[Claim]:
     out = []
     for c in result.sweep.configurations:
         m = result.metrics[c.name]
+        what = f"corr(log KL(old||new), log KL(new||old)), {where(c)}"
+        if "kl_old_new" not in m:  # results written before the run logged both KLs
+            out.append(Claim(what, "~1 (MuJoCo)", "not measured: the run logged no KLs", None))
+            continue
         pooled = log_pearson(m["kl_old_new"], m["kl_new_old"])
         raw = pearson(m["kl_old_new"], m["kl_new_old"])
         ratio = bootstrap_ci(seed_values(result, c)["kl_ratio_median"])
         out.append(
             Claim(
-                f"corr(log KL(old||new), log KL(new||old)), {c.labels['env']} / {c.labels['policy']}",
+                what,
                 "~1 (MuJoCo)",
                 f"{pooled:.3f} (all seeds x iterations; raw values {raw:.3f}); median ratio {ratio[0]:.2f}",
                 pooled >= 0.9,
                 "correlation of the logs >= 0.9",
             )
         )
+    if any("task" in c.labels for c in result.sweep.configurations):  # MuJoCo: how many pairs agree
+        measured = [c.agrees for c in out if c.agrees is not None]
+        agree = sum(measured)
+        out.append(
+            Claim(
+                "corr(log KL(old||new), log KL(new||old)), task / policy pairs with >= 0.9",
+                "~1 on the MuJoCo tasks",
+                f"{agree} of {len(measured)}",
+                agree > len(measured) / 2 if measured else None,
+                "agrees if more than half of the pairs measured agree",
+            )
+        )
+    return out
+
+
+def panels(result: SweepResult) -> dict[str, list[Configuration]]:
+    """Figure panel -> its configurations: one per task, with each policy (MJX), or one per bandit
+    configuration."""
+    out: dict[str, list[Configuration]] = {}
+    for c in result.sweep.configurations:
+        out.setdefault(c.labels.get("task", c.name), []).append(c)
     return out
 
 
 def figures(result: SweepResult, out: Path) -> list[Path]:
+    from matplotlib.ticker import NullFormatter
+
     from experiments.bandit_plots import POLICY_COLORS, pyplot, save
 
     plt = pyplot()
-    configurations = result.sweep.configurations
-    fig, axes = plt.subplots(1, len(configurations), figsize=(4.4 * len(configurations), 4.0), squeeze=False)
-    for ax, c in zip(axes[0], configurations):
-        m = result.metrics[c.name]
-        x, y = np.asarray(m["kl_old_new"]).ravel(), np.asarray(m["kl_new_old"]).ravel()
-        keep = (x > 0) & (y > 0)
-        ax.scatter(x[keep], y[keep], s=4, alpha=0.4, color=POLICY_COLORS.get(c.labels["policy"]), lw=0)
-        lo, hi = min(x[keep].min(), y[keep].min()), max(x[keep].max(), y[keep].max())
+    grouped = {
+        panel: [c for c in configurations if "kl_old_new" in result.metrics[c.name]]
+        for panel, configurations in panels(result).items()
+    }
+    grouped = {panel: configurations for panel, configurations in grouped.items() if configurations}
+    if not grouped:
+        return []
+    cols = min(4, len(grouped))
+    rows = -(-len(grouped) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.4 * cols, 4.0 * rows), squeeze=False)
+    for ax, (panel, configurations) in zip(axes.ravel(), grouped.items()):
+        lo, hi = np.inf, -np.inf
+        for c in configurations:
+            m = result.metrics[c.name]
+            x, y = np.asarray(m["kl_old_new"]).ravel(), np.asarray(m["kl_new_old"]).ravel()
+            keep = np.isfinite(x) & np.isfinite(y) & (x > 0) & (y > 0)
+            r = f"r(log) = {log_pearson(x, y):.3f}"
+            label = f"{c.labels['policy']}: {r}" if len(configurations) > 1 else None
+            ax.scatter(x[keep], y[keep], s=4, alpha=0.4, color=POLICY_COLORS.get(c.labels["policy"]), lw=0, label=label)
+            lo, hi = min(lo, x[keep].min(), y[keep].min()), max(hi, x[keep].max(), y[keep].max())
         ax.plot([lo, hi], [lo, hi], color="black", lw=0.8, ls="--", label="KL(old||new) = KL(new||old)")
-        ax.set(
-            xscale="log",
-            yscale="log",
-            xlabel="KL(pi_old || pi_new)",
-            ylabel="KL(pi_new || pi_old)",
-            title=f"{c.labels['env']} / {c.labels['policy']}: r(log) = {log_pearson(x, y):.3f}",
-        )
-        ax.legend(frameon=False, fontsize=8, loc="upper left")
-    fig.suptitle(
-        f"KL in both directions after each update ({len(configurations[0].seeds)} seeds x every iteration, clip)",
-        fontsize=10,
-    )
+        title = panel if len(configurations) > 1 else f"{where(configurations[0])}: {r}"
+        ax.set(xscale="log", yscale="log", xlabel="KL(pi_old || pi_new)", ylabel="KL(pi_new || pi_old)", title=title)
+        for axis in (ax.xaxis, ax.yaxis):  # a range under a decade labels its minor ticks, which overlap
+            axis.set_minor_formatter(NullFormatter())
+        ax.legend(frameon=False, fontsize=8, loc="upper left", markerscale=3)
+    for ax in axes.ravel()[len(grouped) :]:
+        ax.axis("off")
+    seeds = len(result.sweep.configurations[0].seeds)
+    fig.suptitle(f"KL in both directions after each update ({seeds} seeds x every iteration, clip)", fontsize=10)
     return [save(fig, Path(out) / "kl_symmetry.png")]

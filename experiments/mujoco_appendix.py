@@ -76,6 +76,7 @@ COMPARISONS: dict[str, dict[str, dict[str, str]]] = {
         "gaussian-clip": {"normalized": "on"},
         "gaussian-clip-no-adv-norm": {"normalized": "off"},
     },
+    "kl-symmetry": {"gaussian-clip": {"policy": "gaussian"}, "beta-clip": {"policy": "beta"}},
 }
 # The probabilities of improvement reported across tasks: (X, Y) for P(X > Y).
 PAIRS = (

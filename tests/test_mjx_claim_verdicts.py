@@ -18,6 +18,7 @@ from experiments import (
     beta_vs_gaussian,
     clip_vs_kl,
     kl_direction,
+    kl_symmetry,
     mujoco_appendix,
 )
 from experiments.mjx_sweep import (
@@ -323,6 +324,10 @@ def test_the_appendix_over_tied_runs_agrees_where_a_tie_bears_the_paper_out(monk
         f"reward-scaling: {advantage_distribution.RANKING_WHAT}",
         "advantage-normalization: inverted-pendulum: final return, on vs off",
         "advantage-normalization: tasks where on helps / hurts against off",
+        # Nor KLs.
+        "kl-symmetry: corr(log KL(old||new), log KL(new||old)), inverted-pendulum / gaussian",
+        "kl-symmetry: corr(log KL(old||new), log KL(new||old)), inverted-pendulum / beta",
+        "kl-symmetry: corr(log KL(old||new), log KL(new||old)), task / policy pairs with >= 0.9",
         "tasks not run yet: " + ", ".join(t for t in PAPER_TASKS if t != "inverted-pendulum"),
         "across tasks (rliable)",
     ]
@@ -339,6 +344,46 @@ def test_runs_tied_at_a_ceiling_up_to_float_noise_tie_in_the_probability_of_impr
     )
     for pair_name, value in table["probability_of_improvement"].items():
         assert value["p"] == 0.5 and list(value["ci95"]) == [0.5, 0.5], pair_name
+
+
+# ---- KL symmetry on the MuJoCo tasks -------------------------------------------------------------
+
+
+def kl_runs(kls: dict) -> SweepResult:
+    """{(task, policy): (KL(old||new), KL(new||old)), each [seeds, iterations]} -> a SweepResult."""
+    result = sweep_result({key: [0.0] * np.shape(pair[0])[0] for key, pair in kls.items()})
+    for (task, policy), (forward, reverse) in kls.items():
+        result.metrics[f"{task}_{policy}"].update(kl_old_new=np.asarray(forward), kl_new_old=np.asarray(reverse))
+    return result
+
+
+def test_kl_symmetry_on_the_mujoco_tasks_is_checked_per_task_and_policy_and_counted():
+    rng = np.random.default_rng(0)
+    kl = np.exp(rng.normal(-6, 2, (5, 200)))  # spans decades, as an update's KL does
+    nearly = kl * np.exp(rng.normal(0, 0.5, kl.shape))
+    result = kl_runs(
+        {
+            ("hopper", "gaussian"): (kl, nearly),
+            ("hopper", "beta"): (kl, np.exp(rng.normal(-6, 2, kl.shape))),  # unrelated directions
+            ("humanoid", "gaussian"): (kl, kl),
+        }
+    )
+    gaussian, beta, humanoid, count = kl_symmetry.claims(result)
+    assert gaussian.what.endswith("hopper / gaussian") and gaussian.agrees is True
+    expected = np.corrcoef(np.log(kl).ravel(), np.log(nearly).ravel())[0, 1]  # about 0.97
+    assert float(gaussian.measured.split()[0]) == pytest.approx(expected, abs=5e-4) and expected < 0.99
+    assert beta.agrees is False and abs(float(beta.measured.split()[0])) < 0.1
+    assert humanoid.measured.startswith("1.000") and humanoid.agrees is True
+    assert count.measured == "2 of 3" and count.agrees is True
+    assert list(kl_symmetry.panels(result)) == ["hopper", "humanoid"]  # a panel per task, both policies in it
+
+
+def test_kl_symmetry_without_logged_kls_is_not_measured_and_draws_nothing(tmp_path):
+    result = sweep_result({("hopper", "gaussian"): [1.0, 2.0], ("hopper", "beta"): [1.0, 2.0]})
+    claims = kl_symmetry.claims(result)
+    assert [c.agrees for c in claims] == [None, None, None]
+    assert claims[0].measured.startswith("not measured") and claims[-1].measured == "0 of 0"
+    assert kl_symmetry.figures(result, tmp_path) == []
 
 
 # ---- report.md's "Where the numbers differ" ------------------------------------------------------
