@@ -325,6 +325,8 @@ def cost_lines(result: SweepResult) -> list[str]:
             else "not recorded."
         ),
         "",
+        compile_share_line(programs),
+        "",
         "Per program, summed over the calls that worked on it (card and s per iteration: training only, in the "
         "last call).",
         "",
@@ -364,6 +366,24 @@ def cost_lines(result: SweepResult) -> list[str]:
             "evaluations are projected at 1000 steps each from their measured seconds per step.",
         ]
     return lines
+
+
+def compile_share_line(programs: Mapping[str, dict[str, Any]]) -> str:
+    """The programs' compile seconds (in the runs, and in compile processes) against their run seconds,
+    each summed over programs and calls: device-side seconds, not wall time, as programs overlap."""
+    in_runs = own = running = 0.0
+    for timing in programs.values():
+        total = timing.get("total", {})
+        in_runs += total.get("compile_seconds", timing.get("compile_seconds", 0.0)) or 0.0
+        own += timing.get("precompile", {}).get("seconds", 0.0) or 0.0
+        running += total.get("run_seconds", timing.get("run_seconds", 0.0)) or 0.0
+    compiling = in_runs + own
+    share = compiling / (compiling + running) if compiling + running else float("nan")
+    return (
+        f"Summed over programs and calls: {compiling:.0f} s compiling ({in_runs:.0f} s in the runs, {own:.0f} s in "
+        f"compile processes, which run side by side) against {running:.0f} s running, a compile share of "
+        f"{share:.0%} (programs overlap, so these are not wall seconds)."
+    )
 
 
 def projected_cost(result: SweepResult) -> dict[str, Any] | None:

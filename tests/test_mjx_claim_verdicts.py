@@ -413,3 +413,13 @@ def test_the_report_no_longer_reads_as_all_agreed_when_nothing_was_checked(tmp_p
     text = report_text(module, pair(CEILING, CEILING), [], tmp_path)
     section = text.split("## Where the numbers differ")[1].split("## Figures")[0]
     assert "Nowhere beyond" not in section and "Nothing was checked: 2 of the 2 claims have no verdict" in section
+
+
+def test_the_compile_share_sums_compiles_in_runs_and_in_processes_against_run_seconds():
+    programs = {
+        "a": {"total": {"compile_seconds": 10.0, "run_seconds": 300.0}, "precompile": {"seconds": 90.0}},
+        "b": {"compile_seconds": 50.0, "run_seconds": 50.0},  # a program of one call: no "total"
+    }
+    line = mujoco_appendix.compile_share_line(programs)
+    assert "150 s compiling (60 s in the runs, 90 s in compile processes" in line
+    assert "against 350 s running, a compile share of 30%" in line
