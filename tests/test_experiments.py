@@ -23,8 +23,8 @@ from experiments import registry
 from experiments.sweep import group_programs, load_sweep
 from ppo_jax.cli import experiment as cli_experiment
 
-# Compiles whole training or MJX programs, or runs CLI subprocesses end to end.
-pytestmark = pytest.mark.slow
+# The tests that train a sweep or run CLI subprocesses end to end are marked slow one by one; the
+# rest (plans, reports, verdicts, bad input, stops) take seconds and are in the fast subset.
 
 
 def run_cli(*args: str) -> int:
@@ -100,6 +100,7 @@ def discrete(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_failure_discrete_shows_failure_mode_3(discrete):
     summary = {c["name"]: c for c in json.loads((discrete / "summary.json").read_text())["configurations"]}
     rate = {name: c["converged_rate"] for name, c in summary.items()}
@@ -116,6 +117,7 @@ def test_failure_discrete_shows_failure_mode_3(discrete):
         assert low <= c["converged_rate"] <= high and c["seeds"] == 20
 
 
+@pytest.mark.slow
 def test_failure_discrete_files(discrete):
     rows = list(csv.DictReader((discrete / "results.csv").open()))
     assert len(rows) == 6 * 20
@@ -136,6 +138,7 @@ def test_failure_discrete_files(discrete):
     assert (discrete / "failure_discrete.png").stat().st_size > 10_000 and (discrete / "failure_discrete.svg").exists()
 
 
+@pytest.mark.slow
 def test_replot_redraws_from_the_folder_alone(discrete, capsys):
     (discrete / "failure_discrete.png").unlink()
     (discrete / "report.md").unlink()
@@ -173,6 +176,7 @@ def entry_points(tmp_path_factory):
     return sweep.metrics, quick
 
 
+@pytest.mark.slow
 def test_the_quick_start_is_the_experiments_n100_runs_bit_for_bit(entry_points):
     """Seed k of the quick start is seed k of failure-discrete's n = 100 configuration, every metric
     at every iteration, though the experiment's program holds 600 runs of ten arm counts and the
@@ -185,6 +189,7 @@ def test_the_quick_start_is_the_experiments_n100_runs_bit_for_bit(entry_points):
             np.testing.assert_array_equal(values, mine[name], err_msg=f"{objective} {name}")
 
 
+@pytest.mark.slow
 def test_fewer_arms_in_the_experiments_program_start_as_they_do_alone(entry_points):
     """A 10-arm configuration inside the 100-arm program: its first rollout (task, actions, rewards)
     is that of the 10-arm bandit alone, bit for bit; its updates sum over 100 padded arms and round
@@ -205,6 +210,7 @@ def test_fewer_arms_in_the_experiments_program_start_as_they_do_alone(entry_poin
 # ---- single peak and score weighting ------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_failure_single_peak_gaussian_clip_climbs_then_drifts_off(tmp_path):
     assert run_cli("failure-single-peak", "--quick", "--out", str(tmp_path)) == 0
     summary = {c["name"]: c for c in json.loads((tmp_path / "summary.json").read_text())["configurations"]}
@@ -215,6 +221,7 @@ def test_failure_single_peak_gaussian_clip_climbs_then_drifts_off(tmp_path):
     assert (tmp_path / "single_peak.png").exists() and (tmp_path / "single_peak_policies.png").exists()
 
 
+@pytest.mark.slow
 def test_score_weighting_gaussian_tail_samples_weigh_more(tmp_path):
     assert run_cli("score-weighting", "--quick", "--out", str(tmp_path)) == 0
     summary = {c["name"]: c for c in json.loads((tmp_path / "summary.json").read_text())["configurations"]}
@@ -455,6 +462,7 @@ def test_runs_cut_short_are_compared_at_the_iterations_both_did():
     assert claims[1].measured == "1 of 1"
 
 
+@pytest.mark.slow
 def test_paper_preset_plot_draws_every_curve_and_rejects_a_bad_with(tmp_path):
     from experiments import mjx_paper_preset
 
@@ -477,6 +485,7 @@ def test_paper_preset_plot_draws_every_curve_and_rejects_a_bad_with(tmp_path):
 # ---- programs in flight, and compiled in processes of their own ------------------------------------
 
 
+@pytest.mark.slow
 @pytest.mark.slow
 def test_programs_compiled_in_processes_of_their_own_are_loaded_and_give_the_same_results():
     # Two programs (one per family), one in flight at a time, each compiled first in a process of
