@@ -20,10 +20,9 @@ A process that fails costs nothing but its time: the run then compiles that prog
 
 Measured (docs/mujoco.md, "What the appendix costs"): on a 2-core CPU the run finds a bandit
 sweep's programs in the cache and its results are bit for bit those of a sweep that compiles in
-its threads. On an H100/H200 host of 16 cores, before the clean lowering, 15 processes compiled the
-appendix's 16 programs in 241-286 s each side by side, but the runs missed the cache for their
-chunk and evaluation modules (lowered to other modules than in the compile processes), so it is off
-unless asked for (`--compile-processes N`).
+its threads. On an H100/H200 host of 16 cores the run loads every module its processes compiled (Humanoid
+and Hopper: 6.6-12.5 s of compile in the run after 76-138 s in 2-4 processes side by side), so an
+MJX experiment on a GPU starts them by default (ppo_jax.cli.experiment.default_compile_processes).
 """
 
 from __future__ import annotations

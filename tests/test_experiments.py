@@ -557,3 +557,13 @@ def test_a_stop_counts_only_this_commands_configurations_as_cut_short_or_not_run
     result = SweepResult(planned, {gaussian.name: {}, beta.name: {}}, timing)
     assert stopped_summary(this, result) == ([beta.name], 0)
     assert stopped_summary(this, SweepResult(held_only, {gaussian.name: {}}, {gaussian.name: done})) == ([], 1)
+
+
+@pytest.mark.parametrize(
+    "kind, backend, expected", [("mjx", "gpu", 16), ("mjx", "cpu", 0), ("bandit", "gpu", 0), ("bandit", "cpu", 0)]
+)
+def test_compile_processes_default_to_one_per_program_for_mjx_on_a_gpu_only(kind, backend, expected, monkeypatch):
+    from ppo_jax.cli.experiment import default_compile_processes
+
+    monkeypatch.setattr(jax, "default_backend", lambda: backend)
+    assert default_compile_processes(kind, 16) == expected

@@ -85,8 +85,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         metavar="N",
         help="compile the programs in N processes of their own at once, into the compilation cache, "
         "before each runs (at most one per program, the host's cores less one and one per 6 GiB of "
-        "memory; default 0: each program compiles in the thread that runs it; on a GPU the runs "
-        "find only their init programs there, see docs/mujoco.md)",
+        "memory; default: that most for an MJX experiment on a GPU, else 0: each program compiles in "
+        "the thread that runs it; see docs/mujoco.md)",
     )
     p.set_defaults(func=cmd_experiment)
 
@@ -123,6 +123,18 @@ def _command(args: argparse.Namespace, out: Path) -> str:
 # takes a context and XLA's autotuning buffers as it goes. The paper preset's programs need a
 # few GiB.
 GPU_MEMORY_FRACTION = "0.5"
+
+
+def default_compile_processes(kind: str, configurations: int) -> int:
+    """--compile-processes when none is given: for an MJX experiment on a GPU, one per program (the
+    sweep's configurations bound its programs, and experiments.precompile.start caps the processes
+    at the programs it compiles and at what the host affords); else 0. On a GPU the runs load
+    what those processes compiled (Humanoid and Hopper: 6.6-12.5 s of compile in the run after
+    76-138 s side by side, against 148-191 s in the run's threads); a CPU gains nothing, and a
+    bandit's programs compile in seconds, less than a process takes to start."""
+    import jax
+
+    return configurations if kind == "mjx" and jax.default_backend() == "gpu" else 0
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
@@ -181,7 +193,11 @@ def cmd_experiment(args: argparse.Namespace) -> int:
                 out=out,
                 checkpoints_per_run=CHECKPOINTS_PER_RUN if module.KIND == "mjx" else None,
                 workers=args.in_flight,
-                compile_processes=args.compile_processes,
+                compile_processes=(
+                    default_compile_processes(module.KIND, len(sweep.configurations))
+                    if args.compile_processes is None
+                    else args.compile_processes
+                ),
             )
     result.command = _command(args, out)
     if received and not result.sweep.configurations:
