@@ -97,6 +97,40 @@ def plan_tasks(
     return Sweep(name, tuple(configurations), final_window=FINAL_WINDOW)
 
 
+def drop_tasks(out: Path, tasks: Sequence[str]) -> list[str]:
+    """Takes `tasks` out of the results folder `out` (their configurations' rows of sweep.json, their
+    metrics files and their programs' checkpoints), so that a rerun of them with another set-up
+    (which the folder otherwise refuses) starts there; returns the configurations taken out.
+    sweep.json is rewritten first (atomically): a folder stopped half-way holds stray files, never
+    rows without their metrics."""
+    import dataclasses
+    import shutil
+
+    from experiments.sweep import load_sweep, save_sweep
+
+    out = Path(out)
+    held = load_sweep(out)
+    unknown = sorted(set(tasks) - set(tasks_of(held)))
+    if unknown:
+        raise ConfigError(f"{str(out)!r} holds no task {unknown[0]!r}; allowed: {', '.join(tasks_of(held))}")
+    dropped = [c for c in held.sweep.configurations if c.labels["task"] in tasks]
+    names = {c.name for c in dropped}
+    kept = tuple(c for c in held.sweep.configurations if c.name not in names)
+    result = dataclasses.replace(
+        held,
+        sweep=dataclasses.replace(held.sweep, configurations=kept),
+        metrics={k: v for k, v in held.metrics.items() if k not in names},
+        timing={k: v for k, v in held.timing.items() if k not in names},
+    )
+    save_sweep(result, out, only=set())
+    for c in dropped:
+        (out / "metrics" / f"{c.name}.npz").unlink(missing_ok=True)
+        program = held.timing.get(c.name, {}).get("program")
+        if program:
+            shutil.rmtree(out / "programs" / str(program), ignore_errors=True)
+    return sorted(names)
+
+
 def tasks_of(result: SweepResult) -> list[str]:
     return list(dict.fromkeys(c.labels["task"] for c in result.sweep.configurations))
 

@@ -567,3 +567,31 @@ def test_compile_processes_default_to_one_per_program_for_mjx_on_a_gpu_only(kind
 
     monkeypatch.setattr(jax, "default_backend", lambda: backend)
     assert default_compile_processes(kind, 16) == expected
+
+
+def test_drop_tasks_takes_a_task_out_of_a_results_folder_and_keeps_the_rest(tmp_path):
+    from experiments.mjx_sweep import drop_tasks
+    from experiments.sweep import Configuration, Sweep, SweepResult, save_sweep
+    from ppo_jax.core.config import ConfigError, PPOConfig
+
+    configurations = [
+        Configuration(f"{task}_{v}", {"task": task, "variant": v}, task, {}, PPOConfig(iterations=3), (0, 1))
+        for task in ("hopper", "reacher")
+        for v in ("a", "b")
+    ]
+    metrics = {c.name: {"episode_return": np.full((2, 3), float(i))} for i, c in enumerate(configurations)}
+    timing = {c.name: {"program": f"{c.labels['task']}-prog", "iterations_done": 3} for c in configurations}
+    save_sweep(
+        SweepResult(Sweep("mujoco-appendix", tuple(configurations)), metrics, timing, wall_seconds=5.0), tmp_path
+    )
+    (tmp_path / "programs" / "reacher-prog" / "checkpoints").mkdir(parents=True)
+    (tmp_path / "programs" / "hopper-prog").mkdir(parents=True)
+
+    assert drop_tasks(tmp_path, ["reacher"]) == ["reacher_a", "reacher_b"]
+    left = load_sweep(tmp_path)
+    assert [c.name for c in left.sweep.configurations] == ["hopper_a", "hopper_b"]
+    assert left.metrics["hopper_b"]["episode_return"][0, 0] == 1.0 and left.wall_seconds == 5.0
+    assert sorted(p.name for p in (tmp_path / "metrics").iterdir()) == ["hopper_a.npz", "hopper_b.npz"]
+    assert [p.name for p in (tmp_path / "programs").iterdir()] == ["hopper-prog"]
+    with pytest.raises(ConfigError, match="holds no task 'reacher'; allowed: hopper"):
+        drop_tasks(tmp_path, ["reacher"])
