@@ -102,7 +102,7 @@ def drop_tasks(out: Path, tasks: Sequence[str]) -> list[str]:
     metrics files and their programs' checkpoints), so that a rerun of them with another set-up
     (which the folder otherwise refuses) starts there; returns the configurations taken out.
     sweep.json is rewritten first (atomically): a folder stopped half-way holds stray files, never
-    rows without their metrics."""
+    rows without their metrics. Its wall time and count of calls stay as they were."""
     import dataclasses
     import shutil
 
