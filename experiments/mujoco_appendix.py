@@ -339,10 +339,10 @@ def cost_lines(result: SweepResult) -> list[str]:
         lines.append(
             f"| {program} | {_card(timing.get('device') or result.device)} | {timing.get('program_runs', '')} | "
             f"{timing.get('iterations_done', '')} | "
-            f"{_num(total.get('compile_seconds', timing.get('compile_seconds')))} | {_num(own)} | "
+            f"{_num(_summed(timing, 'compile_seconds'))} | {_num(own)} | "
             f"{_num(timing.get('seconds_per_iteration'), 3)} | {total.get('evaluations', '-')} | "
             f"{_num(total.get('eval_seconds'))} | {_num(total.get('checkpoint_seconds'))} | "
-            f"{_num(total.get('run_seconds', timing.get('run_seconds')))} | {total.get('calls', '-')} |"
+            f"{_num(_summed(timing, 'run_seconds'))} | {total.get('calls', '-')} |"
         )
     projection = projected_cost(result)
     if projection is not None:
@@ -373,10 +373,9 @@ def compile_share_line(programs: Mapping[str, dict[str, Any]]) -> str:
     each summed over programs and calls: device-side seconds, not wall time, as programs overlap."""
     in_runs = own = running = 0.0
     for timing in programs.values():
-        total = timing.get("total", {})
-        in_runs += total.get("compile_seconds", timing.get("compile_seconds", 0.0)) or 0.0
+        in_runs += _summed(timing, "compile_seconds") or 0.0
         own += timing.get("precompile", {}).get("seconds", 0.0) or 0.0
-        running += total.get("run_seconds", timing.get("run_seconds", 0.0)) or 0.0
+        running += _summed(timing, "run_seconds") or 0.0
     compiling = in_runs + own
     share = compiling / (compiling + running) if compiling + running else float("nan")
     return (
@@ -427,6 +426,12 @@ def projected_cost(result: SweepResult) -> dict[str, Any] | None:
         "run_seconds": run_seconds,
         "seconds": compile_seconds + run_seconds,
     }
+
+
+def _summed(timing: Mapping[str, Any], key: str) -> Any:
+    """A program's `key` summed over the calls that worked on it (its `total`), or its one call's
+    where it has no total (results written before totals were kept); None where neither has it."""
+    return timing.get("total", {}).get(key, timing.get(key))
 
 
 def _card(device: str) -> str:
