@@ -21,6 +21,8 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import importlib.util
+from pathlib import Path
 from typing import Any, ClassVar
 
 import jax
@@ -75,7 +77,7 @@ class MJXTask(Env):
             return env
 
     def _build(self) -> Any:
-        from brax import envs as brax_envs
+        from brax import envs as brax_envs  # deferred: brax loads MJX (seconds), only once a scene is built
 
         return brax_envs.get_environment(self.brax_name, backend="mjx")
 
@@ -87,7 +89,7 @@ class MJXTask(Env):
     @functools.cached_property
     def action_space(self) -> Box:  # type: ignore[override]
         # Read from the MuJoCo model itself (fast, no brax/MJX): what `sys.actuator_ctrlrange` holds.
-        import mujoco
+        import mujoco  # deferred: only where an action space is read
 
         return box_from_ctrlrange(mujoco.MjModel.from_xml_path(str(_brax_asset(self.asset))))
 
@@ -178,9 +180,6 @@ class MJXSwimmer(MJXTask):
 
 def _brax_asset(name: str) -> Any:
     """Path of a model in brax's package without importing brax (which loads MJX)."""
-    import importlib.util
-    from pathlib import Path
-
     spec = importlib.util.find_spec("brax")
     if spec is None or not spec.submodule_search_locations:
         raise ConfigError("the MJX tasks need brax; allowed: install it (pip install brax mujoco-mjx)")
@@ -188,6 +187,7 @@ def _brax_asset(name: str) -> Any:
 
 
 def _make_mjx_swimmer() -> Any:
+    # deferred: brax, as in MJXTask._build
     from brax.envs.base import PipelineEnv
     from brax.envs.base import State as BraxState
     from brax.io import mjcf

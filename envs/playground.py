@@ -104,7 +104,7 @@ class PlaygroundTask(Env):
         check_task(self.playground_task)
         # Built eagerly even when first touched inside a jit trace (see envs.mjx.MJXTask.brax_env).
         with jax.ensure_compile_time_eval():
-            from mujoco_playground import dm_control_suite
+            from mujoco_playground import dm_control_suite  # optional: the playground extra
 
             overrides: dict[str, Any] = {"impl": "jax"}
             if self.episode_length:

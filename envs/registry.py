@@ -17,12 +17,14 @@ the module is importable there.
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import importlib
 import importlib.metadata
 import re
 from collections.abc import Mapping
 from typing import Any
 
+from envs.spaces import Discrete
 from ppo_jax.core.config import PRESETS, ConfigError, PPOConfig, apply_overrides, unknown_key_error
 
 ENTRY_POINT_GROUP = "ppo_jax.envs"
@@ -89,8 +91,6 @@ class EnvSpec:
         if preset is None:
             defaults = dict(self.ppo_defaults)
             if "policy" not in defaults:
-                from envs.spaces import Discrete
-
                 discrete = isinstance(self.default_params().action_space, Discrete)
                 defaults["policy"] = "softmax" if discrete else "gaussian"
             return PPOConfig(**defaults)
@@ -185,13 +185,11 @@ def get_spec(name: str) -> EnvSpec:
 
 
 def _close(name: Any) -> list[str]:
-    import difflib
-
     return difflib.get_close_matches(name, list(ENVS), n=1) if isinstance(name, str) else []
 
 
 def _playground_spec(task: str) -> EnvSpec:
-    from envs import playground
+    from envs import playground  # deferred: JAX (this module is read before JAX is imported)
 
     playground.check_task(task)
     # Playground's suite tasks are MJX scenes like the paper's: the same presets and defaults.
@@ -253,7 +251,7 @@ def register(
 def check_spec(spec: EnvSpec) -> None:
     """ConfigError unless `spec`'s class imports, is a dataclass, builds with its kwargs, and its
     PPO defaults are PPOConfig keys that serve its action space."""
-    from ppo_jax.core.distributions import make_family
+    from ppo_jax.core.distributions import make_family  # deferred: JAX (as above)
 
     try:
         cls = spec.env_class()

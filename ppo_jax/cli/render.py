@@ -84,7 +84,7 @@ def cmd_render(args: argparse.Namespace) -> int:
                     or "none (the model has no camera)"
                 )
                 raise ConfigError(f"--camera {args.camera!r} is not a camera of {manifest['env']}; allowed: {allowed}")
-        from ppo_jax.run.runtime import configure_runtime
+        from ppo_jax.run.runtime import compiler_options, configure_runtime
 
         configure_runtime()
         info = render.render_rollout(
@@ -97,6 +97,7 @@ def cmd_render(args: argparse.Namespace) -> int:
             camera=camera,
             deterministic=not args.stochastic,
             fps=args.fps,
+            compile_options=compiler_options(),
         )
         ended = "terminated" if info["terminated"] else "not terminated"
         print(

@@ -35,12 +35,14 @@ import jax.numpy as jnp
 import numpy as np
 from flax import serialization, struct
 
+from envs.registry import get_spec, make, spec_for_run
 from ppo_jax.core import acting
 from ppo_jax.core import distributions as D
 from ppo_jax.core.config import ConfigError, PPOConfig
 from ppo_jax.core.networks import make_networks
 from ppo_jax.core.normalization import RunningStats, init_stats
 from ppo_jax.io import run_folder
+from ppo_jax.io.atomic import atomic_folder, jsonable, write_synced
 
 FORMAT_NAME = "ppo-jax-policies"
 FORMAT_VERSION = 1
@@ -88,8 +90,6 @@ class Policy:
 
     def make_env(self) -> Any:
         """The environment the policy was trained on (same parameters)."""
-        from envs.registry import make
-
         return make(self.env_name, **dict(self.env_params))
 
     def seed(self, seed: int) -> Policy:
@@ -120,8 +120,6 @@ def save_policies(
 ) -> Path:
     """Writes RUN/policies/ from a vmapped TrainState (leading axis: seeds), replacing any older
     one whole; returns the folder."""
-    from envs.registry import get_spec
-
     run_dir = Path(run_dir)
     tree = {
         "params": state.params,
@@ -142,8 +140,6 @@ def save_policies(
         "files": {PARAMS_FILE: hashlib.sha256(payload).hexdigest()},
         "jax_version": jax.__version__,
     }
-    from ppo_jax.io.atomic import atomic_folder, jsonable, write_synced
-
     with atomic_folder(run_dir, FOLDER) as tmp:
         write_synced(tmp / PARAMS_FILE, payload)
         write_synced(tmp / MANIFEST_FILE, json.dumps(jsonable(manifest), indent=2).encode())
@@ -228,8 +224,6 @@ def _seed_list(seeds: Sequence[int]) -> str:
 
 def rebuild(manifest: dict[str, Any]) -> tuple[Any, PPOConfig, Any]:
     """(env, config, family) that the manifest records; raises PolicyError."""
-    from envs.registry import make, spec_for_run
-
     try:
         spec_for_run(manifest["env"], manifest.get("env_entry_point"))
         env = make(manifest["env"], **manifest["env_params"])

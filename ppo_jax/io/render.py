@@ -17,8 +17,10 @@ sorted by their mean in the run's task (the saved one), so the optimal arm is at
 
 from __future__ import annotations
 
+import importlib
 import os
 import re
+import subprocess
 import sys
 import warnings
 from collections.abc import Callable
@@ -26,8 +28,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from PIL import Image, ImageDraw, ImageFont
 
 from ppo_jax.core.config import ConfigError
+from ppo_jax.io.atomic import atomic_path, atomic_write, write_json
+
+# Deferred imports, each where it is used: mujoco, because MUJOCO_GL must be chosen before it loads a GL
+# context; JAX and the saved policies (about 2 s), because the OpenGL probe's child process imports this
+# module; imageio-ffmpeg (the render extra), scipy and matplotlib only for the file or figure asked for.
 
 VIDEO_SUFFIXES = (".mp4", ".gif")
 IMAGE_SUFFIXES = (".png", ".svg", ".pdf")
@@ -56,7 +64,7 @@ def gl_failure() -> str | None:
     """None where MuJoCo's offscreen renderer draws a frame of a one-sphere model in this process, under
     the MUJOCO_GL it was imported with; else why not, in a few words."""
     try:
-        import mujoco
+        import mujoco  # deferred: after MUJOCO_GL
 
         model = mujoco.MjModel.from_xml_string("<mujoco><worldbody><geom size='1'/></worldbody></mujoco>")
         with mujoco.Renderer(model, height=16, width=16) as renderer:
@@ -85,8 +93,6 @@ def _gl_failure_in_child(name: str) -> str | None:
     """`gl_failure()` in a fresh Python with MUJOCO_GL=name: MuJoCo and PyOpenGL fix their GL once per
     process, so a failed try here would keep this process from trying the next one (and a driver that
     crashes takes only the child down)."""
-    import subprocess
-
     env = {**os.environ, "MUJOCO_GL": name}
     if name in PYOPENGL_PLATFORMS:
         env.setdefault("PYOPENGL_PLATFORM", name)
@@ -125,7 +131,7 @@ def choose_gl(backend: str | None = None) -> str:
         candidates: tuple[str, ...] = (chosen,)
     else:
         if backend is None:
-            import jax
+            import jax  # deferred: not in the OpenGL probe
 
             backend = jax.default_backend()
         candidates = GL_CANDIDATES["gpu" if backend == "gpu" else "cpu"]
@@ -144,8 +150,6 @@ def choose_gl(backend: str | None = None) -> str:
         os.environ.setdefault("PYOPENGL_PLATFORM", name)
     module = sys.modules.get("mujoco.rendering.classic.gl_context")
     if module is not None and getattr(module, "_MUJOCO_GL", None) != name:
-        import importlib
-
         importlib.reload(module)
     reason = gl_failure()
     if reason is not None:
@@ -184,7 +188,7 @@ def _physics(inner: Any) -> Any:
 def make_rollout(env: Any, steps: int, deterministic: bool = True):
     """`rollout(policy, key) -> dict` of one episode of `steps` steps (pure, jit-able): qpos [steps + 1, nq],
     mocap_pos/quat, reward [steps], done [steps] (the step ended the episode)."""
-    import jax
+    import jax  # deferred: not in the OpenGL probe
     import jax.numpy as jnp
 
     def physics(state):
@@ -224,7 +228,7 @@ def draw_frames(
     captions: list[str],
 ) -> list[np.ndarray]:
     """`count` RGB frames [height, width, 3] of the trace, each with its caption."""
-    import mujoco
+    import mujoco  # deferred: after MUJOCO_GL
 
     data = mujoco.MjData(mj_model)
     renderer = mujoco.Renderer(mj_model, height=height, width=width)
@@ -248,7 +252,7 @@ def draw_frames(
 
 def _camera(mj_model: Any, data: Any, camera: str | int | None) -> Any:
     """The model's named/numbered camera; by default its first, else a free camera that follows it."""
-    import mujoco
+    import mujoco  # deferred: after MUJOCO_GL
 
     if camera is not None:
         return camera
@@ -260,8 +264,6 @@ def _camera(mj_model: Any, data: Any, camera: str | int | None) -> Any:
 
 
 def caption(frame: np.ndarray, text: str) -> np.ndarray:
-    from PIL import Image, ImageDraw, ImageFont
-
     image = Image.fromarray(frame)
     draw = ImageDraw.Draw(image)
     size = max(10, frame.shape[0] // 18)
@@ -277,12 +279,8 @@ def caption(frame: np.ndarray, text: str) -> np.ndarray:
 
 def write_video(path: Path, frames: list[np.ndarray], fps: float) -> None:
     """mp4 (H.264, imageio-ffmpeg) or GIF (Pillow), under a temporary name renamed into place."""
-    from ppo_jax.io.atomic import atomic_path
-
     with atomic_path(path) as tmp:
         if Path(path).suffix == ".gif":
-            from PIL import Image
-
             images = [Image.fromarray(f) for f in frames]
             images[0].save(
                 tmp,
@@ -296,7 +294,7 @@ def write_video(path: Path, frames: list[np.ndarray], fps: float) -> None:
             )
         else:
             try:
-                import imageio_ffmpeg
+                import imageio_ffmpeg  # optional: the render extra
             except ImportError:
                 raise ConfigError(
                     "writing mp4 needs imageio-ffmpeg; allowed: pip install 'ppo-jax[render]', or --out FILE.gif"
@@ -318,11 +316,9 @@ def count_frames(path: Path) -> int:
     """Frames in a video written by `write_video` (decoded, not from the header)."""
     path = Path(path)
     if path.suffix == ".gif":
-        from PIL import Image
-
         with Image.open(path) as image:
             return int(image.n_frames)
-    import imageio_ffmpeg
+    import imageio_ffmpeg  # optional: the render extra
 
     return int(imageio_ffmpeg.count_frames_and_secs(str(path))[0])
 
@@ -339,21 +335,23 @@ def render_rollout(
     fps: float | None = None,
     key_seed: int = 0,
     draw: Callable[..., list[np.ndarray]] | None = None,
+    compile_options: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Renders one episode of seed `seed`'s saved policy to `out` (.mp4 or .gif); returns what
     FILE.json beside it holds (return, steps, frames, fps, ...).
 
     `draw` turns the trace into frames, with `draw_frames`'s arguments; by default `draw_frames`
     itself, whose offscreen OpenGL is chosen (and its absence reported) before anything is compiled.
-    The tests pass a stand-in, so that the rest of the pipeline runs where no OpenGL exists."""
+    The tests pass a stand-in, so that the rest of the pipeline runs where no OpenGL exists.
+    `compile_options` are XLA's options for the rollout's program (`ppo-jax render` passes
+    ppo_jax.run.runtime.compiler_options(), as every computing command does)."""
     if draw is None:
         choose_gl()
         draw = draw_frames
-    import jax
+    import jax  # deferred: not in the OpenGL probe
 
     from ppo_jax.core.evaluation import episode_limit
     from ppo_jax.io import policies
-    from ppo_jax.run.runtime import compiler_options
 
     policy = policies.load_policy(run_dir, seed=seed)
     env = policy.make_env()
@@ -361,7 +359,7 @@ def render_rollout(
     steps = limit if steps is None else min(steps, limit)
     rollout = make_rollout(env, steps, deterministic)
     key = jax.random.fold_in(jax.random.key(key_seed), seed)
-    program = jax.jit(rollout).lower(policy, key).compile(compiler_options())
+    program = jax.jit(rollout).lower(policy, key).compile(compile_options)
     trace = jax.device_get(program(policy, key))
     taken = episode_steps(trace["done"])
     rewards = np.asarray(trace["reward"][:taken], np.float64)
@@ -387,8 +385,6 @@ def render_rollout(
         "height": height,
         "video": str(out),
     }
-    from ppo_jax.io.atomic import write_json
-
     write_json(Path(f"{out}.json"), info)
     return info
 
@@ -401,9 +397,9 @@ def density_over_iterations(
 ) -> tuple[np.ndarray, np.ndarray, str]:
     """(values [points], density [points, iterations], what) of a tabular policy's parameters per
     iteration (`tables[name]`: [iterations, ...], as in metrics.npz under policy/NAME)."""
-    from scipy import stats as st
+    from scipy import stats as st  # deferred: only for a bandit's density
 
-    from ppo_jax.core import distributions as D
+    from ppo_jax.core import distributions as D  # deferred: JAX, as above
 
     if isinstance(family, D.Softmax):
         probs = _softmax(tables["logits"])  # [I, n]
@@ -439,16 +435,14 @@ def _softmax(logits: np.ndarray) -> np.ndarray:
 
 def render_bandit(run_dir: Path, seed: int, out: Path) -> dict[str, Any]:
     """The heat map of seed `seed`'s policy over iterations, beside the mean reward of each action."""
-    import jax.numpy as jnp
+    import jax.numpy as jnp  # deferred: not in the OpenGL probe
 
     from ppo_jax.core import distributions as D
     from ppo_jax.io import policies
     from ppo_jax.io.plotting import _pyplot
 
     plt = _pyplot()
-    from matplotlib.colors import PowerNorm
-
-    from ppo_jax.io.atomic import atomic_write
+    from matplotlib.colors import PowerNorm  # deferred: only for a figure
 
     run_dir = Path(run_dir)
     policy = policies.load_policy(run_dir, seed=seed)

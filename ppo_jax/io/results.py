@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from ppo_jax.core import advantage_histogram
+from ppo_jax.core.config import ConfigError
 from ppo_jax.io import run_folder
 from ppo_jax.io.atomic import atomic_write
 from ppo_jax.io.stats import bootstrap_ci, wilson_ci
@@ -49,8 +50,6 @@ def without_bin_edges(arrays: Mapping[str, np.ndarray], where: str) -> dict[str,
     """`arrays` read from a metrics file without the advantage histogram's edges (`with_bin_edges`),
     which must be advantage_histogram.EDGES, the bins every reader of the metric assumes
     (ConfigError otherwise; `where` names the file)."""
-    from ppo_jax.core.config import ConfigError
-
     out = dict(arrays)
     edges = out.pop(advantage_histogram.EDGES_NAME, None)
     if edges is not None and not np.array_equal(edges, advantage_histogram.EDGES):

@@ -35,7 +35,8 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
-from ppo_jax.core.config import ConfigError
+from envs.registry import get_spec, make, spec_for_run
+from ppo_jax.core.config import ConfigError, PPOConfig
 
 CONFIG = "config.json"
 SUMMARY = "summary.json"
@@ -92,8 +93,7 @@ def make_config(
     env_name: str, env: Any, config: Any, seeds: Sequence[int], checkpoint_every: int | None, keep_checkpoints: int
 ) -> dict[str, Any]:
     """The content of a run's config.json."""
-    from envs.registry import get_spec
-    from ppo_jax.io.atomic import jsonable
+    from ppo_jax.io.atomic import jsonable  # deferred: numpy (this module is read before JAX and numpy are)
 
     # Through jsonable, as write_json stores it, so that the copy in each checkpoint compares equal to the file.
     return jsonable(
@@ -113,7 +113,7 @@ def make_config(
 
 def write_config(run_dir: Path, recorded: dict[str, Any]) -> None:
     """Writes RUN/config.json (atomically; the folder is made if needed)."""
-    from ppo_jax.io.atomic import write_json
+    from ppo_jax.io.atomic import write_json  # deferred: numpy (as above)
 
     write_json(Path(run_dir) / CONFIG, recorded)
 
@@ -182,9 +182,7 @@ def read_config(run_dir: Path, where: str | None = None) -> dict[str, Any]:
 def parse_config(recorded: dict[str, Any], where: str) -> RunConfig:
     """The run that config.json content `recorded` describes, every field checked and the env and
     PPO config rebuilt (nothing compiled); raises RunFolderError naming the first bad field."""
-    from envs.registry import make, spec_for_run
-    from ppo_jax.core.config import PPOConfig
-    from ppo_jax.core.distributions import make_family
+    from ppo_jax.core.distributions import make_family  # deferred: JAX (as above)
 
     try:
         env_name = recorded["env"]
@@ -318,7 +316,7 @@ def writing_run(out: Path, replace: bool, flag: str = "--out ") -> Iterator[Path
     `replace`: `staging_folder(out)`, emptied first (of a run killed before it ended), which takes
     `out`'s place whole when the block ends (ppo_jax.io.atomic.replace_folder; also for a run that
     stopped early and wrote its results); an exception removes it and leaves `out` as it was."""
-    from ppo_jax.io.atomic import replace_folder
+    from ppo_jax.io.atomic import replace_folder  # deferred: numpy (as above)
 
     out = Path(out)
     target = staging_folder(out) if replace else out

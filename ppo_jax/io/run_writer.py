@@ -15,8 +15,10 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from envs.registry import BUILTIN, ENVS, get_spec
 from ppo_jax.core.config import ConfigError
-from ppo_jax.io import run_folder
+from ppo_jax.io import atomic, results, run_folder
+from ppo_jax.io.policies import save_run_policies
 
 
 def run_summary(
@@ -25,8 +27,6 @@ def run_summary(
     """summary.json of a run (ppo_jax.io.results.summarize), with how it ended: `completed`,
     `resumed_from_iteration` and, for a run that stopped early, `stopped` and `checkpoint` (as
     `shown` names it: where the folder will be, for a run written into a staging folder)."""
-    from ppo_jax.io import results
-
     summary = results.summarize(
         env_name, config, result.metrics, list(seeds), result.timing(), diverged=result.diverged
     )
@@ -51,23 +51,20 @@ def write_run_files(
     """The metrics and summary, every seed's policy (ppo_jax.io.policies: none for a diverged run)
     and, with `tensorboard`, TensorBoard logs. An eval.json there is removed first: it evaluated
     the policies these replace (a resumed run's). config.json is the caller's (written first)."""
-    from ppo_jax.io import atomic, results
-    from ppo_jax.io.policies import save_run_policies
-
     run_dir = Path(run_dir)
     results.write_metrics(run_dir, result.metrics, list(seeds), config.batch_size)
     atomic.write_json(run_dir / run_folder.SUMMARY, summary)
     (run_dir / run_folder.EVAL).unlink(missing_ok=True)
     save_run_policies(run_dir, env_name, env, config, result)
     if tensorboard:
-        from ppo_jax.io.tensorboard import write_tensorboard
+        from ppo_jax.io.tensorboard import write_tensorboard  # deferred: tensorboardX, only with --tensorboard
 
         write_tensorboard(run_dir, result.metrics, list(seeds), config.batch_size)
 
 
 def write_curves(path: Path, curves: list[tuple[str, Any, int]], env_name: str, seeds: int) -> Path:
     """curves.png (and .svg) of (label, metrics, batch size) per configuration; returns the figure's path."""
-    from ppo_jax.io.plotting import plot_curves
+    from ppo_jax.io.plotting import plot_curves  # deferred: matplotlib, only when curves are drawn
 
     metrics = ["episode_return"] + (["p_optimal"] if "p_optimal" in curves[0][1] else [])
     return plot_curves(curves, Path(path), metrics, title=f"{env_name}: mean and 95% CI over {seeds} seeds")
@@ -76,8 +73,6 @@ def write_curves(path: Path, curves: list[tuple[str, Any, int]], env_name: str, 
 def registered_name(env: Any) -> str:
     """The name under which envs.registry knows `env`'s class (its `name`, if that is one of them);
     ConfigError for a class without one."""
-    from envs.registry import BUILTIN, ENVS, get_spec
-
     cls = type(env)
     target = f"{cls.__module__}:{cls.__qualname__}"
     name = getattr(env, "name", None)
@@ -117,8 +112,6 @@ def save_run(
     The folder appears whole or not at all (written beside it, then renamed into place). A folder
     that already holds a run is refused (ConfigError) unless `overwrite=True`, which replaces it
     whole; one that holds anything else is refused either way. Returns `out`."""
-    from envs.registry import get_spec
-
     out = Path(out)
     name = registered_name(env) if env_name is None else env_name
     spec = get_spec(name)

@@ -19,9 +19,14 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
+from tensorboardX import FileWriter
+from tensorboardX.proto import event_pb2
+from tensorboardX.proto.summary_pb2 import Summary
+from tensorboardX.summary import histogram, histogram_raw
 
 from ppo_jax.core import advantage_histogram
 from ppo_jax.io import run_folder
+from ppo_jax.io.atomic import atomic_folder
 
 FOLDER = run_folder.TENSORBOARD
 MAX_SCALARS = 8  # a vector metric with more entries is only a histogram (100 arms: 100 tags is noise)
@@ -30,11 +35,6 @@ HISTOGRAM_BINS = 30  # fixed: numpy's "auto" bins cost a percentile per call, mo
 
 def write_tensorboard(run_dir: Path, metrics: Mapping[str, np.ndarray], seeds: Sequence[int], batch_size: int) -> Path:
     """Writes RUN/tensorboard/seed_K/ for every seed from metrics [seeds, iterations, ...]; returns the folder."""
-    from tensorboardX import FileWriter
-    from tensorboardX.proto.summary_pb2 import Summary
-
-    from ppo_jax.io.atomic import atomic_folder
-
     run_dir = Path(run_dir)
     with atomic_folder(run_dir, FOLDER) as tmp:
         arrays = {name: np.asarray(value) for name, value in metrics.items()}
@@ -54,9 +54,6 @@ def write_tensorboard(run_dir: Path, metrics: Mapping[str, np.ndarray], seeds: S
 
 
 def _values(name: str, value: np.ndarray) -> list:
-    from tensorboardX.proto.summary_pb2 import Summary
-    from tensorboardX.summary import histogram
-
     if name == advantage_histogram.METRIC:
         return _counted(name, value)
     flat = np.asarray(value, dtype=np.float64).reshape(-1)
@@ -76,8 +73,6 @@ def _counted(name: str, counts: np.ndarray) -> list:
     """A histogram counted over advantage_histogram.EDGES as TensorBoard's own: its buckets are
     those bins, the overflow bins drawn one bin width beyond +-LIMIT (TensorBoard's limits are
     finite); the sums are of the bins' midpoints."""
-    from tensorboardX.summary import histogram_raw
-
     beyond = advantage_histogram.LIMIT + advantage_histogram.BIN_WIDTH
     edges = advantage_histogram.EDGES.copy()
     edges[0], edges[-1] = -beyond, beyond
@@ -119,8 +114,6 @@ def read_histograms(logdir: Path) -> dict[str, list[tuple[int, np.ndarray, np.nd
 
 def _summary_values(logdir: Path):
     """(step, Summary.Value) of every value in one seed's event files, in file order."""
-    from tensorboardX.proto import event_pb2
-
     for path in sorted(Path(logdir).glob("events.out.tfevents.*")):
         data = path.read_bytes()
         pos = 0
