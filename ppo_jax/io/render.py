@@ -34,7 +34,7 @@ from ppo_jax.core.config import ConfigError
 from ppo_jax.io.atomic import atomic_path, atomic_write, write_json
 
 # Deferred imports, each where it is used: mujoco, because MUJOCO_GL must be chosen before it loads a GL
-# context; JAX and the saved policies (about 2 s), because the OpenGL probe's child process imports this
+# context; JAX and the saved policies (seconds to import), because the OpenGL probe's child process imports this
 # module; imageio-ffmpeg (the render extra), scipy and matplotlib only for the file or figure asked for.
 
 VIDEO_SUFFIXES = (".mp4", ".gif")
