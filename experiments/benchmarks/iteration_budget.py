@@ -102,7 +102,7 @@ class OnePart(Trainer):
         if self.part == "policy":
             loss = aux["policy_loss"] - hp.entropy_coef * aux["entropy"]
         else:
-            loss = self.config.value_coef * aux["value_loss"]
+            loss = hp.value_coef * aux["value_loss"]
         # No aux: the loop's metrics would keep the other part's forward pass alive.
         return loss, {}
 

@@ -35,6 +35,8 @@ from typing import Any
 
 from ppo_jax.cli.common import EXIT_DIVERGED, aligned, print_table, split_sets, stop_on_signals
 from ppo_jax.core.config import (
+    CONTINUOUS_POLICIES,
+    DISCRETE_POLICIES,
     FIELD_HELP,
     OBJECTIVES,
     POLICIES,
@@ -286,7 +288,7 @@ def _several_values(config_sets: dict[str, str]) -> tuple[dict[str, str], dict[s
 def _policies_for(env: Any) -> tuple[str, ...]:
     from envs.spaces import Discrete
 
-    return ("softmax",) if isinstance(env.action_space, Discrete) else ("gaussian", "beta", "discretized")
+    return DISCRETE_POLICIES if isinstance(env.action_space, Discrete) else CONTINUOUS_POLICIES
 
 
 # ---- the command ---------------------------------------------------------------------------------

@@ -1,10 +1,14 @@
 """The static run configuration: a frozen, hashable dataclass, its validation, and `--set` parsing.
 
-Static choices (objective, policy, sizes, switches) pick code at trace time. The five continuous
-hyperparameters a user may sweep (`lr`, `clip_eps`, `kl_beta`, `entropy_coef`, `reward_scale`) also
-live here as defaults, but the trainer reads them from a `Hyperparams` pytree so that `jax.vmap` can
-map over them (and, in a packed program, the objective, reward scaling and advantage normalisation
-too: ppo_jax.core.packing).
+Every setting is declared once, as a field of `PPOConfig`; a field's metadata says whether it is a
+choice among names (`choice`) and whether a program carries it per run as data ("packed":
+`packed_float`, `packed_choice`, `packed_flag`). Everything else that lists settings is derived from
+those declarations: `SWEEPABLE` (the packed floats, which the trainer reads from a `Hyperparams`
+pytree so that `jax.vmap` can map over them), `PACKED_CHOICES` (the objective, the policy family,
+reward scaling and advantage normalisation, which a packed program selects by:
+ppo_jax.core.packing), `PACKED` (both), `CHOICES_OF` (each choice's names), and the fields of
+ppo_jax.core.hyperparams.Hyperparams. A choice travels in a program as its index among its names:
+`choice_index` makes that code and `is_choice` reads it.
 
 This module imports no JAX: the CLI validates input with it before anything is imported or compiled.
 """
@@ -23,8 +27,8 @@ from typing import Any
 
 OBJECTIVES = ("clip", "kl-forward", "kl-reverse", "none")
 POLICIES = ("gaussian", "beta", "softmax", "discretized")
-CONTINUOUS_POLICIES = ("gaussian", "beta", "discretized")
 DISCRETE_POLICIES = ("softmax",)
+CONTINUOUS_POLICIES = tuple(p for p in POLICIES if p not in DISCRETE_POLICIES)
 NETWORKS = ("tabular", "mlp")
 REWARD_SCALINGS = ("none", "constant", "return-std")
 BASELINES = ("value", "batch-mean")
@@ -50,9 +54,6 @@ RESET_MODES = ("fresh", "pool", "first")
 # them normalised with the updated statistics (the rollout's log-probs came from the old ones, so
 # the first minibatch's ratio is not 1).
 OBS_STATS_UPDATES = ("after-sgd", "before-sgd")
-
-# Names of the fields that a `Hyperparams` pytree carries and that `jax.vmap` may map over.
-SWEEPABLE = ("lr", "clip_eps", "kl_beta", "entropy_coef", "reward_scale")
 
 
 # PPO settings for the MJX tasks (`--preset NAME`). `paper`: the paper's MuJoCo hyperparameter
@@ -144,6 +145,34 @@ class ConfigError(ValueError):
     """A bad value in a configuration; the message is one line that names it and what is allowed."""
 
 
+# ---- how a field is declared -------------------------------------------------------------------
+# A field's metadata: "choices", the values a choice allows (in the order their codes follow);
+# "packed", whether a program carries the field per run as data.
+
+
+def choice(default: str, names: tuple[str, ...]) -> Any:
+    """A field that takes one of `names` and changes the program's code (a static choice)."""
+    return dataclasses.field(default=default, metadata={"choices": names, "packed": False})
+
+
+def packed_choice(default: str, names: tuple[str, ...]) -> Any:
+    """A field that takes one of `names`, carried per run as its index (`choice_index`): runs that
+    differ in it can share a program, which then selects each run's by its code."""
+    return dataclasses.field(default=default, metadata={"choices": names, "packed": True})
+
+
+def packed_flag(default: bool) -> Any:
+    """A true/false choice carried per run as the flag itself."""
+    return dataclasses.field(default=default, metadata={"choices": (False, True), "packed": True})
+
+
+def packed_float(default: float) -> Any:
+    """A float that every program reads per run from its `Hyperparams` (a traced value, never a
+    constant of the code), so that a sweep of it is one program (`--set lr=0.1,0.03`,
+    `Hyperparams.grid`)."""
+    return dataclasses.field(default=default, metadata={"packed": True})
+
+
 @dataclasses.dataclass(frozen=True)
 class PPOConfig:
     """Everything that fixes one compiled PPO program (plus defaults for the sweepable floats).
@@ -153,19 +182,20 @@ class PPOConfig:
     """
 
     # The two design choices under study.
-    objective: str = "clip"
-    policy: str = "gaussian"
+    objective: str = packed_choice("clip", OBJECTIVES)
+    policy: str = packed_choice("gaussian", POLICIES)
     # Run length and batch shape.
     iterations: int = 100
     batch_size: int = 512
     num_envs: int | None = None
     epochs: int = 10
     minibatches: int = 16
-    # Sweepable floats (defaults for the `Hyperparams` pytree).
-    lr: float = 3e-4
-    clip_eps: float = 0.2
-    kl_beta: float = 3.0
-    entropy_coef: float = 0.0
+    # Sweepable floats (packed_float: defaults for the `Hyperparams` pytree; value_coef, value_clip_eps
+    # and reward_scale below are too).
+    lr: float = packed_float(3e-4)
+    clip_eps: float = packed_float(0.2)
+    kl_beta: float = packed_float(3.0)
+    entropy_coef: float = packed_float(0.0)
     # Returns and advantages.
     gamma: float = 0.99
     gae_lambda: float = 0.95
@@ -176,16 +206,16 @@ class PPOConfig:
     # moment: a minibatch is then whole unrolls (needs unroll_length dividing batch_size // num_envs).
     recompute_advantages: bool = False
     # One of ADVANTAGE_ESTIMATORS, for the value baseline (the batch-mean baseline ignores it).
-    advantage_estimator: str = "gae"
-    baseline: str = "value"
-    normalize_advantages: bool = True
+    advantage_estimator: str = choice("gae", ADVANTAGE_ESTIMATORS)
+    baseline: str = choice("value", BASELINES)
+    normalize_advantages: bool = packed_flag(True)
     # Record the metric advantage_hist: each iteration's z-scored advantages counted over fixed
     # bins (ppo_jax.core.advantage_histogram); off, the program computes everything else as on.
     advantage_histogram: bool = True
     # Losses and optimiser.
-    value_coef: float = 0.5
+    value_coef: float = packed_float(0.5)
     clip_value: bool = False
-    value_clip_eps: float = 0.2
+    value_clip_eps: float = packed_float(0.2)
     value_lr: float | None = None
     max_grad_norm: float | None = None
     anneal_lr: bool = False
@@ -193,16 +223,16 @@ class PPOConfig:
     # Normalisation of inputs and rewards.
     normalize_observations: bool = False
     obs_clip: float | None = 10.0  # None: no clip (Brax's running_statistics.normalize)
-    obs_stats_update: str = "after-sgd"  # one of OBS_STATS_UPDATES
-    reward_scaling: str = "none"
-    reward_scale: float = 1.0
+    obs_stats_update: str = choice("after-sgd", OBS_STATS_UPDATES)
+    reward_scaling: str = packed_choice("none", REWARD_SCALINGS)
+    reward_scale: float = packed_float(1.0)
     reward_clip: float = 10.0
     # Networks and policy parameterisation.
-    network: str = "mlp"
+    network: str = choice("mlp", NETWORKS)
     hidden_sizes: tuple[int, ...] = (64, 64)
     value_hidden_sizes: tuple[int, ...] | None = None  # None: the same as hidden_sizes
-    activation: str = "tanh"
-    kernel_init: str = "orthogonal"  # one of KERNEL_INITS
+    activation: str = choice("tanh", ACTIVATIONS)
+    kernel_init: str = choice("orthogonal", KERNEL_INITS)
     state_dependent_std: bool = False
     beta_bias_init: float = 0.0
     discrete_bins: int = 31
@@ -211,10 +241,10 @@ class PPOConfig:
     # action low + (high - low) (tanh(u) + 1) / 2 of the sample u (clip_actions is then moot), and
     # the std as exp(log_scale) or softplus(scale_raw) + 1e-3 (one of GAUSSIAN_SCALES).
     tanh_squash: bool = False
-    gaussian_scale: str = "exp"
+    gaussian_scale: str = choice("exp", GAUSSIAN_SCALES)
     # Episodes (None: the environment's own limit), and how a finished one restarts (RESET_MODES).
     max_episode_steps: int | None = None
-    reset_mode: str = "fresh"
+    reset_mode: str = choice("fresh", RESET_MODES)
     # Evaluation (ppo_jax.core.evaluation): one whole episode on each of `eval_envs` envs of its own per
     # seed (0: none), `num_evals` times per run (FIELD_HELP says when), with the family's
     # deterministic action unless told otherwise.
@@ -286,17 +316,9 @@ class PPOConfig:
     def validate(self) -> PPOConfig:
         """Raises ConfigError naming the first bad value; returns self when all are valid."""
         _check_types(self)
-        _choice("objective", self.objective, OBJECTIVES)
-        _choice("policy", self.policy, POLICIES)
-        _choice("network", self.network, NETWORKS)
-        _choice("reward_scaling", self.reward_scaling, REWARD_SCALINGS)
-        _choice("baseline", self.baseline, BASELINES)
-        _choice("activation", self.activation, ACTIVATIONS)
-        _choice("gaussian_scale", self.gaussian_scale, GAUSSIAN_SCALES)
-        _choice("advantage_estimator", self.advantage_estimator, ADVANTAGE_ESTIMATORS)
-        _choice("kernel_init", self.kernel_init, KERNEL_INITS)
-        _choice("reset_mode", self.reset_mode, RESET_MODES)
-        _choice("obs_stats_update", self.obs_stats_update, OBS_STATS_UPDATES)
+        for name, names in CHOICES_OF.items():
+            if names != (False, True):  # a flag's type check is its check
+                _choice(name, getattr(self, name), names)
         for name in ("iterations", "batch_size", "epochs", "minibatches", "discrete_bins"):
             _at_least(name, getattr(self, name), 1)
         if self.discrete_bins < 2:
@@ -362,6 +384,39 @@ class PPOConfig:
         return self
 
 
+# ---- what the declarations give -----------------------------------------------------------------
+
+# Each choice's names, in field order: a packed program carries a named choice as its index here.
+CHOICES_OF: dict[str, tuple[Any, ...]] = {
+    f.name: f.metadata["choices"] for f in dataclasses.fields(PPOConfig) if "choices" in f.metadata
+}
+# The floats a `Hyperparams` pytree carries and that `jax.vmap` may map over, in field order.
+SWEEPABLE = tuple(
+    f.name for f in dataclasses.fields(PPOConfig) if f.metadata.get("packed") and "choices" not in f.metadata
+)
+# The choices a packed program carries per run (each costs a select only where its runs differ in it).
+PACKED_CHOICES = tuple(
+    f.name for f in dataclasses.fields(PPOConfig) if f.metadata.get("packed") and "choices" in f.metadata
+)
+# Every field a program carries per run: configurations that differ only in these can share one.
+PACKED = SWEEPABLE + PACKED_CHOICES
+
+
+def choice_index(setting: str, value: Any) -> int:
+    """The code of `value` of the choice `setting` in a program (its place in `CHOICES_OF[setting]`);
+    ConfigError for a value the setting does not allow."""
+    names = CHOICES_OF[setting]
+    if value not in names:
+        raise ConfigError(f"{setting}={value!r} is not known; allowed: {', '.join(map(str, names))}")
+    return names.index(value)
+
+
+def is_choice(code: Any, setting: str, value: Any) -> Any:
+    """Whether a run's `code` of the choice `setting` (a `Hyperparams` field, traced or not) is
+    `value`: the one reader of the codes `choice_index` makes."""
+    return code == choice_index(setting, value)
+
+
 # The sweepable floats each objective's loss reads (the others it ignores; clip_eps also sets the
 # clip_fraction diagnostic under every objective).
 OBJECTIVE_READS: dict[str, tuple[str, ...]] = {
@@ -380,6 +435,11 @@ def unread_floats(config: PPOConfig) -> dict[str, str]:
         unread["kl_beta"] = f"objective={config.objective!r} does not read it"
     if "clip_eps" not in reads:
         unread["clip_eps"] = f"objective={config.objective!r} does not read it (only the clip_fraction metric does)"
+    if config.baseline != "value":
+        unread["value_coef"] = f"baseline={config.baseline!r} has no value loss"
+        unread["value_clip_eps"] = f"baseline={config.baseline!r} has no value loss"
+    elif not config.clip_value:
+        unread["value_clip_eps"] = "clip_value=false does not read it"
     if config.reward_scaling != "constant":
         unread["reward_scale"] = f"reward_scaling={config.reward_scaling!r} does not read it"
     return unread

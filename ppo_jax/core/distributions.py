@@ -35,7 +35,7 @@ import numpy as np
 
 from envs.spaces import Box, Discrete
 from ppo_jax.core.beta_sampling import beta_at_least_one
-from ppo_jax.core.config import CONTINUOUS_POLICIES, DISCRETE_POLICIES, POLICIES, ConfigError, PPOConfig
+from ppo_jax.core.config import CONTINUOUS_POLICIES, DISCRETE_POLICIES, POLICIES, ConfigError, PPOConfig, is_choice
 
 Params = dict[str, jax.Array]
 
@@ -88,6 +88,10 @@ class Gaussian(_OnDistrax):
     tanh_squash: bool = False
     scale: str = "exp"  # one of config.GAUSSIAN_SCALES
     name = "gaussian"
+
+    @classmethod
+    def make(cls, config: PPOConfig, space: Box) -> Gaussian:
+        return cls(space.low, space.high, config.clip_actions, config.tanh_squash, config.gaussian_scale)
 
     @property
     def scale_param(self) -> str:
@@ -151,6 +155,11 @@ class Beta:
     high: tuple[float, ...]
     name = "beta"
 
+    @classmethod
+    def make(cls, config: PPOConfig, space: Box) -> Beta:
+        del config
+        return cls(space.low, space.high)
+
     def param_shapes(self) -> dict[str, tuple[int, ...]]:
         d = len(self.low)
         return {"alpha_raw": (d,), "beta_raw": (d,)}
@@ -201,6 +210,11 @@ class Softmax(_OnDistrax):
     n: int
     name = "softmax"
 
+    @classmethod
+    def make(cls, config: PPOConfig, space: Discrete) -> Softmax:
+        del config
+        return cls(space.n)
+
     def param_shapes(self) -> dict[str, tuple[int, ...]]:
         return {"logits": (self.n,)}
 
@@ -234,6 +248,10 @@ class Discretized(_OnDistrax):
     bins: int
     name = "discretized"
 
+    @classmethod
+    def make(cls, config: PPOConfig, space: Box) -> Discretized:
+        return cls(space.low, space.high, config.discrete_bins)
+
     def param_shapes(self) -> dict[str, tuple[int, ...]]:
         return {"logits": (len(self.low), self.bins)}
 
@@ -260,10 +278,16 @@ class Discretized(_OnDistrax):
 
 Family = Gaussian | Beta | Softmax | Discretized
 
+_BY_NAME = {cls.name: cls for cls in (Gaussian, Beta, Softmax, Discretized)}
+if set(_BY_NAME) != set(POLICIES):
+    raise ImportError(f"the families ({', '.join(_BY_NAME)}) are not the policies ({', '.join(POLICIES)})")
+# Each of ppo_jax.core.config.POLICIES to its family's class (`make(config, action_space)` builds one).
+FAMILIES: dict[str, type[Family]] = {name: _BY_NAME[name] for name in POLICIES}
+
 
 @dataclasses.dataclass(frozen=True)
 class Chosen:
-    """The family that `code` names (a run's `Hyperparams.policy`, an index into POLICIES) among
+    """The family that `code` names (a run's `Hyperparams.policy`, its policy's `choice_index`) among
     `families`, in a program whose runs use several.
 
     Its parameters are the union of the families' (`union_shapes`); its sample is every family's
@@ -276,7 +300,7 @@ class Chosen:
 
     def select(self, values: Sequence[Any]) -> Any:
         """The run's family's of `values` (one pytree per family, of one structure)."""
-        chosen = [self.code == POLICIES.index(f.name) for f in self.families[:-1]]
+        chosen = [is_choice(self.code, "policy", f.name) for f in self.families[:-1]]
         return jax.tree_util.tree_map(lambda *v: jnp.select(chosen, v[:-1], v[-1]), *values)
 
     def param_shapes(self) -> dict[str, tuple[int, ...]]:
@@ -336,19 +360,12 @@ def make_family(config: PPOConfig, action_space: Box | Discrete) -> Family:
                 f"policy={name!r} cannot serve a discrete action space ({action_space}); "
                 f"allowed: {', '.join(DISCRETE_POLICIES)}"
             )
-        return Softmax(action_space.n)
-    if name not in CONTINUOUS_POLICIES:
+    elif name not in CONTINUOUS_POLICIES:
         raise ConfigError(
             f"policy={name!r} cannot serve a continuous action space ({action_space}); "
             f"allowed: {', '.join(CONTINUOUS_POLICIES)}"
         )
-    if name == "gaussian":
-        return Gaussian(
-            action_space.low, action_space.high, config.clip_actions, config.tanh_squash, config.gaussian_scale
-        )
-    if name == "beta":
-        return Beta(action_space.low, action_space.high)
-    return Discretized(action_space.low, action_space.high, config.discrete_bins)
+    return FAMILIES[name].make(config, action_space)
 
 
 def make_families(

@@ -1,10 +1,12 @@
 """The per-run values of a program (`Hyperparams`), a pytree `jax.vmap` maps over.
 
-They are the sweepable floats (lr, clip_eps, kl_beta, entropy_coef, reward_scale) and the choices
-that a packed program carries per run as data (ppo_jax.core.packing): the objective, the policy
-family, the reward-scaling scheme and advantage normalisation, as indices into `OBJECTIVES`,
-`POLICIES` and `REWARD_SCALINGS` and a flag. A program built for one configuration ignores the choices (its code
-is the config's, fixed at trace time); a packed one selects by them.
+Its fields are ppo_jax.core.config.PACKED, derived from PPOConfig's declarations: the sweepable
+floats (SWEEPABLE: lr, clip_eps, kl_beta, entropy_coef, value_coef, value_clip_eps, reward_scale)
+and the choices that a packed program carries per run as data (ppo_jax.core.packing): the
+objective, the policy family and the reward-scaling scheme as their codes (`choice_index`), and
+advantage normalisation as a flag. A program built for one configuration ignores the choices (its
+code is the config's, fixed at trace time); a packed one selects by them. The loss, the rollout and
+the optimiser read every packed value from here, never from the config.
 
 A `Hyperparams` holds either one run's values (every field a scalar) or a batch of runs' (every
 field an [n] array, one row per run), so that
@@ -16,8 +18,9 @@ trains four runs in one program, run i with lr[i] and the config's other values.
 `Hyperparams.grid(config, lr=[...], clip_eps=[...])` is the Cartesian product of several value
 lists as one such batch. Bad values are a one-line `ConfigError` before anything is traced, and so
 is a sweep of a float the config's training does not read (kl_beta under the clip objective,
-clip_eps under a KL penalty, reward_scale without constant reward scaling): its runs would all be
-one run. To give every grid point several seeds, see ppo_jax.run.grid.
+clip_eps under a KL penalty, reward_scale without constant reward scaling, value_coef without a
+value net): its runs would all be one run. To give every grid point several seeds, see
+ppo_jax.run.grid.
 """
 
 from __future__ import annotations
@@ -30,30 +33,27 @@ import jax.numpy as jnp
 import numpy as np
 
 from ppo_jax.core.config import (
-    OBJECTIVES,
-    POLICIES,
-    REWARD_SCALINGS,
+    CHOICES_OF,
+    PACKED,
+    PACKED_CHOICES,
     SWEEPABLE,
     ConfigError,
     PPOConfig,
+    choice_index,
     unread_floats,
 )
 
 _ALLOWED_VALUE = "a number, or a 1-d array of values (one per run)"
 
+# One jax.Array field per PACKED name: float32 for a float, int32 (its code) for a named choice,
+# bool for a flag.
+_Fields = NamedTuple("_Fields", [(name, jax.Array) for name in PACKED])
 
-class Hyperparams(NamedTuple):
+
+class Hyperparams(_Fields):
     """What the runs of one program may differ in (vmap over a batch of these)."""
 
-    lr: jax.Array
-    clip_eps: jax.Array
-    kl_beta: jax.Array
-    entropy_coef: jax.Array
-    reward_scale: jax.Array
-    objective: jax.Array  # int32: index into ppo_jax.core.config.OBJECTIVES
-    policy: jax.Array  # int32: index into ppo_jax.core.config.POLICIES
-    reward_scaling: jax.Array  # int32: index into ppo_jax.core.config.REWARD_SCALINGS
-    normalize_advantages: jax.Array  # bool
+    __slots__ = ()
 
     @classmethod
     def from_config(cls, config: PPOConfig, **changes: Any) -> Hyperparams:
@@ -92,11 +92,12 @@ class Hyperparams(NamedTuple):
         `values` maps field names to 1-d value lists (swept) or numbers (held fixed); fields not
         given take the config's value. Every field of the result is [n] with n the product of the
         lists' lengths (1 when no list is given). Rows run through the swept fields in the order
-        of `SWEEPABLE` (lr, clip_eps, kl_beta, entropy_coef, reward_scale), whatever the keyword
-        order, the last swept field varying fastest (as `itertools.product`): row i takes field
-        k's value `np.unravel_index(i, lengths)[k]`. E.g. `grid(config, clip_eps=[0.1, 0.2],
-        lr=[1e-3, 3e-4, 1e-4])` gives lr = [1e-3, 1e-3, 3e-4, 3e-4, 1e-4, 1e-4] and
-        clip_eps = [0.1, 0.2, 0.1, 0.2, 0.1, 0.2]. Raises ConfigError as `from_config` does."""
+        of `SWEEPABLE` (lr, clip_eps, kl_beta, entropy_coef, value_coef, value_clip_eps,
+        reward_scale), whatever the keyword order, the last swept field varying fastest (as
+        `itertools.product`): row i takes field k's value `np.unravel_index(i, lengths)[k]`.
+        E.g. `grid(config, clip_eps=[0.1, 0.2], lr=[1e-3, 3e-4, 1e-4])` gives
+        lr = [1e-3, 1e-3, 3e-4, 3e-4, 1e-4, 1e-4] and clip_eps = [0.1, 0.2, 0.1, 0.2, 0.1, 0.2].
+        Raises ConfigError as `from_config` does."""
         _check_names(values)
         given = {name: _as_values(name, values[name]) for name in SWEEPABLE if name in values}
         swept = [name for name, v in given.items() if v.ndim == 1]
@@ -107,13 +108,14 @@ class Hyperparams(NamedTuple):
 
 
 def _choices(config: PPOConfig) -> dict[str, jax.Array]:
-    """The config's per-run choices as the codes a packed program selects by."""
-    return {
-        "objective": jnp.asarray(OBJECTIVES.index(config.objective), jnp.int32),
-        "policy": jnp.asarray(POLICIES.index(config.policy), jnp.int32),
-        "reward_scaling": jnp.asarray(REWARD_SCALINGS.index(config.reward_scaling), jnp.int32),
-        "normalize_advantages": jnp.asarray(config.normalize_advantages, bool),
-    }
+    """The config's per-run choices as the codes a packed program selects by: a flag as itself, a
+    named choice as its `choice_index`."""
+    codes = {}
+    for name in PACKED_CHOICES:
+        value = getattr(config, name)
+        flag = CHOICES_OF[name] == (False, True)
+        codes[name] = jnp.asarray(value, bool) if flag else jnp.asarray(choice_index(name, value), jnp.int32)
+    return codes
 
 
 def _check_read(config: PPOConfig, swept: dict[str, jax.Array]) -> None:

@@ -5,8 +5,9 @@ With r = pi_theta(a|s) / pi_old(a|s) and advantages A:
 - `kl-forward`: E[r A] - beta KL(pi_old || pi_theta)
 - `kl-reverse`: E[r A] - beta KL(pi_theta || pi_old)
 - `none`:       E[r A]
-The KL terms are the closed-form per-state KLs averaged over the minibatch's states. `OBJECTIVES`
-maps each name to its function, so a static choice in the config selects code at trace time.
+The KL terms are the closed-form per-state KLs averaged over the minibatch's states. `SURROGATES`
+maps each of ppo_jax.core.config.OBJECTIVES to its function (checked at import: every name has
+one), so a static choice in the config selects code at trace time.
 """
 
 from __future__ import annotations
@@ -16,6 +17,8 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+
+from ppo_jax.core.config import OBJECTIVES
 
 
 class SurrogateInputs(NamedTuple):
@@ -48,17 +51,22 @@ def _unregularised(x: SurrogateInputs, clip_eps: jax.Array, kl_beta: jax.Array) 
     return -jnp.mean(jnp.exp(x.log_ratio) * x.advantages)
 
 
-OBJECTIVES: dict[str, Callable[[SurrogateInputs, jax.Array, jax.Array], jax.Array]] = {
+Surrogate = Callable[[SurrogateInputs, jax.Array, jax.Array], jax.Array]
+
+_BY_NAME: dict[str, Surrogate] = {
     "clip": _clip,
     "kl-forward": _kl_forward,
     "kl-reverse": _kl_reverse,
     "none": _unregularised,
 }
+if set(_BY_NAME) != set(OBJECTIVES):
+    raise ImportError(f"the surrogates ({', '.join(_BY_NAME)}) are not the objectives ({', '.join(OBJECTIVES)})")
+SURROGATES: dict[str, Surrogate] = {name: _BY_NAME[name] for name in OBJECTIVES}
 
 
 def surrogate_loss(objective: str, inputs: SurrogateInputs, clip_eps: jax.Array, kl_beta: jax.Array) -> jax.Array:
     """The negated surrogate objective `objective` (a static string) of one minibatch."""
-    return OBJECTIVES[objective](inputs, clip_eps, kl_beta)
+    return SURROGATES[objective](inputs, clip_eps, kl_beta)
 
 
 def clip_fraction(log_ratio: jax.Array, clip_eps: jax.Array) -> jax.Array:

@@ -2,7 +2,8 @@
 
 Runs that differ only in values that change no array shape of the state they share can run side
 by side under `jax.vmap` in one program ("packed"): the floats of `Hyperparams` (SWEEPABLE), the
-objective, the policy family, the reward-scaling scheme and advantage normalisation (PACKED). Each
+objective, the policy family, the reward-scaling scheme and advantage normalisation (PACKED, the
+fields PPOConfig declares packed: ppo_jax.core.config). Each
 run carries its values as data (`Hyperparams`); the program is built for the set of choices its
 runs use (`Packing`), and where a set has one member the code is that choice's, fixed at trace
 time, exactly as for a lone configuration. Where it has several families, every run holds the union
@@ -21,41 +22,48 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Sequence
 
-from ppo_jax.core.config import OBJECTIVES, POLICIES, REWARD_SCALINGS, SWEEPABLE, PPOConfig
+from ppo_jax.core.config import CHOICES_OF, PACKED, PACKED_CHOICES, PPOConfig
 
-# The config fields a packed program carries per run. The floats enter through Hyperparams in
-# every program; the choices only cost a select where a program serves more than one of them.
-CHOICES = ("objective", "policy", "reward_scaling", "normalize_advantages")
-PACKED = SWEEPABLE + CHOICES
-
+# The config fields a packed program carries per run (PACKED). The floats enter through
+# Hyperparams in every program; the choices only cost a select where a program serves more than
+# one of them.
 _DEFAULTS = {name: getattr(PPOConfig(), name) for name in PACKED}
+
+
+def _serves(setting: str) -> dataclasses.Field:
+    """A field of Packing: the values of the packed choice `setting` that a program serves."""
+    return dataclasses.field(metadata={"setting": setting})
 
 
 @dataclasses.dataclass(frozen=True)
 class Packing:
-    """The choices one program serves (each in a fixed order, so that equal sets trace equally)."""
+    """The choices one program serves, each in the order of its names (CHOICES_OF), so that equal
+    sets trace equally."""
 
-    objectives: tuple[str, ...]
-    policies: tuple[str, ...]
-    reward_scalings: tuple[str, ...]
-    normalize_advantages: tuple[bool, ...]
+    objectives: tuple[str, ...] = _serves("objective")
+    policies: tuple[str, ...] = _serves("policy")
+    reward_scalings: tuple[str, ...] = _serves("reward_scaling")
+    normalize_advantages: tuple[bool, ...] = _serves("normalize_advantages")
 
     @classmethod
     def of(cls, configs: Sequence[PPOConfig]) -> Packing:
         """The choices the `configs` (which must share a `program_key`) use."""
-        used = lambda name: {getattr(c, name) for c in configs}  # noqa: E731
-        return cls(
-            objectives=tuple(o for o in OBJECTIVES if o in used("objective")),
-            policies=tuple(p for p in POLICIES if p in used("policy")),
-            reward_scalings=tuple(r for r in REWARD_SCALINGS if r in used("reward_scaling")),
-            normalize_advantages=tuple(b for b in (False, True) if b in used("normalize_advantages")),
-        )
+        served = {}
+        for field in dataclasses.fields(cls):
+            setting = field.metadata["setting"]
+            used = {getattr(c, setting) for c in configs}
+            served[field.name] = tuple(v for v in CHOICES_OF[setting] if v in used)
+        return cls(**served)
 
     @property
     def packed(self) -> bool:
         """Whether the program selects between choices at run time (more than one of any kind)."""
-        choices = (self.objectives, self.policies, self.reward_scalings, self.normalize_advantages)
-        return max(len(c) for c in choices) > 1
+        return max(len(getattr(self, f.name)) for f in dataclasses.fields(self)) > 1
+
+
+# Packing names its sets for their readers (packing.objectives, ...); they must be the packed choices.
+if sorted(f.metadata["setting"] for f in dataclasses.fields(Packing)) != sorted(PACKED_CHOICES):
+    raise ImportError(f"Packing's fields do not serve the packed choices {', '.join(PACKED_CHOICES)}")
 
 
 def program_key(config: PPOConfig) -> PPOConfig:

@@ -20,7 +20,7 @@ import jax.numpy as jnp
 from envs.base import State
 from ppo_jax.core import distributions as D
 from ppo_jax.core.acting import decide, normalized
-from ppo_jax.core.config import REWARD_SCALINGS, PPOConfig
+from ppo_jax.core.config import PPOConfig, is_choice
 from ppo_jax.core.hyperparams import Hyperparams
 from ppo_jax.core.normalization import ReturnScaler, RunningStats, scale_by_return_std
 from ppo_jax.core.scan import scan
@@ -115,7 +115,7 @@ def scaled_reward(
         return next(iter(outcomes.values()))
     # The scaler state is selected too, so that a run not scaling by the return's std keeps the
     # untouched scaler it would have alone.
-    chosen = [hp.reward_scaling == REWARD_SCALINGS.index(s) for s in reward_scalings]
+    chosen = [is_choice(hp.reward_scaling, "reward_scaling", s) for s in reward_scalings]
     return jax.tree_util.tree_map(
         lambda *options: jnp.select(chosen[:-1], options[:-1], options[-1]), *outcomes.values()
     )

@@ -37,7 +37,7 @@ from ppo_jax.core.acting import normalized
 from ppo_jax.core.advantage_histogram import METRIC as ADVANTAGE_HIST
 from ppo_jax.core.advantage_modes import AdvantageMode, advantage_mode
 from ppo_jax.core.advantages import normalize
-from ppo_jax.core.config import OBJECTIVES, PPOConfig
+from ppo_jax.core.config import PPOConfig, is_choice
 from ppo_jax.core.hyperparams import Hyperparams
 from ppo_jax.core.networks import Networks, make_networks
 from ppo_jax.core.normalization import ReturnScaler, RunningStats, init_return_scaler, init_stats, update_stats
@@ -182,6 +182,9 @@ class Trainer:
         return {name: x.reshape((-1,) + tuple(shapes[name]))[0] for name, x in dist_params.items()}
 
     def _loss(self, params: Any, mb: dict[str, Any], hp: Hyperparams):
+        """(loss, metrics) of one minibatch. Every coefficient comes from the run's packed values
+        `hp` (clip_eps, kl_beta, entropy_coef, value_coef, value_clip_eps); the config gives only
+        what fixes the code (clip_value), and the program the objectives and families it serves."""
         config, family = self.config, self._family(hp)
         new = self._policy_at(params["policy"], mb["obs"])
         log_ratio = family.log_prob(new, mb["sample"]) - mb["log_prob"]
@@ -199,8 +202,8 @@ class Trainer:
         loss = policy_loss - hp.entropy_coef * entropy
         v_loss = jnp.zeros(())
         if values is not None:
-            v_loss = value_loss(values, mb.get("values", values), returns, config.clip_value, config.value_clip_eps)
-            loss = loss + config.value_coef * v_loss
+            v_loss = value_loss(values, mb.get("values", values), returns, config.clip_value, hp.value_clip_eps)
+            loss = loss + hp.value_coef * v_loss
         aux = {
             "policy_loss": policy_loss,
             "value_loss": v_loss,
@@ -223,7 +226,7 @@ class Trainer:
             return losses[0]
         # A select, not lax.switch: under vmap a switch on per-run data becomes one anyway, and
         # the unselected losses get zero cotangents, so each run's gradient is its objective's.
-        chosen = [hp.objective == OBJECTIVES.index(o) for o in objectives[:-1]]
+        chosen = [is_choice(hp.objective, "objective", o) for o in objectives[:-1]]
         return jnp.select(chosen, losses[:-1], losses[-1])
 
     def _update(

@@ -35,7 +35,7 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
-from ppo_jax.core.config import ConfigError
+from ppo_jax.core.config import CHOICES_OF, ConfigError
 
 CONFIG = "config.json"
 SUMMARY = "summary.json"
@@ -234,9 +234,8 @@ def _is_sub_run(entry: Path) -> bool:
     """A run folder of one configuration of a several-configuration run: named as `sub_run_name`
     names them, with a config.json and nothing a run does not write. (A folder of runs named
     otherwise, such as runs/, is no one run: --overwrite must not replace it whole.)"""
-    from ppo_jax.core.config import OBJECTIVES, POLICIES
-
-    named = re.fullmatch(rf"({'|'.join(OBJECTIVES)})_({'|'.join(POLICIES)})(_\w+=[^/]+)*", entry.name)
+    objectives, policies = ("|".join(CHOICES_OF[name]) for name in ("objective", "policy"))
+    named = re.fullmatch(rf"({objectives})_({policies})(_\w+=[^/]+)*", entry.name)
     return bool(named) and entry.is_dir() and (entry / CONFIG).is_file() and all(map(_is_run_entry, entry.iterdir()))
 
 
