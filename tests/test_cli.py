@@ -224,6 +224,18 @@ def test_plan_applies_sets_and_choices(tmp_path):
     assert p.env.num_actions == 7 and p.seeds == (5, 6, 7) and p.out == tmp_path
 
 
+def test_a_sweep_of_the_value_coefficient_packs_and_is_refused_without_a_value_loss():
+    from ppo_jax.core.config import ConfigError
+    from ppo_jax.core.packing import group
+
+    p = plan(SP + ["--set", "network=mlp", "--set", "baseline=value", "--set", "value_coef=0.5,1"])
+    assert [c.value_coef for c in p.configs] == [0.5, 1.0] and group(p.configs) == [[0, 1]]
+    with pytest.raises(ConfigError) as err:
+        plan(SP + ["--set", "value_coef=0.5,1"])
+    message = str(err.value)
+    assert "\n" not in message and "value_coef" in message and "no value loss" in message, message
+
+
 def test_plan_parses_the_gaussian_options():
     p = plan(SP + ["--set", "tanh_squash=true", "--set", "gaussian_scale=softplus"])
     assert p.configs[0].tanh_squash is True and p.configs[0].gaussian_scale == "softplus"

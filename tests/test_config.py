@@ -4,13 +4,14 @@ prints. Nothing here compiles."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ppo_jax.core.config import ConfigError, PPOConfig, _describe, describe_fields
+from ppo_jax.core.config import CHOICES_OF, ConfigError, PPOConfig, _describe, describe_fields
 
 
 def test_numpy_and_jax_scalars_become_the_python_values_they_hold():
@@ -72,3 +73,63 @@ def test_types_read_as_english():
     assert described["value_hidden_sizes"] == "a comma-separated list of integers >= 1, e.g. 256,256, or none"
     assert described["lr"] == "a number" and described["num_envs"] == "an integer or none"
     assert _describe(tuple[float, ...]) == "a comma-separated list of numbers"
+
+
+def test_the_lists_of_settings_derive_from_the_fields_declarations():
+    from ppo_jax.core import config as C
+    from ppo_jax.core import packing
+
+    fields = dataclasses.fields(PPOConfig)
+    floats = [f.name for f in fields if f.metadata.get("packed") and "choices" not in f.metadata]
+    assert list(C.SWEEPABLE) == floats
+    assert {"lr", "clip_eps", "kl_beta", "entropy_coef", "value_coef", "reward_scale"} <= set(C.SWEEPABLE)
+    assert C.PACKED == C.SWEEPABLE + C.PACKED_CHOICES and packing.PACKED is C.PACKED
+    assert set(C.PACKED_CHOICES) == {"objective", "policy", "reward_scaling", "normalize_advantages"}
+    assert C.CHOICES_OF["objective"] is C.OBJECTIVES and C.CHOICES_OF["policy"] is C.POLICIES
+    assert C.CHOICES_OF["reward_scaling"] is C.REWARD_SCALINGS and C.CHOICES_OF["network"] is C.NETWORKS
+    # Packing serves exactly the packed choices, each in its names' order.
+    served = [f.metadata["setting"] for f in dataclasses.fields(packing.Packing)]
+    assert sorted(served) == sorted(C.PACKED_CHOICES)
+
+
+@pytest.mark.parametrize("name", list(CHOICES_OF))
+def test_every_choice_is_validated_from_its_declared_names(name):
+    names = CHOICES_OF[name]
+    if names == (False, True):
+        with pytest.raises(ConfigError, match=f"{name}=.*wrong type"):
+            PPOConfig().replace(**{name: "maybe"}).validate()
+        return
+    with pytest.raises(ConfigError) as err:
+        PPOConfig().replace(**{name: "no-such-name"}).validate()
+    message = str(err.value)
+    assert "\n" not in message and message.startswith(f"{name}='no-such-name' is not known; allowed: ")
+    assert message.endswith(", ".join(names))
+
+
+def test_a_choice_and_its_code_are_one_pair():
+    from ppo_jax.core.config import choice_index, is_choice
+
+    for name, names in CHOICES_OF.items():
+        for value in names:
+            code = choice_index(name, value)
+            assert names[code] == value and is_choice(code, name, value)
+            assert not any(is_choice(code, name, other) for other in names if other != value)
+    codes = np.array([choice_index("objective", o) for o in ("kl-reverse", "clip")], np.int32)
+    assert is_choice(codes, "objective", "clip").tolist() == [False, True]
+    with pytest.raises(ConfigError, match="objective='ppo' is not known; allowed: clip, kl-forward"):
+        choice_index("objective", "ppo")
+
+
+@pytest.mark.parametrize(
+    "changes, unread",
+    [
+        (dict(network="tabular", baseline="batch-mean"), {"value_coef", "value_clip_eps"}),
+        (dict(baseline="value", clip_value=False), {"value_clip_eps"}),
+        (dict(baseline="value", clip_value=True), set()),
+    ],
+)
+def test_the_value_coefficients_are_unread_without_a_value_loss(changes, unread):
+    from ppo_jax.core.config import unread_floats
+
+    found = unread_floats(PPOConfig(reward_scaling="constant").replace(**changes))
+    assert {"value_coef", "value_clip_eps"} & set(found) == unread

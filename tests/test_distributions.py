@@ -545,7 +545,7 @@ def test_make_family_types():
 
 
 def test_chosen_acts_as_the_family_its_code_names_and_gives_the_others_zero_gradients():
-    from ppo_jax.core.config import POLICIES
+    from ppo_jax.core.config import choice_index
 
     space = Box((-1.5, -1.0), (1.5, 2.0))
     families = D.make_families(
@@ -559,7 +559,7 @@ def test_chosen_acts_as_the_family_its_code_names_and_gives_the_others_zero_grad
     key = jax.random.key(4)
     for family in families:
         own = set(family.param_shapes())
-        chosen = D.chosen(families, jnp.int32(POLICIES.index(family.name)))
+        chosen = D.chosen(families, jnp.int32(choice_index("policy", family.name)))
         sample = chosen.sample(p, key)
         assert sorted(sample) == ["beta", "discretized", "gaussian"]
         np.testing.assert_array_equal(sample[family.name], family.sample(p, key))  # the key it draws with alone
@@ -587,3 +587,13 @@ def test_chosen_acts_as_the_family_its_code_names_and_gives_the_others_zero_grad
     assert D.chosen(families[:1], None) is families[0]  # one family: fixed at trace time
     with pytest.raises(ValueError, match="needs each run's code"):
         D.chosen(families, None)
+
+
+def test_every_policy_of_the_config_has_its_family_in_its_order():
+    from ppo_jax.core.config import CONTINUOUS_POLICIES, POLICIES
+
+    assert tuple(D.FAMILIES) == POLICIES
+    box = Box((-1.0,), (1.0,))
+    for name in CONTINUOUS_POLICIES:
+        family = D.make_family(PPOConfig(policy=name), box)
+        assert type(family) is D.FAMILIES[name] and family.name == name

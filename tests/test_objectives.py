@@ -211,3 +211,9 @@ def test_value_loss_clipped():
     # pessimistic max with the unclipped 0.25, 1.0, 1.0, 0.09: 0.25, 1.69, 1.0, 0.09 -> mean 0.7575 -> times 0.5
     got = float(O.value_loss(jnp.asarray(VALUES), jnp.asarray(OLD_VALUES), jnp.asarray(RETURNS), True, 0.2))
     assert got == pytest.approx(0.37875, rel=1e-6)
+
+
+def test_every_objective_of_the_config_has_its_surrogate_in_its_order():
+    from ppo_jax.core.config import OBJECTIVES
+
+    assert tuple(O.SURROGATES) == OBJECTIVES

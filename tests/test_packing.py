@@ -434,8 +434,7 @@ def test_run_packed_refuses_configurations_that_cannot_share_a_program():
 
 
 def test_packed_hyperparams_carry_each_configurations_values_once_per_seed():
-    from ppo_jax.core.config import OBJECTIVES as ALL_OBJECTIVES
-    from ppo_jax.core.config import POLICIES, REWARD_SCALINGS
+    from ppo_jax.core.config import choice_index
     from ppo_jax.run.packed import packed_hparams
 
     _, base = SETUPS["discrete"]()
@@ -444,9 +443,10 @@ def test_packed_hyperparams_carry_each_configurations_values_once_per_seed():
     hp = packed_hparams(configs, [[0, 1, 2], [7], [8]])
     np.testing.assert_allclose(np.asarray(hp.lr), [0.1, 0.1, 0.1, 0.02, 0.02], rtol=1e-6)
     np.testing.assert_allclose(np.asarray(hp.reward_scale), [1.0, 1.0, 1.0, 5.0, 5.0])
-    assert np.asarray(hp.objective).tolist() == [0, 0, 0] + [ALL_OBJECTIVES.index("kl-reverse")] * 2
-    assert np.asarray(hp.policy).tolist() == [POLICIES.index("softmax")] * 4 + [POLICIES.index("gaussian")]
-    assert np.asarray(hp.reward_scaling).tolist() == [0, 0, 0] + [REWARD_SCALINGS.index("constant")] * 2
+    assert np.asarray(hp.objective).tolist() == [0, 0, 0] + [choice_index("objective", "kl-reverse")] * 2
+    softmax, gaussian = (choice_index("policy", p) for p in ("softmax", "gaussian"))
+    assert np.asarray(hp.policy).tolist() == [softmax] * 4 + [gaussian]
+    assert np.asarray(hp.reward_scaling).tolist() == [0, 0, 0] + [choice_index("reward_scaling", "constant")] * 2
     assert np.asarray(hp.normalize_advantages).tolist() == [True] * 5
 
 

@@ -181,7 +181,7 @@ def plan_train(args: argparse.Namespace) -> TrainPlan:
             if key in sweeps:
                 raise ConfigError(
                     f"--set {key}={','.join(f'{v:g}' for v in sweeps[key])} sweeps a value the {objective} runs do not "
-                    f"read ({reason}); allowed: one value, or objectives that read it"
+                    f"read ({reason}); allowed: one value, or runs that read it"
                 )
     configs = []
     for policy in policies:
