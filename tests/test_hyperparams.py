@@ -11,15 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ppo_jax.core.config import (
-    CHOICES_OF,
-    PACKED,
-    PACKED_CHOICES,
-    SWEEPABLE,
-    ConfigError,
-    PPOConfig,
-    choice_index,
-)
+from ppo_jax.core.config import CHOICES_OF, PACKED, PACKED_CHOICES, SWEEPABLE, ConfigError, PPOConfig, choice_index
 from ppo_jax.core.hyperparams import Hyperparams
 
 

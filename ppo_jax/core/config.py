@@ -425,6 +425,8 @@ OBJECTIVE_READS: dict[str, tuple[str, ...]] = {
     "kl-reverse": ("kl_beta",),
     "none": (),
 }
+if set(OBJECTIVE_READS) != set(OBJECTIVES):
+    raise ImportError(f"OBJECTIVE_READS names {', '.join(OBJECTIVE_READS)}, not the objectives {', '.join(OBJECTIVES)}")
 
 
 def unread_floats(config: PPOConfig) -> dict[str, str]:

@@ -15,7 +15,9 @@ action is a = f(u) = l + (r - l) (tanh(u) + 1) / 2, and log-prob and entropy are
 density of u less log|da/du|), while the sample, and so the PPO ratio and the KL, stay in u.
 Beta: a = l + (r - l) x with x ~ Beta(alpha, beta), alpha = softplus(alpha_raw) + 1 (likewise beta).
 Its log-prob clips x into [BETA_EPS, 1 - BETA_EPS] so that actions on the bounds stay finite.
-`kl(p, q)` is KL(p || q) in closed form (distrax): summed over action dimensions.
+`kl(p, q)` is KL(p || q) in closed form (distrax): summed over action dimensions. `FAMILIES` maps
+each of ppo_jax.core.config.POLICIES to its class (checked at import: every name has one), whose
+`make(config, action_space)` builds it; `make_family` picks the config's.
 
 A program whose runs use several families (ppo_jax.core.packing) acts through `Chosen`: the union of
 their parameters (the names are disjoint), every family's own sample, and each value the run's

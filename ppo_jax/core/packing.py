@@ -3,10 +3,10 @@
 Runs that differ only in values that change no array shape of the state they share can run side
 by side under `jax.vmap` in one program ("packed"): the floats of `Hyperparams` (SWEEPABLE), the
 objective, the policy family, the reward-scaling scheme and advantage normalisation (PACKED, the
-fields PPOConfig declares packed: ppo_jax.core.config). Each
-run carries its values as data (`Hyperparams`); the program is built for the set of choices its
-runs use (`Packing`), and where a set has one member the code is that choice's, fixed at trace
-time, exactly as for a lone configuration. Where it has several families, every run holds the union
+fields PPOConfig declares packed: ppo_jax.core.config). Each run carries its values as data
+(`Hyperparams`); the program is built for the set of choices its runs use (`Packing`), and where a
+set has one member the code is that choice's, fixed at trace time, exactly as for a lone
+configuration. Where it has several families, every run holds the union
 of their parameters (one torso, every family's heads) and acts, learns and is evaluated as its own
 family (ppo_jax.core.distributions.Chosen). Everything else (network sizes, envs per seed, the run
 length, a family's own options, ...) changes shapes or code and forces a program of its own.
@@ -24,9 +24,8 @@ from collections.abc import Sequence
 
 from ppo_jax.core.config import CHOICES_OF, PACKED, PACKED_CHOICES, PPOConfig
 
-# The config fields a packed program carries per run (PACKED). The floats enter through
-# Hyperparams in every program; the choices only cost a select where a program serves more than
-# one of them.
+# The floats of PACKED enter through Hyperparams in every program; the choices only cost a select
+# where a program serves more than one of them.
 _DEFAULTS = {name: getattr(PPOConfig(), name) for name in PACKED}
 
 
