@@ -21,9 +21,9 @@ POLICY_COLORS = {"gaussian": "#d62728", "beta": "#2ca02c", "discretized": "#9467
 
 
 def pyplot():
-    from ppo_jax.io.plotting import _pyplot
+    from ppo_jax.io.plotting import pyplot
 
-    return _pyplot()
+    return pyplot()
 
 
 def save(fig: Any, path: Path) -> Path:

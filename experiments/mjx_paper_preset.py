@@ -60,6 +60,7 @@ def main(argv=None) -> int:
     from ppo_jax.io.atomic import write_json
     from ppo_jax.io.results import final_return, with_bin_edges
     from ppo_jax.io.stats import mean_ci
+    from ppo_jax.run.options import RunOptions
     from ppo_jax.run.runner import run_seeds
     from ppo_jax.run.runtime import configure_runtime
 
@@ -95,7 +96,8 @@ def main(argv=None) -> int:
 
         if received:
             break
-        result = run_seeds(config, env, range(args.seeds), progress=progress, should_stop=lambda: bool(received))
+        options = RunOptions(progress=progress, should_stop=lambda: bool(received))
+        result = run_seeds(config, env, range(args.seeds), options=options)
         wall = time.perf_counter() - start
         final = final_return(result.metrics, FINAL_WINDOW)
         row = {

@@ -199,6 +199,7 @@ def main(argv: list[str] | None = None) -> int:
     """`python -m experiments.precompile SPEC`: compile the program SPEC describes (see `start`)."""
     from experiments.sweep import Configuration, Program, _run_program
     from ppo_jax.core.config import ConfigError
+    from ppo_jax.run.options import RunOptions
     from ppo_jax.run.runtime import configure_runtime
 
     args = sys.argv[1:] if argv is None else argv
@@ -218,9 +219,7 @@ def main(argv: list[str] | None = None) -> int:
             lambda: False,
             out,
             spec["checkpoints_per_run"],
-            compile_only=True,
-            clean_lowering=True,
-            executables=Path(spec["executables"]),
+            RunOptions(compile_only=True, clean_lowering=True, executables=Path(spec["executables"])),
         )
     except ConfigError as err:
         print(f"ppo-jax: {err}", file=sys.stderr)

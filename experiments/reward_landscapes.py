@@ -171,7 +171,7 @@ def evaluate(program: Any, keys: Any, actions: np.ndarray, chunk: int, centre: n
 
 
 def mjx_landscape(c: Configuration, log) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-    from ppo_jax.run.runner import seed_keys
+    from ppo_jax.run.starts import seed_keys
 
     env = c.make_env()
     centre, half = box(env)

@@ -116,8 +116,8 @@ def one_iteration(configuration: Configuration):
 def run(sweep: Sweep, log=print) -> SweepResult:
     import jax
 
-    from ppo_jax.run.runner import seed_keys
     from ppo_jax.run.runtime import device_description
+    from ppo_jax.run.starts import seed_keys
 
     start = time.perf_counter()
     metrics, timing = {}, {}

@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from ppo_jax.core.config import PPOConfig
+from ppo_jax.run.options import RunOptions
 
 SWEEP_VERSION = 1
 PROGRESS_SECONDS = 30.0
@@ -334,8 +335,10 @@ def run_sweep(
             stop,
             out,
             checkpoints_per_run,
-            clean_lowering=precompiled is not None,  # lowered as its compile process lowered it
-            executables=compiled.executables(index) if precompiled is not None and precompiled["ok"] else None,
+            RunOptions(  # lowered as its compile process lowered it, loaded from what it wrote
+                clean_lowering=precompiled is not None,
+                executables=compiled.executables(index) if precompiled is not None and precompiled["ok"] else None,
+            ),
         )
         if part is None:
             return None
@@ -471,25 +474,26 @@ def _run_program(
     should_stop: Callable[[], bool],
     out: Path | None = None,
     checkpoints_per_run: int | None = None,
-    compile_only: bool = False,
-    clean_lowering: bool = False,
-    executables: Path | None = None,
+    compiling: RunOptions | None = None,
 ) -> tuple[dict[str, dict[str, np.ndarray]], dict[str, dict[str, Any]]] | None:
     """One program through run_packed; its metrics and timing split back per configuration (None if it
-    was stopped before its first iteration). `compile_only`: its programs compiled, nothing run
-    (experiments.precompile), None. `clean_lowering`: lowered as a compile process lowers them
-    (ppo_jax.run.lowering), so that the run finds what those processes compiled. `executables`: the
-    folder its compile process wrote its compiled programs to (written there with compile_only)."""
+    was stopped before its first iteration). `compiling`: how its programs compile (RunOptions'
+    compile_only, clean_lowering and executables; its progress, checkpoints and stopping are this
+    function's): with compile_only, its programs compiled, nothing run (experiments.precompile), None;
+    clean_lowering: lowered as a compile process lowers them (ppo_jax.run.lowering), so that the run
+    finds what those processes compiled; executables: the folder its compile process wrote its
+    compiled programs to (written there with compile_only)."""
     from envs.registry import make
     from ppo_jax.run import checkpoint as ckpt
+    from ppo_jax.run.options import CheckpointPlan, chunk_length
     from ppo_jax.run.packed import run_packed
-    from ppo_jax.run.runner import CheckpointPlan, chunk_length
 
     env = make(program.env_name, **program.env_params)
     label = ", ".join(c.name for c in program.configurations)
     if len(label) > 70:
         label = f"{program.configurations[0].name} .. {program.configurations[-1].name}"
     config = program.config
+    compiling = RunOptions() if compiling is None else compiling
     last_line = [time.perf_counter()]
 
     def progress(done: int, chunk: dict | None) -> None:
@@ -519,21 +523,16 @@ def _run_program(
             chunk = chunk_length(config.iterations)
             every = chunk * max(1, round(config.iterations / checkpoints_per_run / chunk))
         checkpoints = CheckpointPlan(folder, program.record(), every, keep=1, resume=resume)
-        if resume and not compile_only:
+        if resume and not compiling.compile_only:
             log(f"  [{index + 1}/{count}] {program.id}: resuming from its newest checkpoint")
     results = run_packed(
         [c.config for c in program.configurations],
         env,
         [c.seeds for c in program.configurations],
-        progress=progress,
+        dataclasses.replace(compiling, progress=progress, should_stop=should_stop, checkpoints=checkpoints),
         setup=_setup_for(program, env),
-        should_stop=should_stop,
-        checkpoints=checkpoints,
-        compile_only=compile_only,
-        clean_lowering=clean_lowering,
-        executables=executables,
     )
-    if compile_only:
+    if compiling.compile_only:
         return None
     if results[0].done == 0:  # stopped while compiling: nothing to report or keep
         log(f"  [{index + 1}/{count}] {label}: stopped before its first iteration")

@@ -5,6 +5,11 @@
     config = envs.get_spec("discrete-bandit").default_config().replace(objective="kl-reverse")
     result = ppo_jax.run_seeds(config, env, seeds=range(20))   # ppo-jax train's program: its runs bit for bit
     result.metrics["p_optimal"]                                # [20 seeds, 50 iterations]
+    shown = ppo_jax.RunOptions(chunk=10, progress=lambda done, metrics: print(done))  # how the host runs it
+    result = ppo_jax.run_seeds(config, env, range(20), options=shown)   # the same runs; prints 0, 10, ..., 50
+
+`RunOptions` (progress, chunks, checkpoints, stopping, devices) changes how the host drives the
+program, not what it computes.
 
 `make_train(config, env)` is the pure function underneath, `train(key) -> (state, metrics)`:
 `jax.jit(jax.vmap(train))(seed_keys(range(20)))` is a program of its own, which rounds otherwise
@@ -28,10 +33,12 @@ _EXPORTS = {
     "Trainer": "ppo_jax.core.train",
     "make_train": "ppo_jax.core.train",
     "make_trainer": "ppo_jax.core.train",
-    "RunResult": "ppo_jax.run.runner",
+    "CheckpointPlan": "ppo_jax.run.options",
+    "RunOptions": "ppo_jax.run.options",
+    "RunResult": "ppo_jax.run.result",
     "run_seeds": "ppo_jax.run.runner",
     "run_packed": "ppo_jax.run.packed",
-    "seed_keys": "ppo_jax.run.runner",
+    "seed_keys": "ppo_jax.run.starts",
     "GridRuns": "ppo_jax.run.grid",
     "grid_runs": "ppo_jax.run.grid",
     "load_run": "ppo_jax.io.results",

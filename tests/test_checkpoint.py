@@ -30,7 +30,8 @@ from envs.registry import ENVS, EnvSpec
 from ppo_jax.cli import common
 from ppo_jax.cli import main as cli
 from ppo_jax.run import checkpoint as ckpt
-from ppo_jax.run.runner import CheckpointPlan, chunk_length, run_seeds
+from ppo_jax.run.options import CheckpointPlan, RunOptions, chunk_length
+from ppo_jax.run.runner import run_seeds
 
 # Compiles whole training or MJX programs, or runs CLI subprocesses end to end.
 pytestmark = pytest.mark.slow
@@ -91,7 +92,7 @@ def assert_same_run(a, b) -> None:
 @pytest.fixture(scope="module")
 def reference(small):
     env, config = small
-    return run_seeds(config, env, SEEDS, chunk=ITERATIONS)  # the whole run as one chunk
+    return run_seeds(config, env, SEEDS, options=RunOptions(chunk=ITERATIONS))  # the whole run as one chunk
 
 
 INTERVALS = {2: 2, 3: None}  # checkpoint every -> chunk (None: the runner's choice, here 1)
@@ -105,14 +106,14 @@ def checkpointed(small, tmp_path_factory):
         plan = CheckpointPlan(
             tmp_path_factory.mktemp(f"every{every}") / "checkpoints", {"run": "test"}, every=every, keep=2
         )
-        runs[every] = plan, run_seeds(config, env, SEEDS, chunk=chunk, checkpoints=plan)
+        runs[every] = plan, run_seeds(config, env, SEEDS, options=RunOptions(chunk=chunk, checkpoints=plan))
     return runs
 
 
 def test_chunk_size_does_not_change_the_run(small, reference, checkpointed):
     env, config = small
     # Chunks of 6 (the reference) and of 2 here; of 1 in the run checkpointed every 3 (below).
-    assert_same_run(run_seeds(config, env, SEEDS, chunk=2), reference)
+    assert_same_run(run_seeds(config, env, SEEDS, options=RunOptions(chunk=2)), reference)
 
 
 @pytest.mark.parametrize("every", list(INTERVALS))
@@ -137,7 +138,7 @@ def test_seed_alone_matches_its_batch(small, reference):
     tabular bandits, but the MLP programs (contextual-bandit) differed between batches of 2 and 8
     (batched matmuls vectorise differently), so only closeness is asserted."""
     env, config = small
-    alone = run_seeds(config, env, [SEEDS[1]], chunk=ITERATIONS)
+    alone = run_seeds(config, env, [SEEDS[1]], options=RunOptions(chunk=ITERATIONS))
     for name, value in alone.metrics.items():
         np.testing.assert_allclose(value[0], reference.metrics[name][1], rtol=1e-5, atol=1e-6, err_msg=name)
     ref_state, alone_state = state_arrays(reference.state), state_arrays(alone.state)
@@ -172,11 +173,13 @@ def test_stop_then_resume_in_process_is_bit_identical(small, reference, tmp_path
         config,
         env,
         SEEDS,
-        chunk=2,
-        checkpoints=plan,
-        progress=lambda done, m: seen.append(done),
-        should_stop=lambda: 2 in seen,
-        while_compiling=lambda: seen.append("host work"),
+        options=RunOptions(
+            chunk=2,
+            checkpoints=plan,
+            progress=lambda done, m: seen.append(done),
+            should_stop=lambda: 2 in seen,
+            while_compiling=lambda: seen.append("host work"),
+        ),
     )
     assert seen[:2] == ["host work", 0]  # once, before the run starts
     assert stopped.stop_reason == "interrupted" and not stopped.completed
@@ -188,9 +191,11 @@ def test_stop_then_resume_in_process_is_bit_identical(small, reference, tmp_path
         config,
         env,
         SEEDS,
-        checkpoints=dataclasses.replace(plan, resume=True),
-        progress=lambda done, m: seen.append(done),
-        while_compiling=lambda: seen.append("host work"),
+        options=RunOptions(
+            checkpoints=dataclasses.replace(plan, resume=True),
+            progress=lambda done, m: seen.append(done),
+            while_compiling=lambda: seen.append("host work"),
+        ),
     )
     assert seen[:2] == ["host work", 4] and seen.count("host work") == 1
     assert resumed.completed and resumed.resumed_from == 4 and resumed.iterations_done == ITERATIONS
@@ -209,7 +214,7 @@ def test_restore_refuses_a_checkpoint_of_another_shape(small, checkpointed):
     plan, _ = checkpointed[3]
     other = envs.make("discrete-bandit", num_actions=6)  # logits [2, 6] where the checkpoint has [2, 5]
     with pytest.raises(ckpt.CheckpointError, match="logits"):
-        run_seeds(config, other, SEEDS, checkpoints=dataclasses.replace(plan, resume=True))
+        run_seeds(config, other, SEEDS, options=RunOptions(checkpoints=dataclasses.replace(plan, resume=True)))
 
 
 def test_incomplete_checkpoint_is_skipped_and_damaged_one_refused(checkpointed, tmp_path):

@@ -324,7 +324,7 @@ def stand_in(monkeypatch):
     """`run_seeds` returns a finished run's result at once (no state: no policies); `during(config)`,
     if set, is called while the run "trains"."""
     import ppo_jax.run.runner
-    from ppo_jax.run.runner import RunResult
+    from ppo_jax.run.result import RunResult
 
     calls = {"during": None}
 

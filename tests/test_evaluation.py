@@ -20,6 +20,7 @@ from envs.spaces import Box
 from ppo_jax.core.config import PPOConfig
 from ppo_jax.core.distributions import make_family
 from ppo_jax.core.evaluation import episode_limit, make_evaluate
+from ppo_jax.run.options import RunOptions
 from ppo_jax.run.runner import run_seeds
 
 SEEDS = [0, 1, 2]
@@ -38,8 +39,8 @@ def _config(name, **changes):
 def gaussian_runs():
     env = envs.make("double-peak", noise=0.0)
     base = _config("double-peak", iterations=6, batch_size=64, minibatches=4, epochs=2)
-    with_eval = run_seeds(base.replace(eval_envs=4), env, SEEDS, chunk=3)
-    without = run_seeds(base, env, SEEDS, chunk=3)
+    with_eval = run_seeds(base.replace(eval_envs=4), env, SEEDS, options=RunOptions(chunk=3))
+    without = run_seeds(base, env, SEEDS, options=RunOptions(chunk=3))
     return with_eval, without
 
 
@@ -70,29 +71,29 @@ def test_an_evaluation_compiled_beside_the_first_chunks_gives_the_same_run(gauss
     # iterations run in milliseconds).
     import threading
 
-    from ppo_jax.run import runner
+    from ppo_jax.run import programs
 
-    monkeypatch.setattr(runner, "_evaluation_compiles_beside_the_run", lambda: True)
-    compile_evaluation, release = runner._compile_evaluation, threading.Event()
+    monkeypatch.setattr(programs, "_evaluation_compiles_beside_the_run", lambda: True)
+    compile_evaluation, release = programs._compile_evaluation, threading.Event()
 
     def held_back(*args):
         release.wait(timeout=120)
         return compile_evaluation(*args)
 
-    monkeypatch.setattr(runner, "_compile_evaluation", held_back)
+    monkeypatch.setattr(programs, "_compile_evaluation", held_back)
     deferrals = []
 
-    class Recorded(runner._Deferred):
+    class Recorded(programs._Deferred):
         def __call__(self, *args):
             deferrals.append(args)
             if len(deferrals) == 1:
                 threading.Timer(1.0, release.set).start()
             return super().__call__(*args)
 
-    monkeypatch.setattr(runner, "_Deferred", Recorded)
+    monkeypatch.setattr(programs, "_Deferred", Recorded)
     env = envs.make("double-peak", noise=0.0)
     config = _config("double-peak", iterations=6, batch_size=64, minibatches=4, epochs=2, eval_envs=4)
-    deferred = run_seeds(config, env, SEEDS, chunk=3)
+    deferred = run_seeds(config, env, SEEDS, options=RunOptions(chunk=3))
     expected, _ = gaussian_runs
     assert set(deferred.metrics) == set(expected.metrics)
     for name, value in expected.metrics.items():
@@ -105,7 +106,7 @@ def test_an_evaluation_compiled_beside_the_first_chunks_gives_the_same_run(gauss
 def test_discrete_eval_pays_the_mean_of_the_arm_ranked_first():
     env = envs.make("discrete-bandit", num_actions=10, noise=0.0)
     config = _config("discrete-bandit", iterations=4, eval_envs=3)
-    result = run_seeds(config, env, SEEDS, chunk=4)
+    result = run_seeds(config, env, SEEDS, options=RunOptions(chunk=4))
     logits = np.asarray(result.state.params["policy"]["params"]["logits"])  # [S, 10]
     means = np.asarray(result.state.env_state.task["means"])[:, 0]  # [S, 10]
     expected = means[np.arange(len(SEEDS)), logits.argmax(axis=-1)]

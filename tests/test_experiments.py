@@ -66,8 +66,8 @@ def test_a_padded_run_starts_on_the_task_it_draws_alone():
     the same seed's run of its arm count draws alone, and its absent arms' logits are masked."""
     from experiments.sweep import Configuration, Program, _setup_for
     from ppo_jax.core.train import make_trainer
-    from ppo_jax.run.runner import seed_keys
     from ppo_jax.run.runtime import compiler_options
+    from ppo_jax.run.starts import seed_keys
 
     def compiled(init, keys):  # as run_seeds compiles its init
         return jax.device_get(jax.jit(init).lower(keys).compile(compiler_options())(keys))

@@ -40,7 +40,7 @@ SETTINGS = settings(
 
 def fake_run_seeds(config, env, seeds, hparams=None, progress=None, chunk=None, **kwargs):
     """What `runner.run_seeds` returns for a finished run, without building or compiling anything."""
-    from ppo_jax.run.runner import RunResult
+    from ppo_jax.run.result import RunResult
 
     metrics = {"episode_return": np.zeros((len(seeds), 1), np.float32)}
     return RunResult(config, list(seeds), metrics, None, 0.0, 1.0, iterations_done=config.iterations)

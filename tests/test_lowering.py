@@ -14,6 +14,7 @@ import numpy as np
 from envs.registry import make
 from ppo_jax.core.config import PPOConfig
 from ppo_jax.run.lowering import Compiler, clean_traces
+from ppo_jax.run.options import RunOptions
 from ppo_jax.run.runner import run_seeds
 
 
@@ -57,7 +58,7 @@ def test_a_run_lowered_clean_equals_the_run_lowered_as_usual():
     config = PPOConfig(iterations=3, num_envs=16, batch_size=64, minibatches=2, epochs=2, lr=0.1)
     env = make("single-peak")
     usual = run_seeds(config, env, [0, 1])
-    clean = run_seeds(config, env, [0, 1], clean_lowering=True)
+    clean = run_seeds(config, env, [0, 1], options=RunOptions(clean_lowering=True))
     assert clean.metrics.keys() == usual.metrics.keys()
     for name, values in usual.metrics.items():
         np.testing.assert_array_equal(clean.metrics[name], values, err_msg=name)

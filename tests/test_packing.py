@@ -39,6 +39,7 @@ import envs
 import ppo_jax
 from ppo_jax.core import packing
 from ppo_jax.core.config import ConfigError, PPOConfig
+from ppo_jax.run.options import RunOptions
 from ppo_jax.run.packed import run_packed
 from ppo_jax.run.runner import run_seeds
 
@@ -83,7 +84,7 @@ def alone():
         key = (setup, config, tuple(seeds), tuple(sorted(options.items())))
         if key not in cache:
             env, _ = SETUPS[setup]()
-            cache[key] = run_seeds(config, env, list(seeds), **options)
+            cache[key] = run_seeds(config, env, list(seeds), options=RunOptions(**options))
         return cache[key]
 
     return run
@@ -509,7 +510,7 @@ def test_a_diverging_configuration_stops_alone_and_the_others_run_on(alone):
     assert sick_alone.stop_reason == "diverged" and 1 < sick_alone.done < healthy.iterations
     assert sick_alone.diverged == {0: 2, 1: 2}
 
-    sick_packed, healthy_packed = run_packed([sick, healthy], env, [SEEDS, SEEDS], chunk=1)
+    sick_packed, healthy_packed = run_packed([sick, healthy], env, [SEEDS, SEEDS], RunOptions(chunk=1))
     healthy_alone = alone("gaussian", healthy, chunk=1)
     assert healthy_packed.completed and healthy_packed.done == healthy.iterations
     assert np.asarray(healthy_packed.metrics["episode_return"]).shape == (len(SEEDS), healthy.iterations)

@@ -256,7 +256,7 @@ def test_writing_run_in_place_or_beside_the_older_run_which_it_replaces_whole_at
 
 def test_writing_a_runs_files_removes_the_eval_json_of_the_policies_they_replace(tmp_path):
     from ppo_jax.io import run_writer
-    from ppo_jax.run.runner import RunResult
+    from ppo_jax.run.result import RunResult
 
     config = PPOConfig(iterations=5, batch_size=32, minibatches=1)
     result = RunResult(config, [0, 1], {"episode_return": RETURNS}, None, 1.0, 2.0, iterations_done=5)

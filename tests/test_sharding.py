@@ -35,6 +35,7 @@ import jax
 import envs
 from ppo_jax.cli import main as cli
 from ppo_jax.run import bench, runner, runtime, sharding
+from ppo_jax.run.options import CheckpointPlan, RunOptions
 from ppo_jax.core.config import ConfigError
 
 runtime.configure_runtime()   # PPO_JAX_CACHE: the CLI run below reuses the programs compiled here
@@ -54,24 +55,25 @@ def compare(a, b):
     return {"exact": exact, "first_exact": first_exact, "close": close, "max_abs": worst, "keys": keys}
 
 # Seeds over 4 devices: 5 seeds padded to 8 (two per device).
-one = runner.run_seeds(config, env, seeds, devices=1)
-four = runner.run_seeds(config, env, seeds, devices=4)
+one = runner.run_seeds(config, env, seeds, options=RunOptions(devices=1))
+four = runner.run_seeds(config, env, seeds, options=RunOptions(devices=4))
 out["seeds"] = dict(compare(one.metrics, four.metrics), mesh=four.mesh, mesh1=one.mesh, result_seeds=four.seeds,
                     state_seeds=int(jax.tree_util.tree_leaves(four.state.params)[0].shape[0]))
 # A seed's own metrics do not depend on which other seeds share its program.
-alone = runner.run_seeds(config, env, [5, 6], devices=4)
+alone = runner.run_seeds(config, env, [5, 6], options=RunOptions(devices=4))
 out["subset"] = compare({k: v[2:4] for k, v in one.metrics.items()}, alone.metrics)
 
 # Envs of each seed over 2 devices (XLA all-reduces the means over a seed's batch).
-split = runner.run_seeds(config, env, [3, 4], devices=4, env_shards=2)
+split = runner.run_seeds(config, env, [3, 4], options=RunOptions(devices=4, env_shards=2))
 out["envs"] = dict(compare({k: v[:2] for k, v in one.metrics.items()}, split.metrics), mesh=split.mesh)
 
 # A run checkpointed on 4 devices resumes on 1 (checkpoints hold the unpadded seeds).
 calls = []
-plan = runner.CheckpointPlan(__import__("pathlib").Path(os.environ["RUN_DIR"] + "-ckpt"), {"run": "mesh test"}, every=2)
-cut = runner.run_seeds(config, env, seeds, devices=4, checkpoints=plan,
-                       should_stop=lambda: calls.append(1) or len(calls) > 2)
-resumed = runner.run_seeds(config, env, seeds, devices=1, checkpoints=dataclasses.replace(plan, resume=True))
+plan = CheckpointPlan(__import__("pathlib").Path(os.environ["RUN_DIR"] + "-ckpt"), {"run": "mesh test"}, every=2)
+cut = runner.run_seeds(config, env, seeds, options=RunOptions(devices=4, checkpoints=plan,
+                       should_stop=lambda: calls.append(1) or len(calls) > 2))
+resume = RunOptions(devices=1, checkpoints=dataclasses.replace(plan, resume=True))
+resumed = runner.run_seeds(config, env, seeds, options=resume)
 out["resume"] = dict(compare(one.metrics, resumed.metrics), cut_at=cut.iterations_done, from_=resumed.resumed_from)
 
 errors = {}

@@ -15,8 +15,8 @@ import pytest
 
 import envs
 import ppo_jax
-from ppo_jax.run.runner import seed_keys
 from ppo_jax.run.runtime import compiler_options
+from ppo_jax.run.starts import seed_keys
 
 OPTIONS = compiler_options()
 ITERATIONS = 6

@@ -72,8 +72,8 @@ from ppo_jax.core.train import Trainer, make_trainer
 from ppo_jax.io.atomic import write_json
 from ppo_jax.run.bench import versions, zero_action
 from ppo_jax.run.packed import check_packable, packed_hparams
-from ppo_jax.run.runner import seed_keys
 from ppo_jax.run.runtime import configure_runtime
+from ppo_jax.run.starts import seed_keys
 
 PROG = "python -m experiments.benchmarks.iteration_budget"
 DEFAULT_TASKS = ("hopper", "halfcheetah", "inverted-double-pendulum")

@@ -327,9 +327,10 @@ def _shown_as(root: Path, out: Path) -> Any:
 def _train(plan: TrainPlan, args: argparse.Namespace, distributed: bool, shown: Any) -> int:
     """Runs `plan` into `plan.out`; `shown(path)` is where a path written there will be (what messages name)."""
     from ppo_jax.core import packing
-    from ppo_jax.io import atomic, parts, results, run_writer
+    from ppo_jax.io import atomic, results, run_writer
     from ppo_jax.io.plotting import preload
-    from ppo_jax.run import runner, sharding
+    from ppo_jax.run import parts, sharding
+    from ppo_jax.run.options import CheckpointPlan, RunOptions
     from ppo_jax.run.packed import run_packed
 
     lead = sharding.process_index() == 0  # the process that writes the run's files
@@ -349,7 +350,7 @@ def _train(plan: TrainPlan, args: argparse.Namespace, distributed: bool, shown: 
             if plan.resume:
                 print(f"resuming {plan.out} from its newest checkpoint")
             run_dir = plan.run_dir(configs[0])
-            checkpoints = runner.CheckpointPlan(
+            checkpoints = CheckpointPlan(
                 run_dir / run_folder.CHECKPOINTS,
                 plan.run_config(configs[0]),
                 plan.checkpoint_every,
@@ -361,11 +362,13 @@ def _train(plan: TrainPlan, args: argparse.Namespace, distributed: bool, shown: 
                 configs,
                 plan.env,
                 [plan.seeds] * len(configs),
-                progress=progress,
-                checkpoints=None if distributed or len(configs) > 1 else checkpoints,
-                should_stop=lambda: bool(received),
-                devices=plan.devices,
-                while_compiling=preload if lead else None,
+                RunOptions(
+                    progress=progress,
+                    checkpoints=None if distributed or len(configs) > 1 else checkpoints,
+                    should_stop=lambda: bool(received),
+                    devices=plan.devices,
+                    while_compiling=preload if lead else None,
+                ),
             )
             exit_code = None
             for config, result in zip(configs, results_of_program, strict=True):

@@ -19,7 +19,9 @@ LABELS = {
 }
 
 
-def _pyplot():
+def pyplot():
+    """matplotlib.pyplot for files (the Agg backend), with this project's figure style."""
+    # optional: matplotlib, imported on the first figure (or by `preload`), not with the module
     import matplotlib
 
     matplotlib.use("Agg")  # files only: no display needed
@@ -42,8 +44,8 @@ def _pyplot():
 
 
 def preload() -> None:
-    """Imports matplotlib ahead of the first figure (0.3-0.4 s on a CPU), e.g. while a program compiles."""
-    _pyplot()
+    """Imports matplotlib ahead of the first figure, e.g. while a program compiles on another core."""
+    pyplot()
 
 
 def drawn(metric: str, data: Mapping[str, np.ndarray]) -> np.ndarray:
@@ -66,7 +68,7 @@ def plot_curves(
     """One panel per metric; `runs` are (label, metrics [S, I], samples per iteration).
 
     Writes PNG and SVG beside each other; returns the PNG's path."""
-    plt = _pyplot()
+    plt = pyplot()
     present = [m for m in metrics if any(m in r[1] for r in runs)]
     fig, axes = plt.subplots(1, len(present), figsize=(5.0 * len(present), 3.6), squeeze=False)
     for ax, metric in zip(axes[0], present):

@@ -151,7 +151,7 @@ def save_policies(
 
 
 def save_run_policies(run_dir: Path, env_name: str, env: Any, config: PPOConfig, result: Any) -> Path | None:
-    """What a train run saves when it ends: the policies of its final state (`runner.RunResult`),
+    """What a train run saves when it ends: the policies of its final state (`ppo_jax.run.result.RunResult`),
     also for a run interrupted early (policy.json: "completed": false, "iterations_done"). None,
     and nothing written, for a run that diverged (its sick seeds hold NaNs; the last good state
     is its checkpoint) or when the state holds only this process's seeds (a multi-process run)."""

@@ -443,9 +443,9 @@ def render_bandit(run_dir: Path, seed: int, out: Path) -> dict[str, Any]:
 
     from ppo_jax.core import distributions as D
     from ppo_jax.io import policies
-    from ppo_jax.io.plotting import _pyplot
+    from ppo_jax.io.plotting import pyplot
 
-    plt = _pyplot()
+    plt = pyplot()
     from matplotlib.colors import PowerNorm
 
     from ppo_jax.io.atomic import atomic_write

@@ -46,7 +46,7 @@ CHECKPOINTS = "checkpoints"
 TENSORBOARD = "tensorboard"
 EVAL = "eval.json"
 CURVES = "curves.png"  # and curves.svg beside it
-PARTS = "parts"  # a multi-process run's per-process results while it runs (ppo_jax.io.parts)
+PARTS = "parts"  # a multi-process run's per-process results while it runs (ppo_jax.run.parts)
 COMPARISON = ("comparison.json", "comparison.csv")  # beside the run folders of several configurations
 # Every entry a train run writes in a run folder, or in the folder of several configurations'.
 RUN_ENTRIES = frozenset(

@@ -1,2 +1,2 @@
-"""Running compiled programs: the host loop over chunks, the runtime and compilation cache, device meshes,
-checkpoints and throughput benchmarks."""
+"""Running compiled programs: the host loop over chunks and its options, the runtime and compilation cache,
+device meshes and a multi-process run's parts, checkpoints and throughput benchmarks."""

@@ -25,6 +25,7 @@ rows: speed, and eval return against env steps, ours (mean, 95% CI over seeds) b
 from __future__ import annotations
 
 import dataclasses
+import importlib.metadata as md
 import statistics
 import time
 from collections.abc import Callable, Sequence
@@ -33,9 +34,18 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import NamedSharding, PartitionSpec
 
 from envs.base import AutoReset
 from ppo_jax.core.config import PRESETS, PPOConfig
+from ppo_jax.core.evaluation import evaluate_train_state, make_evaluate
+from ppo_jax.core.train import make_trainer
+from ppo_jax.io.plotting import pyplot, save_figure
+from ppo_jax.io.stats import format_ci, mean_ci, mean_ci_along
+from ppo_jax.run.options import RunOptions
+from ppo_jax.run.runner import run_seeds
+from ppo_jax.run.sharding import device_counts
+from ppo_jax.run.starts import seed_keys
 
 
 def _median_seconds(fn: Callable[[], Any], repeats: int, warmups: int = 2) -> tuple[float, list[float]]:
@@ -104,10 +114,6 @@ def trainer_throughput(
 ) -> dict[str, Any]:
     """This trainer's env steps/s (all `seeds` vmapped): `config.iterations` split into `chunks`
     equal chunks; the first is a warm-up, the rest are timed (median per chunk)."""
-    from ppo_jax.core.evaluation import evaluate_train_state, make_evaluate
-    from ppo_jax.core.train import make_trainer
-    from ppo_jax.run.runner import seed_keys
-
     if config.iterations % chunks or chunks < 2:
         raise ValueError(f"iterations={config.iterations} must split into chunks={chunks} >= 2 equal chunks")
     length = config.iterations // chunks
@@ -177,12 +183,9 @@ def device_scaling(
     """Steps/s of `run_seeds` on 1, 2, 4, ... local devices (`counts`; default
     ppo_jax.run.sharding.device_counts()): one row per count with `devices`, `steps_per_second`
     (compile excluded), `compile_seconds`, `run_seconds`, `mesh`."""
-    from ppo_jax.run.runner import run_seeds
-    from ppo_jax.run.sharding import device_counts
-
     rows = []
     for n in device_counts() if counts is None else counts:
-        result = run_seeds(config, env, seeds, devices=n, env_shards=env_shards)
+        result = run_seeds(config, env, seeds, options=RunOptions(devices=n, env_shards=env_shards))
         rows.append(
             {
                 "devices": n,
@@ -202,8 +205,6 @@ def stand_in_device_put_replicated() -> None:
         return
 
     def device_put_replicated(x, devices):
-        from jax.sharding import NamedSharding, PartitionSpec
-
         mesh = jax.sharding.Mesh(np.asarray(devices), ("d",))
         sharding = NamedSharding(mesh, PartitionSpec("d"))
         return jax.tree_util.tree_map(lambda a: jax.device_put(np.stack([np.asarray(a)] * len(devices)), sharding), x)
@@ -304,6 +305,7 @@ def brax_throughput(
     iterations."""
     settings = BraxSettings.from_preset() if settings is None else settings
     stand_in_device_put_replicated()
+    # deferred: Brax's PPO takes seconds to import, and only this function uses it
     from brax.training.agents.ppo import train as brax_ppo
 
     marks: list[tuple[int, float, dict[str, float]]] = []
@@ -345,8 +347,6 @@ def brax_throughput(
 
 
 def versions() -> dict[str, str]:
-    import importlib.metadata as md
-
     out = {}
     for name in ("jax", "jaxlib", "flax", "optax", "distrax", "brax", "mujoco", "mujoco-mjx"):
         try:
@@ -376,8 +376,6 @@ def _envs(row: dict[str, Any]) -> int | None:
 
 def _returns_text(returns: Sequence[float]) -> str:
     """One seed's return, or the seeds' mean with its 95% CI."""
-    from ppo_jax.io.stats import format_ci, mean_ci
-
     return format_ci(*mean_ci(np.asarray(returns)), digits=1) if len(returns) > 1 else f"{returns[0]:.1f}"
 
 
@@ -472,8 +470,6 @@ def eval_curves(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     "brax_mean": {"steps", "returns"} or None (the seeds' mean at the first seed's steps; the
     others interpolated there when theirs differ), "ours": [{"label", "seeds", "steps", "mean",
     "low", "high"}] (each of our rows: the mean and 95% CI over its seeds)}."""
-    from ppo_jax.io.stats import mean_ci_along
-
     panels = []
     trainer_rows = [r for r in rows if r["what"] == OURS and r.get("eval_steps")]
     for envs in dict.fromkeys(r["envs_per_seed"] for r in trainer_rows):
@@ -514,13 +510,10 @@ def plot_eval_curves(rows: Sequence[dict[str, Any]], path: Any, title: str | Non
     envs-per-seed: each Brax seed a thin line (SVG id brax-E-seed-K) and their mean a thick one
     (brax-E-mean), each of our rows its mean with its 95% band (ours-E-S). Returns the PNG's
     path, or None when no row of ours has evaluations."""
-
-    from ppo_jax.io.plotting import _pyplot, save_figure
-
     panels = eval_curves(rows)
     if not panels:
         return None
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(1, len(panels), figsize=(5.5 * len(panels), 3.8), squeeze=False)
     for ax, panel in zip(axes[0], panels):
         envs = panel["envs"]

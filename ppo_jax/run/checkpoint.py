@@ -154,6 +154,8 @@ def prune(directory: Path, keep: int) -> None:
 
 
 # ---- saving and restoring (JAX, orbax) -----------------------------------------------------------
+# deferred: JAX, NumPy and orbax are imported in the functions below, so that the CLI can check a
+# run folder's checkpoints (the section above) before JAX is imported (tests/test_cli.py).
 
 
 def _is_key(x: Any) -> bool:

@@ -26,7 +26,8 @@ import numpy as np
 
 from ppo_jax.core.config import SWEEPABLE, ConfigError, seed_list
 from ppo_jax.core.hyperparams import Hyperparams
-from ppo_jax.run.runner import seed_keys
+from ppo_jax.io.stats import bootstrap_ci
+from ppo_jax.run.starts import seed_keys
 
 
 @dataclasses.dataclass(frozen=True)
@@ -62,8 +63,6 @@ class GridRuns:
         """Per point: its swept values, the mean of `values` ([P * S] per-run numbers) over its seeds,
         `ci95` (the percentile-bootstrap 95% interval of that mean) and the number of seeds; seeds
         whose value is NaN or infinite (a diverged run) are left out and counted in `excluded`."""
-        from ppo_jax.io.stats import bootstrap_ci
-
         table = np.asarray(self.per_point(values), np.float64)
         if table.ndim != 2:
             raise ConfigError(

@@ -14,16 +14,15 @@ depends only on the program. It is what compile processes and the run they serve
 (experiments.precompile); elsewhere it is off, as clearing JAX's caches costs other code in the
 process (a notebook's jitted functions) a retrace.
 
-Even with its modules in the persistent cache, tracing and lowering a program takes its process
-tens of seconds under Python's lock (Hopper's appendix program on an H200 host: about 30 s of its
-46 s compile outside XLA, with its init and evaluation modules found in the cache and its chunk's
-XLA compile 17 s). So a compile process also writes each program it
-compiled to a folder (`Compiler(executables=DIR, save=True)`, jax.experimental.serialize_executable),
-and the run loads it from there (`Compiler(executables=DIR)`) without tracing, when the file was
-made for the same arguments (their tree, shapes, dtypes and shardings), JAX and device; otherwise it
-compiles as usual. Not on a CPU: there an executable loaded into a process that has compiled a
-similar program fails when called (jax 0.10.2: "Function iota_concatenate_fusion not found"), so a
-CPU run finds its modules in the persistent cache instead (as they lower alike, above).
+Even with its modules in the persistent cache, tracing and lowering a program holds its process
+under Python's lock for much of its compile (on a GPU, most of an appendix program's: docs/mujoco.md).
+So a compile process also writes each program it compiled to a folder (`Compiler(executables=DIR,
+save=True)`, jax.experimental.serialize_executable), and the run loads it from there
+(`Compiler(executables=DIR)`) without tracing, when the file was made for the same arguments (their
+tree, shapes, dtypes and shardings), JAX and device; otherwise it compiles as usual. Not on a CPU:
+there an executable loaded into a process that has compiled a similar program fails when called
+(jax 0.10.2: "Function iota_concatenate_fusion not found"), so a CPU run finds its modules in the
+persistent cache instead (as they lower alike, above).
 """
 
 from __future__ import annotations
@@ -39,6 +38,7 @@ from typing import Any
 
 import jax
 import numpy as np
+from jax.experimental import serialize_executable
 
 from ppo_jax.io.atomic import atomic_write
 
@@ -114,8 +114,6 @@ def signature(args: Any) -> tuple:
 
 def save_executable(path: Path, program: Any, args: Any) -> None:
     """`program` (compiled for `args`) written to `path`, whole or not at all."""
-    from jax.experimental import serialize_executable
-
     payload, in_tree, out_tree = serialize_executable.serialize(program)
     record = pickle.dumps((signature(args), payload, in_tree, out_tree))
     atomic_write(path, lambda f: f.write(record), binary=True)
@@ -123,8 +121,6 @@ def save_executable(path: Path, program: Any, args: Any) -> None:
 
 def load_executable(path: Path, args: Any) -> Any | None:
     """The program at `path` if it was compiled for `args` (`signature`) and loads; else None."""
-    from jax.experimental import serialize_executable
-
     try:
         made_for, payload, in_tree, out_tree = pickle.loads(path.read_bytes())
     except (OSError, pickle.UnpicklingError, EOFError, ValueError, TypeError, AttributeError, ImportError):

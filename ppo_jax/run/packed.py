@@ -2,13 +2,14 @@
 configuration vmapped side by side, the results split back into one RunResult per configuration.
 
     results = run_packed(configs, env, [seeds] * len(configs))   # one compiled program
+    results = run_packed(configs, env, [seeds] * len(configs), RunOptions(chunk=10))  # 10 iterations a chunk
 
 Run r of configuration i gets seed `seeds_per_config[i][r]`'s key and configuration i's
 `Hyperparams`, so it computes what configuration i alone would for that seed, up to XLA's freedom
 to fuse the packed program differently (tests/test_packing.py states and checks the tolerance).
 Its share of the result is what configuration i alone returns: where the program packs several
 policy families, its state and metrics without the other families' parameters and diagnostics.
-A NaN/Inf stops its configuration's runs only (ppo_jax.run.runner.run_chunks' groups); the
+A NaN/Inf stops its configuration's runs only (ppo_jax.run.chunks.run_chunks' groups); the
 compile and run times are the program's, shared by its configurations (`program_runs` says how
 many runs the program held, and steps/s is the program's).
 """
@@ -27,7 +28,9 @@ from ppo_jax.core.hyperparams import Hyperparams
 from ppo_jax.core.packing import Packing, split_reasons
 from ppo_jax.core.train import Trainer, make_trainer
 from ppo_jax.run import runner
-from ppo_jax.run.runner import RunResult
+from ppo_jax.run.options import RunOptions
+from ppo_jax.run.result import RunResult
+from ppo_jax.run.starts import Setup
 
 
 def packed_hparams(configs: Sequence[PPOConfig], seeds_per_config: Sequence[Sequence[int]]) -> Hyperparams:
@@ -49,16 +52,19 @@ def check_packable(configs: Sequence[PPOConfig]) -> None:
 
 
 def run_packed(
-    configs: Sequence[PPOConfig], env: Any, seeds_per_config: Sequence[Sequence[int]], **run_options: Any
+    configs: Sequence[PPOConfig],
+    env: Any,
+    seeds_per_config: Sequence[Sequence[int]],
+    options: RunOptions | None = None,
+    *,
+    setup: Setup | None = None,
 ) -> list[RunResult]:
     """Trains every configuration's seeds in one program (ppo_jax.run.runner.run_seeds with
-    `packing` and `groups`); `run_options` go to run_seeds (progress, chunk, checkpoints,
-    should_stop, devices, setup, while_compiling, compile_only, clean_lowering, executables).
-    Each configuration's seeds are distinct integers (ppo_jax.core.config.seed_list); two
-    configurations may share them. One
-    configuration alone runs exactly as run_seeds would run it; packed, each configuration's final
-    state comes back on the default device. With compile_only=True nothing runs and the list is
-    empty."""
+    `packing` and `groups`), hosted as `options` says (ppo_jax.run.options.RunOptions; `setup`:
+    run_seeds'). Each configuration's seeds are distinct integers (ppo_jax.core.config.seed_list);
+    two configurations may share them. One configuration alone runs exactly as run_seeds would run
+    it; packed, each configuration's final state comes back on the default device. With
+    `options.compile_only` nothing runs and the list is empty."""
     configs = list(configs)
     seeds_per_config = [seed_list(seeds) for seeds in seeds_per_config]
     if len(configs) != len(seeds_per_config) or not configs:
@@ -66,7 +72,7 @@ def run_packed(
             f"{len(configs)} configurations and {len(seeds_per_config)} seed lists; allowed: one seed list each"
         )
     if len(configs) == 1:
-        alone = runner.run_seeds(configs[0], env, seeds_per_config[0], **run_options)
+        alone = runner.run_seeds(configs[0], env, seeds_per_config[0], options=options, setup=setup)
         return [] if alone is None else [alone]
     check_packable(configs)
     sizes = [len(seeds) for seeds in seeds_per_config]
@@ -81,9 +87,10 @@ def run_packed(
         env,
         lanes,
         packed_hparams(configs, seeds_per_config),
+        options,
+        setup=setup,
         packing=packing,
         groups=groups,
-        **run_options,
     )
     if program is None:  # compile_only: nothing ran
         return []

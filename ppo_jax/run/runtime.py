@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 
 CACHE_MAX_BYTES = 8 << 30  # the persistent compilation cache's size limit (least recently used go first)
 
@@ -99,8 +100,6 @@ def compiler_options() -> dict[str, Any] | None:
 def _cpu_reduction_options() -> dict[str, Any]:
     """`xla_cpu_experimental_ynn_fusion_type` set to `YNN_FUSIONS_KEPT`, if a one-line program
     compiles with it (an XLA that lacks the option, or the fusion types, refuses it)."""
-    import jax.numpy as jnp
-
     options = {"xla_cpu_experimental_ynn_fusion_type": YNN_FUSIONS_KEPT}
     try:
         jax.jit(jnp.negative).lower(jnp.zeros((), jnp.float32)).compile(options)

@@ -29,7 +29,7 @@ Multi-host: `initialize_distributed()` starts `jax.distributed` from JAX_COORDIN
 (which JAX reads itself), JAX_NUM_PROCESSES and JAX_PROCESS_ID (which this module reads; unset,
 JAX's own cluster detection, e.g. SLURM or Open MPI, fills them in). The mesh then spans every
 process's devices, process-major, so each process holds a contiguous block of seeds; `host()`
-brings only that block to the host (ppo_jax.io.parts joins the processes' results into one run).
+brings only that block to the host (ppo_jax.run.parts joins the processes' results into one run).
 This module knows meshes, layouts and the multi-process runtime only: nothing here runs a trainer.
 """
 
@@ -40,7 +40,11 @@ import os
 from collections.abc import Sequence
 from typing import Any
 
+import jax
+import jax.numpy as jnp
 import numpy as np
+from jax.experimental import multihost_utils
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from ppo_jax.core.config import ConfigError
 
@@ -60,8 +64,6 @@ def initialize_distributed() -> bool:
     """Starts jax.distributed when JAX_COORDINATOR_ADDRESS is set (once; before any computation).
 
     Returns whether this is a multi-process run."""
-    import jax
-
     if not distributed_requested():
         return False
     if not jax.distributed.is_initialized():
@@ -81,40 +83,26 @@ def initialize_distributed() -> bool:
 
 def process_index() -> int:
     """This process's index among the run's processes (0 in a single-process run)."""
-    import jax
-
     return jax.process_index()
 
 
 def barrier(name: str) -> None:
     """Every process waits here until all have arrived (a no-op in a single process)."""
-    import jax
-
     if jax.process_count() > 1:
-        from jax.experimental import multihost_utils
-
         multihost_utils.sync_global_devices(name)
 
 
 def any_process(flag: bool) -> bool:
     """True on every process if `flag` is True on any (so that all stop together)."""
-    import jax
-
     if jax.process_count() == 1:
         return bool(flag)
-    from jax.experimental import multihost_utils
-
     return bool(np.any(multihost_utils.process_allgather(np.array([flag], bool))))
 
 
 def union_over_processes(found: dict[int, int], seeds: Sequence[int]) -> dict[int, int]:
     """{seed: value} of every process joined, the same on every process (`seeds`: all seeds, in order)."""
-    import jax
-
     if jax.process_count() == 1:
         return dict(found)
-    from jax.experimental import multihost_utils
-
     local = np.array([found.get(s, 0) for s in seeds], np.int32)
     every = np.asarray(multihost_utils.process_allgather(local)).reshape(-1, len(seeds))
     best = every.max(axis=0)  # each seed lives on one process; the others report 0
@@ -144,8 +132,6 @@ class Layout:
     @property
     def local_block(self) -> slice:
         """The run's seeds (indices into the seed list) whose results this process holds."""
-        import jax
-
         me = jax.process_index()
         rows = [r for r in range(self.seed_shards) if any(d.process_index == me for d in self.mesh.devices[r])]
         per = self.padded_seeds // self.seed_shards
@@ -154,8 +140,6 @@ class Layout:
 
     def describe(self) -> dict[str, Any]:
         """What summary.json records as `mesh`."""
-        import jax
-
         return {
             "axes": {"seeds": self.seed_shards, "envs": self.env_shards},
             "devices": int(self.mesh.devices.size),
@@ -165,8 +149,6 @@ class Layout:
 
     # -- shardings
     def _sharding(self, *spec: str | None) -> Any:
-        from jax.sharding import NamedSharding, PartitionSpec
-
         return NamedSharding(self.mesh, PartitionSpec(*spec))
 
     def seeds_sharding(self) -> Any:
@@ -174,8 +156,6 @@ class Layout:
 
     def state_shardings(self, state: Any) -> Any:
         """A tree of shardings like `state` (a vmapped TrainState, concrete or abstract)."""
-        import jax
-
         seeds, envs = self._sharding("seeds"), self._sharding("seeds", "envs")
 
         def per_env(x: Any) -> Any:  # every env_state leaf is [seeds, envs, ...]
@@ -191,7 +171,6 @@ class Layout:
         """The abstract values of `tree` (of `num_seeds` seeds) once padded: each leaf's shape with
         its leading (seeds) axis at `padded_seeds`, its dtype, and its sharding from `shardings`, to
         lower a program for the placed inputs without tracing the padded ones."""
-        import jax
 
         def padded(x, s):
             return jax.ShapeDtypeStruct((self.padded_seeds, *x.shape[1:]), x.dtype, sharding=s)
@@ -201,25 +180,18 @@ class Layout:
     # -- moving data
     def pad(self, tree: Any) -> Any:
         """The leading (seeds) axis of every leaf extended to `padded_seeds` with copies of the last seed."""
-        import jax
-        import jax.numpy as jnp
-
         extra = self.padded_seeds - self.num_seeds
         if extra == 0 or tree is None:
             return tree
         return jax.tree_util.tree_map(lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], extra, axis=0)]), tree)
 
     def unpad(self, tree: Any) -> Any:
-        import jax
-
         if self.padded_seeds == self.num_seeds or tree is None:
             return tree
         return jax.tree_util.tree_map(lambda x: x[: self.num_seeds], tree)
 
     def place(self, tree: Any, shardings: Any) -> Any:
         """Host values (the same on every process) as global arrays laid out by `shardings`."""
-        import jax
-
         if tree is None:
             return None
         if jax.process_count() == 1:
@@ -240,8 +212,6 @@ class Layout:
 
     def host(self, tree: Any) -> Any:
         """This process's seeds of a padded global tree ([padded_seeds, ...] leaves) as NumPy arrays."""
-        import jax
-
         block = self.local_block
 
         def one(x: Any) -> np.ndarray:
@@ -262,8 +232,6 @@ def _divisors(n: int) -> list[int]:
 
 
 def local_device_count() -> int:
-    import jax
-
     return jax.local_device_count()
 
 
@@ -299,9 +267,6 @@ def make_layout(
     the seeds. The default keeps every seed on one device, so results are those of one device bit
     for bit (tests/test_sharding.py); fewer seeds than devices are padded rather than split over envs for that
     reason, at no cost in time (the copies run in parallel)."""
-    import jax
-    from jax.sharding import Mesh
-
     local = check_devices(devices)
     processes = jax.process_count()
     total = local * processes

@@ -16,9 +16,11 @@ import shutil
 from pathlib import Path
 from typing import Any
 
+import jax
 import numpy as np
 
 from ppo_jax.io.atomic import atomic_write
+from ppo_jax.run.sharding import barrier
 
 
 def part_dir(run_dir: str | Path, process: int) -> Path:
@@ -56,10 +58,6 @@ def gather_result(run_dir: str | Path, result: Any) -> Any:
     `part_dir(run_dir, k)`, all wait, and process 0 reads every part back and returns the whole
     `RunResult` (compile and run time: the slowest process's), removing the parts so that the
     folder ends up as a single-process run's. Other processes return their own `result`."""
-    import jax
-
-    from ppo_jax.run.sharding import barrier
-
     me = jax.process_index()
     folder = part_dir(run_dir, me)
     write_part(folder, result)
