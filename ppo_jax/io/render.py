@@ -32,6 +32,7 @@ from PIL import Image, ImageDraw, ImageFont
 
 from ppo_jax.core.config import ConfigError
 from ppo_jax.io.atomic import atomic_path, atomic_write, write_json
+from ppo_jax.io.plotting import pyplot
 
 # Deferred imports, each where it is used: mujoco, because MUJOCO_GL must be chosen before it loads a GL
 # context; JAX and the saved policies (seconds to import), because the OpenGL probe's child process imports this
@@ -439,9 +440,8 @@ def render_bandit(run_dir: Path, seed: int, out: Path) -> dict[str, Any]:
 
     from ppo_jax.core import distributions as D
     from ppo_jax.io import policies
-    from ppo_jax.io.plotting import _pyplot
 
-    plt = _pyplot()
+    plt = pyplot()
     from matplotlib.colors import PowerNorm  # deferred: only for a figure
 
     run_dir = Path(run_dir)
