@@ -1,4 +1,4 @@
-"""Environments behind one functional interface (`envs.base`), looked up by name (`envs.registry`)."""
+"""Environments behind one functional interface (`ppo_jax.core.environment`), looked up by name (`envs.registry`)."""
 
 from envs.registry import ENVS, EnvSpec, get_spec, make, register
 

@@ -20,9 +20,9 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from envs.base import Env, State, initial_state
-from envs.spaces import Box, Discrete
 from ppo_jax.core.config import ConfigError
+from ppo_jax.core.environment import Env, State, initial_state
+from ppo_jax.core.spaces import Box, Discrete
 
 
 def _require(ok: bool, message: str) -> None:

@@ -1,11 +1,11 @@
-"""The paper's MuJoCo tasks as MJX scenes from `brax.envs` (backend 'mjx') behind the `envs.base` interface.
+"""The paper's MuJoCo tasks as MJX scenes from `brax.envs` (backend 'mjx') behind ppo_jax.core.environment.
 
 brax and MJX are imported only when a task is first built, so bandit runs never load them.
 The action space is the model's actuator control range (Humanoid [-0.4, 0.4], InvertedPendulum
 [-3, 3], the rest [-1, 1]); brax's Humanoid and InvertedPendulum expect [-1, 1] and rescale to the
 control range themselves, so for those two the action is mapped back to [-1, 1] before brax sees it.
 Episodes end by brax's own termination (`terminated`) or after `episode_length` steps (`truncated`,
-applied by `envs.base.AutoReset`).
+applied by `ppo_jax.core.environment.AutoReset`).
 
 `solver_iterations` and `ls_iterations` (`--set env.ls_iterations=8`) override the MJX solver's
 iteration caps (None keeps brax's own: Ant and Humanoid 1 and 4, the rest the model's, e.g. Hopper
@@ -28,9 +28,9 @@ from typing import Any, ClassVar
 import jax
 import jax.numpy as jnp
 
-from envs.base import Env, State, initial_state
-from envs.spaces import Box, box_from_ctrlrange
 from ppo_jax.core.config import ConfigError
+from ppo_jax.core.environment import Env, State, initial_state
+from ppo_jax.core.spaces import Box, box_from_ctrlrange
 
 
 @dataclasses.dataclass(frozen=True)

@@ -1,4 +1,4 @@
-"""MuJoCo Playground's DeepMind Control Suite tasks (`playground:CartpoleBalance`, ...) behind `envs.base`.
+"""MuJoCo Playground's DeepMind Control Suite tasks (`playground:CartpoleBalance`, ...) behind ppo_jax.core.environment.
 
 An optional extra (`pip install 'ppo-jax[playground]'`, the PyPI package `playground`, which
 installs the module `mujoco_playground`); it is imported only when a task is first built, and a
@@ -11,7 +11,7 @@ they are, `done` (the task's own termination, e.g. a NaN in the physics) is `ter
 time limit is the task's config: `episode_length` simulated control steps, `action_repeat` of them
 per agent step, i.e. `ceil(episode_length / action_repeat)` agent steps before `truncated` — the
 same condition under which brax's EpisodeWrapper (Playground's training wrapper) sets
-`info['truncation']`; here `envs.base.AutoReset` applies it, as for every other task.
+`info['truncation']`; here `ppo_jax.core.environment.AutoReset` applies it, as for every other task.
 
 Physics runs on MJX's JAX implementation (`impl='jax'`), which `jax.vmap`s and runs on any JAX
 backend; Playground's own default, MuJoCo Warp, is not used here.
@@ -28,9 +28,9 @@ from typing import Any, ClassVar
 import jax
 import jax.numpy as jnp
 
-from envs.base import Env, State, initial_state
-from envs.spaces import Box, box_from_ctrlrange
 from ppo_jax.core.config import ConfigError
+from ppo_jax.core.environment import Env, State, initial_state
+from ppo_jax.core.spaces import Box, box_from_ctrlrange
 
 PREFIX = "playground:"
 EXTRA_HINT = "pip install 'ppo-jax[playground]' (the PyPI package playground)"

@@ -24,8 +24,8 @@ import re
 from collections.abc import Mapping
 from typing import Any
 
-from envs.spaces import Discrete
 from ppo_jax.core.config import PRESETS, ConfigError, PPOConfig, apply_overrides, unknown_key_error
+from ppo_jax.core.spaces import Discrete
 
 ENTRY_POINT_GROUP = "ppo_jax.envs"
 _TARGET = re.compile(r"^[A-Za-z_][\w.]*:[A-Za-z_][\w.]*$")

@@ -13,7 +13,7 @@ import pytest
 import envs
 import ppo_jax
 from envs.bandits import ARM_HALF, ARM_OPTIMAL, ARM_ZERO
-from envs.base import AutoReset, Box, Env, initial_state
+from ppo_jax.core.environment import AutoReset, Box, Env, initial_state
 
 
 def _rewards(env, actions, key=0):
@@ -324,7 +324,7 @@ def test_env_parameter_validation():
 
 
 def test_the_reset_key_waits_for_the_step_but_is_the_same_key_unless_the_reward_is_nan():
-    from envs.base import _once_computed
+    from ppo_jax.core.environment import _once_computed
 
     key = jax.random.key(7)
     same = _once_computed(key, jnp.float32(-3.5))
@@ -332,7 +332,7 @@ def test_the_reset_key_waits_for_the_step_but_is_the_same_key_unless_the_reward_
     nan = _once_computed(key, jnp.float32(jnp.nan))
     assert not np.array_equal(jax.random.key_data(nan), jax.random.key_data(key))
     # In the program the reset is computed from the step's reward (a real data dependency), so
-    # XLA cannot run the two side by side (see envs.base._once_computed).
+    # XLA cannot run the two side by side (see ppo_jax.core.environment._once_computed).
     env = AutoReset(envs.make("discrete-bandit", num_actions=4))
     jaxpr = str(jax.make_jaxpr(env.step)(env.reset(jax.random.key(0)), jnp.int32(1)))
     assert re.search(r"= ne (\w+) \1\b", jaxpr) and " xor " in jaxpr, jaxpr

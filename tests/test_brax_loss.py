@@ -17,8 +17,8 @@ from brax.training import types as brax_types
 from brax.training.agents.ppo import losses as ppo_losses
 from brax.training.agents.ppo import networks as ppo_networks
 
-from envs.base import Box
 from ppo_jax.core.config import PRESETS, PPOConfig
+from ppo_jax.core.environment import Box
 from ppo_jax.core.hyperparams import Hyperparams
 from ppo_jax.core.train import make_trainer
 

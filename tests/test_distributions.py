@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 from scipy import integrate, stats
 
-from envs.spaces import Box, Discrete
 from ppo_jax.core import distributions as D
 from ppo_jax.core.config import ConfigError, PPOConfig
+from ppo_jax.core.spaces import Box, Discrete
 
 MC_SAMPLES = 200_000
 

@@ -15,11 +15,11 @@ import pytest
 from scan_evaluation import scan_over_the_limit
 
 import envs
-from envs.base import initial_state
-from envs.spaces import Box
 from ppo_jax.core.config import PPOConfig
 from ppo_jax.core.distributions import make_family
+from ppo_jax.core.environment import initial_state
 from ppo_jax.core.evaluation import episode_limit, make_evaluate
+from ppo_jax.core.spaces import Box
 from ppo_jax.run.options import RunOptions
 from ppo_jax.run.runner import run_seeds
 

@@ -159,8 +159,9 @@ def _inner_imports(path: Path) -> list[ast.Import | ast.ImportFrom]:
 
 
 def _has_reason(lines: list[str], node: ast.Import | ast.ImportFrom) -> bool:
-    """A `# deferred: ...` or `# optional: ...` comment on the statement, or on the imports or comment
-    lines just above it (one reason may serve a group of imports)."""
+    """A `# deferred: ...` or `# optional: ...` comment on the statement, on the imports or comment
+    lines just above it (one reason may serve a group of imports), or among the notes of the module's
+    section that holds it (the comment lines at the margin below its `# ----` heading)."""
     if any(REASON.search(lines[i]) for i in range(node.lineno - 1, node.end_lineno)):
         return True
     i = node.lineno - 2
@@ -169,7 +170,11 @@ def _has_reason(lines: list[str], node: ast.Import | ast.ImportFrom) -> bool:
         if REASON.search(line):
             return True
         if line and not line.startswith(("#", "import ", "from ", ")")) and not line.endswith(","):
-            return False
+            break
+        i -= 1
+    while i >= 0 and not lines[i].startswith("# ----"):
+        if lines[i].startswith("#") and REASON.search(lines[i]):
+            return True
         i -= 1
     return False
 

@@ -12,11 +12,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from envs.base import Box, Env, initial_state
 from ppo_jax.core import distributions as D
 from ppo_jax.core.advantage_modes import MinibatchAdvantages, split_into_unrolls
 from ppo_jax.core.advantages import estimate
 from ppo_jax.core.config import PRESETS, PPOConfig
+from ppo_jax.core.environment import Box, Env, initial_state
 from ppo_jax.core.networks import make_networks
 from ppo_jax.core.rollout import Transition
 

@@ -13,10 +13,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from envs.spaces import Box
 from ppo_jax import PPOConfig
 from ppo_jax.core.distributions import make_family
 from ppo_jax.core.networks import init_one_at_a_time, make_networks
+from ppo_jax.core.spaces import Box
 
 OBS = 11
 CONFIG = PPOConfig(network="mlp", baseline="value", hidden_sizes=(64, 64), policy="gaussian")

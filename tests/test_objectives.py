@@ -16,10 +16,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from envs.spaces import Discrete
 from ppo_jax.core import distributions as D
 from ppo_jax.core import objectives as O
 from ppo_jax.core.config import PPOConfig
+from ppo_jax.core.spaces import Discrete
 
 EPS = 0.2
 BETA = 0.7

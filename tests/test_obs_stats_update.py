@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 
 import envs
-from envs.base import Box, Env, initial_state
 from ppo_jax.core.config import PPOConfig
+from ppo_jax.core.environment import Box, Env, initial_state
 from ppo_jax.core.normalization import normalize_obs, update_stats
 from ppo_jax.core.train import make_trainer
 

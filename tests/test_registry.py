@@ -1,6 +1,6 @@
 """Environments of one's own (envs.registry): `register` and what it checks, the `ppo_jax.envs`
 entry-point group of a package's metadata, the entry point a run folder records, and, end to end, a
-plain dataclass environment (no envs.base.Env) trained, saved with `ppo_jax.save_run`, and served by
+plain dataclass environment (no ppo_jax.core.environment.Env) trained, saved with `ppo_jax.save_run`, and served by
 `ppo-jax eval` in another process that never registered it, `ppo-jax render` and `load_policies`.
 
 The environments live in a module written to a temporary folder on sys.path, as a user's would."""
@@ -26,16 +26,16 @@ from ppo_jax.io import run_folder
 
 ROOT = Path(__file__).resolve().parents[1]
 
-# A plain frozen dataclass, not an envs.base.Env: no name, sample_task, policy_metrics or episode limit.
+# A plain frozen dataclass, not an ppo_jax.core.environment.Env: no name, sample_task, policy_metrics or episode limit.
 ARMS = """
 import dataclasses
 
 import jax
 import jax.numpy as jnp
 
-from envs.base import initial_state
+from ppo_jax.core.environment import initial_state
 from envs.registry import EnvSpec
-from envs.spaces import Box, Discrete
+from ppo_jax.core.spaces import Box, Discrete
 
 
 @dataclasses.dataclass(frozen=True)

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 import envs
-from envs.base import AutoReset, Box, Env, Start, initial_state
 from ppo_jax.core.config import ConfigError, PPOConfig, apply_overrides
+from ppo_jax.core.environment import AutoReset, Box, Env, Start, initial_state
 
 
 @dataclasses.dataclass(frozen=True)

@@ -578,10 +578,10 @@ def test_a_preset_is_that_preset_and_the_task_policy_with_nothing_of_the_other(t
 
 @pytest.mark.slow
 def test_brax_preset_policy_starts_near_std_0694_with_a_state_dependent_scale_head():
-    from envs.spaces import Box
     from ppo_jax.core import distributions as D
     from ppo_jax.core.config import PRESETS, PPOConfig
     from ppo_jax.core.networks import make_networks
+    from ppo_jax.core.spaces import Box
 
     # The orthogonal init's small policy head puts every start std at softplus(0) + 1e-3; the preset's
     # own lecun_uniform head spreads it around that value (0.36 to 1.05 on unit-variance inputs).

@@ -286,7 +286,7 @@ def _several_values(config_sets: dict[str, str]) -> tuple[dict[str, str], dict[s
 
 
 def _policies_for(env: Any) -> tuple[str, ...]:
-    from envs.spaces import Discrete
+    from ppo_jax.core.spaces import Discrete
 
     return DISCRETE_POLICIES if isinstance(env.action_space, Discrete) else CONTINUOUS_POLICIES
 

@@ -46,7 +46,7 @@ def counts(z: Any) -> Any:
 
     Counted as differences of "how many are at or above each inner edge": a reduction with no
     scatter, so its integer sums are the same whatever order a device adds them in."""
-    import jax.numpy as jnp
+    import jax.numpy as jnp  # deferred: JAX (the file readers take EDGES without it)
 
     z = z.reshape(-1)
     inner = jnp.asarray(INNER_EDGES, z.dtype)
@@ -58,6 +58,6 @@ def counts(z: Any) -> Any:
 
 def normalized_counts(advantages: Any) -> Any:
     """`counts` of the z-score of `advantages` over all its entries."""
-    from ppo_jax.core.advantages import normalize
+    from ppo_jax.core.advantages import normalize  # deferred: JAX, as above
 
     return counts(normalize(advantages))

@@ -44,7 +44,7 @@ MAX_SEEDS = 2**20
 # Weight initialisers of the MLPs (ppo_jax.core.networks): "orthogonal" (the paper's code: gain
 # sqrt 2, policy heads 0.01, value head 1), or "lecun_uniform" (Brax's MLP, every layer).
 KERNEL_INITS = ("orthogonal", "lecun_uniform")
-# How a finished episode restarts (envs.base.AutoReset): "fresh", a fresh reset with a new key;
+# How a finished episode restarts (ppo_jax.core.environment.AutoReset): "fresh", a fresh reset with a new key;
 # "pool", from a fresh reset drawn for each env once per unroll; "first", from the state the env
 # was first reset to (Brax's AutoResetWrapper).
 RESET_MODES = ("fresh", "pool", "first")
@@ -547,7 +547,7 @@ def python_value(value: Any, hint: Any) -> Any:
                     return plain
         return value
     if _is_array(value) and getattr(value, "ndim", None) == 0:
-        import numpy as np
+        import numpy as np  # deferred: numpy (the CLI reads this module before numpy)
 
         try:
             scalar = np.asarray(value)[()]

@@ -35,9 +35,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from envs.spaces import Box, Discrete
 from ppo_jax.core.beta_sampling import beta_at_least_one
 from ppo_jax.core.config import CONTINUOUS_POLICIES, DISCRETE_POLICIES, POLICIES, ConfigError, PPOConfig, is_choice
+from ppo_jax.core.spaces import Box, Discrete
 
 Params = dict[str, jax.Array]
 

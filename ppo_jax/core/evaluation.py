@@ -33,10 +33,10 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from envs.base import AutoReset, run_task
 from ppo_jax.core import distributions as D
 from ppo_jax.core.acting import act
 from ppo_jax.core.config import PPOConfig
+from ppo_jax.core.environment import AutoReset, run_task
 from ppo_jax.core.networks import make_networks
 from ppo_jax.core.normalization import RunningStats
 

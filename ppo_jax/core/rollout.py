@@ -17,10 +17,10 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from envs.base import State
 from ppo_jax.core import distributions as D
 from ppo_jax.core.acting import decide, normalized
 from ppo_jax.core.config import PPOConfig, is_choice
+from ppo_jax.core.environment import State
 from ppo_jax.core.hyperparams import Hyperparams
 from ppo_jax.core.normalization import ReturnScaler, RunningStats, scale_by_return_std
 from ppo_jax.core.scan import scan
@@ -87,7 +87,7 @@ def unroll(
         )
         return (next_state, scaler), transition
 
-    # This unroll's fresh starts ("pool" reset mode: envs/base.AutoReset); a no-op otherwise.
+    # This unroll's fresh starts ("pool" reset mode: ppo_jax.core.environment.AutoReset); a no-op otherwise.
     env_state = jax.vmap(env.refresh_start)(env_state)
     keys = jax.random.split(key, config.steps_per_env)
     (env_state, scaler), batch = scan(step, (env_state, scaler), keys)

@@ -31,13 +31,13 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from envs.base import AutoReset, State, run_task, sample_task
 from ppo_jax.core import distributions as D
 from ppo_jax.core.acting import normalized
 from ppo_jax.core.advantage_histogram import METRIC as ADVANTAGE_HIST
 from ppo_jax.core.advantage_modes import AdvantageMode, advantage_mode
 from ppo_jax.core.advantages import normalize
 from ppo_jax.core.config import PPOConfig, is_choice
+from ppo_jax.core.environment import AutoReset, State, run_task, sample_task
 from ppo_jax.core.hyperparams import Hyperparams
 from ppo_jax.core.networks import Networks, make_networks
 from ppo_jax.core.normalization import ReturnScaler, RunningStats, init_return_scaler, init_stats, update_stats
@@ -356,7 +356,7 @@ class Trainer:
         dist = self.networks.policy.apply(policy_params, env_state.obs[0])
         out = {f"policy/{name}": value for name, value in dist.items()}
         if isinstance(self.family, D.Softmax):  # never packed: a discrete space has no other family
-            if hasattr(self.env, "policy_metrics"):  # optional (envs.base.Env)
+            if hasattr(self.env, "policy_metrics"):  # optional (ppo_jax.core.environment.Env)
                 out.update(self.env.policy_metrics(run_task(env_state), self.family.probs(dist)))
             return out
         each = [_summary(f, dist) for f in self.families]

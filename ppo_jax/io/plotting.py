@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ppo_jax.io.atomic import atomic_write
 from ppo_jax.io.stats import bootstrap_ci_along
 
 LABELS = {
@@ -25,7 +26,7 @@ def pyplot():
     import matplotlib
 
     matplotlib.use("Agg")  # files only: no display needed
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # deferred: as above
 
     plt.rcParams.update(
         {
@@ -90,10 +91,8 @@ def save_figure(fig, path: Path, title: str | None = None) -> Path:
     """Lays `fig` out (under `title`, when given), writes `path` (PNG) and the same name with .svg,
     each atomically, and closes the figure; returns `path`. The SVG is the same bytes for the same
     figure (no date, fixed element ids), so a redrawn figure that did not change leaves no diff."""
-    import matplotlib
+    import matplotlib  # deferred: matplotlib, as in pyplot
     import matplotlib.pyplot as plt  # already imported by whoever drew `fig`
-
-    from ppo_jax.io.atomic import atomic_write
 
     if title:
         fig.suptitle(title)

@@ -39,6 +39,7 @@ from envs.registry import get_spec, make, spec_for_run
 from ppo_jax.core import acting
 from ppo_jax.core import distributions as D
 from ppo_jax.core.config import ConfigError, PPOConfig
+from ppo_jax.core.environment import sample_task
 from ppo_jax.core.networks import make_networks
 from ppo_jax.core.normalization import RunningStats, init_stats
 from ppo_jax.io import run_folder
@@ -295,8 +296,6 @@ def load_policy(run_dir: Path, seed: int | None = None) -> Policy:
 
 def _template(config: PPOConfig, env: Any, family: Any, seeds: int) -> dict[str, Any]:
     """Shapes and dtypes of the saved tree for `seeds` seeds, built from the config alone."""
-    from envs.base import sample_task
-
     obs_size = env.observation_size
     key = jax.random.key(0)
     params = jax.eval_shape(lambda k: make_networks(config, family).init(k, obs_size), key)

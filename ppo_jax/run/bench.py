@@ -2,7 +2,7 @@
 
 - `raw_stepping`: the ceiling. A jitted `lax.scan` of `vmap(env.step)` with zero actions, no policy
   and no learning; measured with and without this project's auto-reset (in a `reset_mode` of
-  envs.base.AutoReset: "fresh", a fresh reset per episode; "pool", once per program; "first",
+  ppo_jax.core.environment.AutoReset: "fresh", a fresh reset per episode; "pool", once per program; "first",
   Brax's), so that the cost of the reset is a number, not a guess.
 - `trainer_throughput`: this trainer end to end (unroll, GAE, epochs of minibatch updates) with all
   seeds vmapped in one program. Compiled ahead of time (compile time reported apart); the first
@@ -36,8 +36,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import NamedSharding, PartitionSpec
 
-from envs.base import AutoReset
 from ppo_jax.core.config import PRESETS, PPOConfig
+from ppo_jax.core.environment import AutoReset
 from ppo_jax.core.evaluation import evaluate_train_state, make_evaluate
 from ppo_jax.core.train import make_trainer
 from ppo_jax.io.plotting import pyplot, save_figure

@@ -1,4 +1,5 @@
-"""The functional environment interface that bandits and MJX scenes both meet, and auto-reset.
+"""The functional environment interface the trainer is written against, and auto-reset (envs/ implements it:
+the bandits, the MJX scenes, Playground's tasks and environments of one's own).
 
 An environment is a plain Python object with static attributes (`observation_size`,
 `action_space`) and three pure, jit-traceable functions:
@@ -28,8 +29,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from envs.spaces import Box, Discrete  # noqa: F401  (re-exported: the interface's action spaces)
 from ppo_jax.core.config import RESET_MODES, ConfigError
+from ppo_jax.core.spaces import Box, Discrete  # noqa: F401  (re-exported: the interface's action spaces)
 
 
 @struct.dataclass
