@@ -50,11 +50,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy.stats import bootstrap, norm, rv_histogram
 
-from experiments.mjx_sweep import PAPER_TASKS, final_returns, iterations_done, score_range, tasks_of
-from experiments.report import Claim, fmt_ci
-from experiments.sweep import Configuration, SweepResult
+from experiments.bandit_plots import pyplot, save
+from experiments.mjx_sweep import PAPER_TASKS
 from ppo_jax.core import advantage_histogram as H
+from ppo_jax.study.report import Claim, fmt_ci
+from ppo_jax.study.sweep import Configuration, SweepResult
+from ppo_jax.study.tasks import final_returns, iterations_done, score_range, tasks_of
 
 LABEL = "scaling"
 WITH, WITHOUT, CONSTANT = "return-std", "none", "constant"
@@ -79,8 +82,6 @@ def iterations_text(indices: Sequence[int]) -> str:
 
 def normal_shares() -> np.ndarray:
     """[BINS] N(0, 1)'s probability of each bin of advantage_histogram.EDGES."""
-    from scipy.stats import norm
-
     return np.diff(norm.cdf(H.EDGES))
 
 
@@ -120,8 +121,6 @@ def bumpiness(counts: np.ndarray) -> Any:
 def shape(counts: np.ndarray) -> dict[str, float]:
     """Skew and excess kurtosis of the histogram's density within [-LIMIT, LIMIT] (the overflow bins
     left out), and the share of the counts beyond +-LIMIT."""
-    from scipy.stats import rv_histogram
-
     counts = np.asarray(counts, np.float64)
     inner = counts[1:-1]
     beyond = float((counts[0] + counts[-1]) / counts.sum())
@@ -163,8 +162,6 @@ def _bootstrap(samples: Sequence[int], statistic: Any) -> Any:
     on its own, `statistic(*index arrays)` computed on a batch of replicates at once (index arrays
     [..., seeds]; it returns [...]). Seeds go in as their indices, as scipy resamples 1-D data and a
     statistic here reads a seed's whole histogram and its return."""
-    from scipy.stats import bootstrap
-
     return bootstrap(
         tuple(np.arange(n, dtype=np.float64) for n in samples),
         lambda *idx, axis: statistic(*(np.moveaxis(i, axis, -1).astype(np.int64) for i in idx)),
@@ -413,10 +410,6 @@ def figure(result: SweepResult, out: Path, title: str) -> list[Path]:
     tasks = [t for t in tasks_of(result) if by_scaling(result, t)]
     if not tasks:
         return []
-    from scipy.stats import norm
-
-    from experiments.bandit_plots import pyplot, save
-
     plt = pyplot()
     cols = min(4, len(tasks))
     grid_rows = -(-len(tasks) // cols)

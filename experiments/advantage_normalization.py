@@ -11,9 +11,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from experiments.mjx_sweep import EITHER, compare_claims, figures_by_task, plan_tasks
-from experiments.registry import Options
-from experiments.sweep import Sweep, SweepResult
+from experiments.mjx_sweep import PAPER_TASKS, figures_by_task, plan_tasks
+from ppo_jax.study.experiment import Options
+from ppo_jax.study.sweep import Sweep, SweepResult
+from ppo_jax.study.tasks import EITHER, compare_claims
 
 NAME = "advantage-normalization"
 KIND = "mjx"
@@ -29,7 +30,9 @@ def plan(options: Options) -> Sweep:
 
 
 def claims(result: SweepResult):
-    return compare_claims(result, "normalized", "on", "off", "helps some tasks, hurts others", EITHER)
+    return compare_claims(
+        result, "normalized", "on", "off", "helps some tasks, hurts others", EITHER, paper_tasks=PAPER_TASKS
+    )
 
 
 def figures(result: SweepResult, out: Path):

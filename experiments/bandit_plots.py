@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 from scipy import special, stats
 
+from ppo_jax.io.plotting import _pyplot, save_figure
 from ppo_jax.io.stats import bootstrap_ci_along, wilson_ci
 
 OBJECTIVE_COLORS = {"clip": "#d62728", "kl-forward": "#1f77b4", "kl-reverse": "#2ca02c", "none": "#7f7f7f"}
@@ -21,14 +22,10 @@ POLICY_COLORS = {"gaussian": "#d62728", "beta": "#2ca02c", "discretized": "#9467
 
 
 def pyplot():
-    from ppo_jax.io.plotting import _pyplot
-
     return _pyplot()
 
 
 def save(fig: Any, path: Path) -> Path:
-    from ppo_jax.io.plotting import save_figure
-
     return save_figure(fig, path)
 
 
@@ -89,7 +86,7 @@ def reward_landscape(ax: Any, env: Any, grid: np.ndarray, legend_loc: str = "bes
 def heatmap(ax: Any, mass: np.ndarray, low: float, high: float, title: str, peaks: Sequence[float] = ()) -> Any:
     """Iterations along x, actions along y; colour: probability mass per cell on a log scale (a
     concentrated policy and the mass it left behind are both visible)."""
-    from matplotlib.colors import LogNorm
+    from matplotlib.colors import LogNorm  # optional: matplotlib draws the figures
 
     floor = 1e-4
     image = ax.imshow(

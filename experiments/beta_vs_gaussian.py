@@ -8,9 +8,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from experiments.mjx_sweep import AT_LEAST, BETTER, compare_claims, figures_by_task, plan_tasks
-from experiments.registry import Options
-from experiments.sweep import Sweep, SweepResult
+from experiments.mjx_sweep import PAPER_TASKS, figures_by_task, plan_tasks
+from ppo_jax.study.experiment import Options
+from ppo_jax.study.sweep import Sweep, SweepResult
+from ppo_jax.study.tasks import AT_LEAST, BETTER, compare_claims
 
 NAME = "beta-vs-gaussian"
 KIND = "mjx"
@@ -35,6 +36,7 @@ def claims(result: SweepResult):
         AT_LEAST,
         # About 2x on Humanoid: a gain, not only "as well".
         {"humanoid": ("Beta ~1500 vs Gaussian ~750 at 1M steps (ref figure)", BETTER)},
+        paper_tasks=PAPER_TASKS,
     )
 
 

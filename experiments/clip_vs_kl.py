@@ -8,9 +8,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from experiments.mjx_sweep import AT_LEAST, WORSE, compare_claims, figures_by_task, plan_tasks
-from experiments.registry import Options
-from experiments.sweep import Sweep, SweepResult
+from experiments.mjx_sweep import PAPER_TASKS, figures_by_task, plan_tasks
+from ppo_jax.study.experiment import Options
+from ppo_jax.study.sweep import Sweep, SweepResult
+from ppo_jax.study.tasks import AT_LEAST, WORSE, compare_claims
 
 NAME = "clip-vs-kl"
 KIND = "mjx"
@@ -34,6 +35,7 @@ def claims(result: SweepResult):
         "KL comparable or better, except Humanoid",
         AT_LEAST,
         {"humanoid": ("clip better (KL not tuned for Humanoid)", WORSE)},
+        paper_tasks=PAPER_TASKS,
     )
 
 

@@ -16,11 +16,13 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments.registry import Options, configure, seeds_of
-from experiments.report import Claim, fmt_ci
-from experiments.sweep import Configuration, Sweep, SweepResult
+from experiments.bandit_plots import OBJECTIVE_COLORS, band, pyplot, rate_band, save
 from ppo_jax.core.config import ConfigError
 from ppo_jax.io.stats import wilson_ci
+from ppo_jax.study.experiment import Options, configure, seeds_of
+from ppo_jax.study.report import Claim, fmt_ci
+from ppo_jax.study.sweep import Configuration, Sweep, SweepResult
+from ppo_jax.study.values import final_values
 
 NAME = "failure-discrete"
 KIND = "bandit"
@@ -70,15 +72,11 @@ def plan(options: Options) -> Sweep:
 
 
 def _rates(result: SweepResult, objective: str, flag: str) -> tuple[list[int], list[np.ndarray]]:
-    from experiments.sweep import final_values
-
     confs = sorted(result.select(objective=objective), key=lambda c: c.labels["num_actions"])
     return ([c.labels["num_actions"] for c in confs], [final_values(result.metrics[c.name], 1)[flag] for c in confs])
 
 
 def claims(result: SweepResult) -> list[Claim]:
-    from experiments.sweep import final_values
-
     first = result.sweep.configurations[0].config
     counts = sorted({c.labels["num_actions"] for c in result.sweep.configurations})
     out = []
@@ -171,8 +169,6 @@ def claims(result: SweepResult) -> list[Claim]:
 
 
 def figures(result: SweepResult, out: Path) -> list[Path]:
-    from experiments.bandit_plots import OBJECTIVE_COLORS, band, pyplot, rate_band, save
-
     plt = pyplot()
     counts = sorted({c.labels["num_actions"] for c in result.sweep.configurations})
     config = result.sweep.configurations[0].config

@@ -12,10 +12,20 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments.registry import Options, configure, seeds_of
-from experiments.report import Claim, fmt_ci
-from experiments.sweep import Configuration, Sweep, SweepResult
+from experiments.bandit_plots import (
+    POLICY_COLORS,
+    band,
+    heatmap,
+    heatmap_label,
+    mass_over_iterations,
+    pyplot,
+    reward_landscape,
+    save,
+)
 from ppo_jax.io.stats import bootstrap_ci
+from ppo_jax.study.experiment import Options, configure, seeds_of
+from ppo_jax.study.report import Claim, fmt_ci
+from ppo_jax.study.sweep import Configuration, Sweep, SweepResult
 
 NAME = "failure-double-peak"
 KIND = "bandit"
@@ -111,17 +121,6 @@ def claims(result: SweepResult) -> list[Claim]:
 
 
 def figures(result: SweepResult, out: Path) -> list[Path]:
-    from experiments.bandit_plots import (
-        POLICY_COLORS,
-        band,
-        heatmap,
-        heatmap_label,
-        mass_over_iterations,
-        pyplot,
-        reward_landscape,
-        save,
-    )
-
     plt = pyplot()
     first = result.sweep.configurations[0]
     env = first.make_env()

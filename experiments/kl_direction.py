@@ -7,9 +7,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from experiments.mjx_sweep import COMPARABLE, compare_claims, figures_by_task, plan_tasks
-from experiments.registry import Options
-from experiments.sweep import Sweep, SweepResult
+from experiments.mjx_sweep import PAPER_TASKS, figures_by_task, plan_tasks
+from ppo_jax.study.experiment import Options
+from ppo_jax.study.sweep import Sweep, SweepResult
+from ppo_jax.study.tasks import COMPARABLE, compare_claims
 
 NAME = "kl-direction"
 KIND = "mjx"
@@ -27,8 +28,22 @@ def plan(options: Options) -> Sweep:
 
 def claims(result: SweepResult):
     return compare_claims(
-        result, "variant", "gaussian-kl-reverse", "gaussian-kl-forward", "little difference", COMPARABLE
-    ) + compare_claims(result, "variant", "beta-kl-reverse", "beta-kl-forward", "little difference", COMPARABLE)
+        result,
+        "variant",
+        "gaussian-kl-reverse",
+        "gaussian-kl-forward",
+        "little difference",
+        COMPARABLE,
+        paper_tasks=PAPER_TASKS,
+    ) + compare_claims(
+        result,
+        "variant",
+        "beta-kl-reverse",
+        "beta-kl-forward",
+        "little difference",
+        COMPARABLE,
+        paper_tasks=PAPER_TASKS,
+    )
 
 
 def figures(result: SweepResult, out: Path):

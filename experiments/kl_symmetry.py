@@ -17,10 +17,11 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments.registry import Options, configure, seeds_of
-from experiments.report import Claim
-from experiments.sweep import Configuration, Sweep, SweepResult
+from experiments.bandit_plots import POLICY_COLORS, pyplot, save
 from ppo_jax.io.stats import bootstrap_ci
+from ppo_jax.study.experiment import Options, configure, seeds_of
+from ppo_jax.study.report import Claim
+from ppo_jax.study.sweep import Configuration, Sweep, SweepResult
 
 NAME = "kl-symmetry"
 KIND = "bandit"
@@ -123,9 +124,7 @@ def panels(result: SweepResult) -> dict[str, list[Configuration]]:
 
 
 def figures(result: SweepResult, out: Path) -> list[Path]:
-    from matplotlib.ticker import NullFormatter
-
-    from experiments.bandit_plots import POLICY_COLORS, pyplot, save
+    from matplotlib.ticker import NullFormatter  # optional: matplotlib draws the figures
 
     plt = pyplot()
     grouped = {

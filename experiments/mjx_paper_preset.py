@@ -24,7 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
+from experiments.bandit_plots import POLICY_COLORS, band, pyplot, save
 from ppo_jax.core.config import PRESETS
+from ppo_jax.io.plotting import drawn
 
 STEPS_PER_ITERATION = PRESETS["paper"]["batch_size"]  # env steps per seed per iteration
 FINAL_WINDOW = 10  # iterations the final return averages: MuJoCo training returns are noisy from one to the next
@@ -45,6 +47,7 @@ def main(argv=None) -> int:
         return plot(Path(args.plot), args.extra, parser)
     if args.env is None:
         parser.error("an env is needed (or --plot DIR)")
+    # deferred: the arguments are checked before JAX (seconds to import) is; --plot needs none of it
     from ppo_jax.core.config import ConfigError, comma_list
 
     try:
@@ -130,9 +133,6 @@ def main(argv=None) -> int:
 
 
 def plot(out: Path, extra: list[str], parser: argparse.ArgumentParser) -> int:
-    from experiments.bandit_plots import POLICY_COLORS, band, pyplot, save
-    from ppo_jax.io.plotting import drawn
-
     curves = {path.stem.removeprefix("curves_"): path for path in sorted(out.glob("curves_*.npz"))}
     for item in extra:
         label, sep, path = item.partition("=")

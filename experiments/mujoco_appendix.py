@@ -6,7 +6,7 @@ the paper preset, 10 seeds, 1M steps each. They differ only in the policy family
 the reward scaling and advantage normalisation, so they pack (ppo_jax.core.packing): a task is one
 compiled program of 90 runs (6 Gaussian configurations and 3 Beta ones, x 10 seeds).
 
-The run is resumable (experiments.sweep.run_sweep with the output folder): each program saves its
+The run is resumable (ppo_jax.study.runner.run_sweep with the output folder): each program saves its
 results when it ends and checkpoints about four times per run, a rerun with the same --out skips
 what finished and resumes what was cut short, and `--tasks` adds tasks to the same folder.
 
@@ -15,7 +15,7 @@ subset of configurations it needs), the paper's tasks not yet run marked "not me
 the final training return (ppo_jax.io.results.final_return over the last FINAL_WINDOW = 10
 iterations, what the paper plots) and the deterministic eval return (the last evaluation, 128
 envs), each as mean [95% CI] over seeds; across tasks, rliable's IQM and mean of min-max
-normalised scores and the probability of improvement (experiments.aggregate), whose readings
+normalised scores and the probability of improvement (ppo_jax.study.aggregate), whose readings
 ("> 0.5", "~0.5") are checked against its 95% CI (`probability_verdict`); and every program's
 compile and run time.
 """
@@ -24,17 +24,23 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import importlib
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from experiments.mjx_sweep import FINAL_WINDOW, PAPER_TASKS, plan_tasks, tasks_of
-from experiments.registry import Options
-from experiments.report import Claim, devices_of, fmt_ci
-from experiments.sweep import SweepResult, final_values
+from experiments import registry
+from experiments.mjx_sweep import FINAL_WINDOW, PAPER_TASKS, plan_tasks
+from ppo_jax.core.config import PRESETS
+from ppo_jax.io.atomic import write_json
+from ppo_jax.io.stats import bootstrap_ci
+from ppo_jax.study import aggregate
+from ppo_jax.study.experiment import Options
+from ppo_jax.study.report import Claim, devices_of, fmt_ci
+from ppo_jax.study.sweep import CHECKPOINTS_PER_RUN, SweepResult
+from ppo_jax.study.tasks import tasks_of
+from ppo_jax.study.values import final_values
 
 NAME = "mujoco-appendix"
 KIND = "mjx"
@@ -116,19 +122,13 @@ def comparison(result: SweepResult, name: str) -> SweepResult:
     )
 
 
-def _module(name: str):
-    from experiments.registry import EXPERIMENTS
-
-    return importlib.import_module(EXPERIMENTS[name])
-
-
 def claims(result: SweepResult) -> list[Claim]:
     out: list[Claim] = []
     measured = set(tasks_of(result))
     for name in COMPARISONS:
         part = comparison(result, name)
         if part.sweep.configurations:
-            own = [c for c in _module(name).claims(part) if c.what != "budget" or not out]  # one budget line
+            own = [c for c in registry.get(name).claims(part) if c.what != "budget" or not out]  # one budget line
             out += [dataclasses.replace(c, what=f"{name}: {c.what}") for c in own]
     missing = [t for t in PAPER_TASKS if t not in measured]
     if missing and not any(c.config.iterations < 50 for c in result.sweep.configurations):
@@ -142,7 +142,7 @@ def figures(result: SweepResult, out: Path) -> list[Path]:
     for name in COMPARISONS:
         part = comparison(result, name)
         if part.sweep.configurations:
-            drawn += list(_module(name).figures(part, out))
+            drawn += list(registry.get(name).figures(part, out))
     return drawn
 
 
@@ -159,7 +159,7 @@ def per_task_values(result: SweepResult) -> dict[str, dict[str, dict[str, np.nda
 
 
 def aggregate_scores_table(result: SweepResult, metric: str = "final_return") -> dict[str, Any] | None:
-    """experiments.aggregate.aggregate_table over the tasks where every variant ran with equal
+    """ppo_jax.study.aggregate.aggregate_table over the tasks where every variant ran with equal
     seeds; None when no task has them all or rliable is missing."""
     columns = _score_columns(result, metric)
     if columns is None:
@@ -213,11 +213,9 @@ def _unkeyed(key: tuple) -> tuple[list[str], dict[str, np.ndarray]]:
 
 @functools.lru_cache(maxsize=4)
 def _aggregate_table(key: tuple) -> dict[str, Any]:
-    """experiments.aggregate.aggregate_table of the scores `key` spells out, computed once: the
+    """ppo_jax.study.aggregate.aggregate_table of the scores `key` spells out, computed once: the
     claims and report.md both read it (and the CLI prints the claims again), and each pair's
     bootstrap takes seconds."""
-    from experiments import aggregate
-
     tasks, raw = _unkeyed(key)
     return aggregate.aggregate_table(raw, PAIRS, tasks=tasks, reps=BOOTSTRAP_REPS)
 
@@ -226,8 +224,6 @@ def _aggregate_table(key: tuple) -> dict[str, Any]:
 def _probability_table(key: tuple) -> dict[str, Any]:
     """The probability of improvement of PAIRS alone over the scores `key` spells out, normalised
     as aggregate_table normalises them, computed once (as _aggregate_table)."""
-    from experiments import aggregate
-
     tasks, raw = _unkeyed(key)
     normalized = aggregate.normalize_scores(raw, *aggregate.task_bounds(raw))
     return {
@@ -321,10 +317,6 @@ def report_sections(result: SweepResult, out: Path) -> str:
     """The per-task table, the reward-scaling comparison's advantage distributions
     (experiments.advantage_distribution), the cross-task aggregates (also written to
     aggregates.json) and the programs' times, as markdown for report.md."""
-    from experiments import aggregate
-    from ppo_jax.io.atomic import write_json
-    from ppo_jax.io.stats import bootstrap_ci
-
     values = per_task_values(result)
     variants = [labels["variant"] for labels, _ in VARIANTS]
     lines = [
@@ -346,7 +338,7 @@ def report_sections(result: SweepResult, out: Path) -> str:
             row += f" {fmt_ci(*_ci(bootstrap_ci, evaluated), 0)} |" if evaluated is not None else " - |"
             lines.append(row)
     # The reward-scaling comparison's advantage distributions (its claims and figure come with the comparison's).
-    lines += ["", _module("reward-scaling").report_sections(comparison(result, "reward-scaling"), out).rstrip()]
+    lines += ["", registry.get("reward-scaling").report_sections(comparison(result, "reward-scaling"), out).rstrip()]
     table = aggregate_scores_table(result)
     lines += ["", "## Across tasks (rliable)", ""]
     if table is None:
@@ -464,9 +456,6 @@ def projected_cost(result: SweepResult) -> dict[str, Any] | None:
     CHECKPOINTS_PER_RUN at the measured cost, divided by the programs in flight (`in_flight`, 1 where
     not recorded): each program's seconds were measured with that many sharing the device, so they
     ran at the same time, not one after another. It assumes the whole run keeps them in flight."""
-    from ppo_jax.cli.experiment import CHECKPOINTS_PER_RUN
-    from ppo_jax.core.config import PRESETS
-
     iterations = PRESETS["paper"]["iterations"]
     programs = _programs(result)
     configs = {str(result.timing.get(c.name, {}).get("program", c.name)): c.config for c in result.sweep.configurations}

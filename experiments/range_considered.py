@@ -144,11 +144,16 @@ from typing import Any
 import numpy as np
 
 from experiments import failure_discrete, failure_double_peak, failure_single_peak
-from experiments.registry import Options, seeds_of
-from experiments.report import Claim, fmt_ci
-from experiments.sweep import Configuration, Sweep, SweepResult, final_values
-from ppo_jax.core.config import OBJECTIVE_READS, SWEEPABLE, ConfigError
+from experiments.bandit_plots import OBJECTIVE_COLORS, pyplot, save
+from experiments.mjx_sweep import EVALUATION, FINAL_WINDOW, QUICK_CONFIG, QUICK_ENV, SOLVER_CAPS, mjx_tasks
+from experiments.mujoco_appendix import cost_lines
+from ppo_jax.core.config import OBJECTIVE_READS, PRESETS, SWEEPABLE, ConfigError
 from ppo_jax.io.stats import bootstrap_ci, wilson_ci
+from ppo_jax.study.experiment import Options, configure, seeds_of
+from ppo_jax.study.report import Claim, fmt_ci
+from ppo_jax.study.sweep import Configuration, Sweep, SweepResult, group_programs
+from ppo_jax.study.tasks import final_returns, iterations_done, tasks_of
+from ppo_jax.study.values import final_values
 
 NAME = "range-considered"
 KIND = "bandit"
@@ -516,8 +521,6 @@ def lines(result: SweepResult, mode: str, axis: Axis) -> list[tuple[str, str]]:
 
 
 def figures(result: SweepResult, out: Path) -> list[Path]:
-    from experiments.bandit_plots import pyplot, save
-
     if is_mujoco(result):
         return mujoco_figures(result, out)
     plt = pyplot()
@@ -557,8 +560,6 @@ def figures(result: SweepResult, out: Path) -> list[Path]:
 def _draw_lines(ax: Any, series: list[tuple[str, str, list[float], np.ndarray]], default: float | None) -> None:
     """One panel's lines: per (objective, family) its mean against the values, with its 95% band
     (`ci`: rows of mean, low, high), coloured by objective and styled by family; the default dashed."""
-    from experiments.bandit_plots import OBJECTIVE_COLORS
-
     for objective, policy, x, ci in series:
         style, marker = FAMILY_STYLES[policy]
         color = OBJECTIVE_COLORS[objective]
@@ -571,7 +572,7 @@ def _draw_lines(ax: Any, series: list[tuple[str, str, list[float], np.ndarray]],
 
 def _log_ticks(ax: Any, values: list[float]) -> None:
     """A log x axis ticked at the values swept, each labelled as it is written."""
-    from matplotlib.ticker import FixedLocator, NullLocator
+    from matplotlib.ticker import FixedLocator, NullLocator  # optional: matplotlib draws the figures
 
     ax.set_xscale("log")
     ax.xaxis.set_major_locator(FixedLocator(values))
@@ -750,9 +751,6 @@ def plan_mujoco(options: Options) -> Sweep:
     caps; --quick: its tiny inverted-pendulum budget) and each other value of each axis its
     objective reads. ConfigError, before anything is compiled, for a task that is not an MJX task
     or a --set of a swept key."""
-    from experiments.mjx_sweep import EVALUATION, FINAL_WINDOW, QUICK_CONFIG, QUICK_ENV, SOLVER_CAPS, mjx_tasks
-    from experiments.registry import configure
-
     assert options.tasks is not None
     mjx = mjx_tasks()
     for task in options.tasks:
@@ -796,9 +794,6 @@ def estimated_seconds(sweep: Sweep, task: str) -> tuple[float, float] | None:
     SGD steps against the preset's 10 x 32 (never below the rate), as if it were all SGD. Both
     assume a program of 360 runs costs per iteration what Hopper's 90 did. Compiles, evaluations
     and checkpoints are left out (seconds to a minute per program, docs/mujoco.md)."""
-    from experiments.sweep import group_programs
-    from ppo_jax.core.config import PRESETS
-
     if task not in RATES:
         return None
     rate = RATES[task][0]
@@ -827,16 +822,12 @@ def _default_at(result: SweepResult, task: str, objective: str, policy: str, axi
 
 def _done(result: SweepResult, c: Configuration) -> bool:
     """Whether `c` ran to its end (or was stopped by the divergence guard), not cut short."""
-    from experiments.mjx_sweep import iterations_done
-
     stopped = result.timing.get(c.name, {}).get("stop_reason") == "diverged"
     return stopped or iterations_done(result, c) >= c.config.iterations
 
 
 def returns_of(result: SweepResult, c: Configuration) -> np.ndarray:
     """Per seed: the final training return over the appendix's window (mjx_sweep.final_returns)."""
-    from experiments.mjx_sweep import final_returns
-
     return final_returns(result, c)
 
 
@@ -886,8 +877,6 @@ def default_claim(result: SweepResult, task: str, objective: str, policy: str, a
 def mujoco_claims(result: SweepResult) -> list[Claim]:
     """Per task, family, objective and axis its objective reads: does the default work well; the
     issue's tasks not yet in the folder marked "not measured"."""
-    from experiments.mjx_sweep import tasks_of
-
     out = [
         default_claim(result, task, objective, policy, axis)
         for task in tasks_of(result)
@@ -920,9 +909,6 @@ def mujoco_figures(result: SweepResult, out: Path) -> list[Path]:
     """A row per task, a column per axis: the final return against the value (log x: every axis is
     about log-spaced), a line per objective and family with its 95% band, the default dashed; the
     bandits' drawing (`_draw_lines`, `_log_ticks`, `_row_legend`). Values cut short are left out."""
-    from experiments.bandit_plots import pyplot, save
-    from experiments.mjx_sweep import tasks_of
-
     plt = pyplot()
     tasks = tasks_of(result)
     fig, axes = plt.subplots(
@@ -960,9 +946,6 @@ def mujoco_figures(result: SweepResult, out: Path) -> list[Path]:
 def mujoco_report_sections(result: SweepResult, out: Path) -> str:
     """The verdict rule, per task and axis the final return of each value and line, the cost
     estimate and what the programs cost (experiments.mujoco_appendix.cost_lines)."""
-    from experiments.mjx_sweep import tasks_of
-    from experiments.mujoco_appendix import cost_lines
-
     text = [
         "## Verdict rule (fixed before the runs)",
         "",
@@ -1003,16 +986,11 @@ def _mjx_cell(result: SweepResult, c: Configuration) -> str:
     if timing.get("stop_reason") == "diverged":
         text += f" (diverged: stopped at iteration {timing.get('iterations_done')})"
     elif not _done(result, c):
-        from experiments.mjx_sweep import iterations_done
-
         text += f" (cut short at iteration {iterations_done(result, c)} of {c.config.iterations})"
     return text
 
 
 def _estimate_lines(result: SweepResult) -> list[str]:
-    from experiments.mjx_sweep import tasks_of
-    from experiments.sweep import group_programs
-
     rows = [
         "An estimate, not a measurement (`estimated_seconds`): each program's iterations at the task's rate "
         "(s per iteration of one program), low as if an iteration's cost did not grow with its SGD steps, "

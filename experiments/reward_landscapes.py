@@ -44,11 +44,12 @@ from typing import Any
 
 import numpy as np
 
+from experiments.bandit_plots import pyplot, save
 from experiments.mjx_sweep import PAPER_TASKS, mjx_tasks
-from experiments.registry import Options, configure, seeds_of
-from experiments.report import Claim
-from experiments.sweep import Configuration, Sweep, SweepResult
 from ppo_jax.core.config import ConfigError
+from ppo_jax.study.experiment import Options, configure, seeds_of
+from ppo_jax.study.report import Claim
+from ppo_jax.study.sweep import Configuration, Sweep, SweepResult
 
 NAME = "reward-landscapes"
 KIND = "mjx"
@@ -143,6 +144,7 @@ def rank_dimensions(reward_1d: np.ndarray, offset: np.ndarray) -> np.ndarray:
 def landscape_program(env: Any, states: int, chunk: int):
     """The compiled `rewards(keys [S], actions [chunk, d]) -> [S, chunk]`: one step's reward of each
     action from each key's initial state (reset inside, so the program is the task's only one)."""
+    # deferred: JAX takes seconds to import, and planning this experiment and redrawing its report need none
     import jax
 
     from ppo_jax.run.runtime import compiler_options
@@ -171,6 +173,7 @@ def evaluate(program: Any, keys: Any, actions: np.ndarray, chunk: int, centre: n
 
 
 def mjx_landscape(c: Configuration, log) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    # deferred: JAX takes seconds to import, and planning this experiment and redrawing its report need none
     from ppo_jax.run.runner import seed_keys
 
     env = c.make_env()
@@ -226,6 +229,7 @@ def bandit_landscape(c: Configuration) -> dict[str, np.ndarray]:
 
 
 def run(sweep: Sweep, log=print) -> SweepResult:
+    # deferred: JAX takes seconds to import, and planning this experiment and redrawing its report need none
     from ppo_jax.run.runtime import device_description
 
     start = time.perf_counter()
@@ -469,9 +473,7 @@ def _axis(m: dict[str, np.ndarray], dim: int) -> np.ndarray:
 
 
 def figures(result: SweepResult, out: Path) -> list[Path]:
-    from matplotlib.patches import Rectangle
-
-    from experiments.bandit_plots import pyplot, save
+    from matplotlib.patches import Rectangle  # optional: matplotlib draws the figures
 
     plt = pyplot()
     tasks = _tasks(result)

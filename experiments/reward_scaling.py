@@ -18,9 +18,10 @@ from __future__ import annotations
 from pathlib import Path
 
 from experiments import advantage_distribution
-from experiments.mjx_sweep import AT_LEAST, BETTER, COMPARABLE, compare_claims, figures_by_task, plan_tasks
-from experiments.registry import Options
-from experiments.sweep import Sweep, SweepResult
+from experiments.mjx_sweep import PAPER_TASKS, figures_by_task, plan_tasks
+from ppo_jax.study.experiment import Options
+from ppo_jax.study.sweep import Sweep, SweepResult
+from ppo_jax.study.tasks import AT_LEAST, BETTER, COMPARABLE, compare_claims
 
 NAME = "reward-scaling"
 KIND = "mjx"
@@ -42,8 +43,16 @@ def claims(result: SweepResult):
     helps = "scaling helps; most on " + ", ".join(SCALING_MATTERS_MOST)
     most = {task: ("scaling helps, most on this task", BETTER) for task in SCALING_MATTERS_MOST}
     return (
-        compare_claims(result, "scaling", "constant", "return-std", "constant matches return-std", COMPARABLE)
-        + compare_claims(result, "scaling", "return-std", "none", helps, AT_LEAST, most)
+        compare_claims(
+            result,
+            "scaling",
+            "constant",
+            "return-std",
+            "constant matches return-std",
+            COMPARABLE,
+            paper_tasks=PAPER_TASKS,
+        )
+        + compare_claims(result, "scaling", "return-std", "none", helps, AT_LEAST, most, paper_tasks=PAPER_TASKS)
         + advantage_distribution.claims(result, SCALING_MATTERS_MOST)
     )
 

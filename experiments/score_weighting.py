@@ -20,10 +20,11 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments.registry import Options, configure, seeds_of
-from experiments.report import Claim, fmt_ci
-from experiments.sweep import Configuration, Sweep, SweepResult
+from experiments.bandit_plots import POLICY_COLORS, pyplot, save
 from ppo_jax.io.stats import bootstrap_ci
+from ppo_jax.study.experiment import Options, configure, seeds_of
+from ppo_jax.study.report import Claim, fmt_ci
+from ppo_jax.study.sweep import Configuration, Sweep, SweepResult
 
 NAME = "score-weighting"
 KIND = "bandit"
@@ -76,6 +77,7 @@ def plan(options: Options) -> Sweep:
 
 def one_iteration(configuration: Configuration):
     """`batch(key) -> per-sample arrays` and `curve(grid) -> (density, weight)` for one policy, jit-able."""
+    # deferred: JAX takes seconds to import, and planning this experiment and redrawing its report need none
     import jax
     import jax.numpy as jnp
 
@@ -114,6 +116,7 @@ def one_iteration(configuration: Configuration):
 
 
 def run(sweep: Sweep, log=print) -> SweepResult:
+    # deferred: JAX takes seconds to import, and planning this experiment and redrawing its report need none
     import jax
 
     from ppo_jax.run.runner import seed_keys
@@ -173,8 +176,6 @@ def claims(result: SweepResult) -> list[Claim]:
 
 
 def figures(result: SweepResult, out: Path) -> list[Path]:
-    from experiments.bandit_plots import POLICY_COLORS, pyplot, save
-
     plt = pyplot()
     fig, axes = plt.subplots(2, 4, figsize=(17, 7))
     for row, policy in enumerate(("gaussian", "beta")):

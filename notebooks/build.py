@@ -115,7 +115,7 @@ run = subprocess.run([sys.executable, "-m", "ppo_jax.cli.main", "experiment", *A
 print(run.stdout[-3000:])
 assert run.returncode == 0, run.stderr[-3000:]"""),
         new_code_cell("""import numpy as np
-from experiments.sweep import load_sweep
+from ppo_jax.study.results_folder import load_sweep
 from experiments.bandit_plots import POLICY_COLORS, band, pyplot
 from ppo_jax.io.plotting import drawn
 

@@ -15,9 +15,9 @@ from scipy import stats
 from experiments import advantage_distribution as A
 from experiments import reward_scaling
 from experiments.mjx_sweep import FINAL_WINDOW, PAPER_TASKS
-from experiments.sweep import Configuration, Sweep, SweepResult
 from ppo_jax.core import advantage_histogram as H
 from ppo_jax.core.config import PPOConfig
+from ppo_jax.study.sweep import Configuration, Sweep, SweepResult
 
 ITERATIONS = 120  # past the paper's iteration 100, and >= 50: not a quick run
 BATCH = 2048

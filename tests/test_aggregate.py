@@ -1,11 +1,12 @@
-"""experiments.aggregate against hand computations on a small fixed table: 2 variants x 4 runs x 3 tasks."""
+"""ppo_jax.study.aggregate against hand computations on a small fixed table: 2 variants x 4 runs x 3 tasks."""
 
 import json
 
 import numpy as np
 import pytest
 
-from experiments.aggregate import (
+from ppo_jax.core.config import ConfigError
+from ppo_jax.study.aggregate import (
     aggregate_scores,
     aggregate_table,
     format_markdown,
@@ -13,7 +14,6 @@ from experiments.aggregate import (
     probability_of_improvement,
     task_bounds,
 )
-from ppo_jax.core.config import ConfigError
 
 REPS = 200  # bootstrap resamples: enough for an interval, few enough for a fast test
 

@@ -20,8 +20,10 @@ import pytest
 import envs
 from envs.bandits import ARM_ABSENT, ARM_HALF, ARM_OPTIMAL, ARM_ZERO
 from experiments import registry
-from experiments.sweep import group_programs, load_sweep
 from ppo_jax.cli import experiment as cli_experiment
+from ppo_jax.study.experiment import Options
+from ppo_jax.study.results_folder import load_sweep
+from ppo_jax.study.sweep import group_programs
 
 # The tests that train a sweep or run CLI subprocesses end to end are marked slow one by one; the
 # rest (plans, reports, verdicts, bad input, stops) take seconds and are in the fast subset.
@@ -31,7 +33,7 @@ def run_cli(*args: str) -> int:
     return cli_experiment.main(list(args))
 
 
-def two_programs(options: registry.Options):
+def two_programs(options: Options):
     """failure-double-peak's plan (Gaussian and Beta, which pack) as two programs: its Beta run with
     an option only the discretized family reads, so that each run computes what it computes alone."""
     sweep = registry.get("failure-double-peak").plan(options)
@@ -64,10 +66,11 @@ def test_a_padded_task_is_the_k_arm_bandits_and_the_rest_are_absent(k):
 def test_a_padded_run_starts_on_the_task_it_draws_alone():
     """Each run of a program of several arm counts starts on the task (and with the state key) that
     the same seed's run of its arm count draws alone, and its absent arms' logits are masked."""
-    from experiments.sweep import Configuration, Program, _setup_for
     from ppo_jax.core.train import make_trainer
     from ppo_jax.run.runner import seed_keys
     from ppo_jax.run.runtime import compiler_options
+    from ppo_jax.study.program_runner import setup_for
+    from ppo_jax.study.sweep import Configuration, Program
 
     def compiled(init, keys):  # as run_seeds compiles its init
         return jax.device_get(jax.jit(init).lower(keys).compile(compiler_options())(keys))
@@ -81,7 +84,7 @@ def test_a_padded_run_starts_on_the_task_it_draws_alone():
     )
     env = envs.make("discrete-bandit", num_actions=100)
     keys = seed_keys(seeds * len(counts))
-    padded = compiled(lambda keys: _setup_for(program, env)(jax.vmap(make_trainer(config, env).init)(keys), keys), keys)
+    padded = compiled(lambda keys: setup_for(program, env)(jax.vmap(make_trainer(config, env).init)(keys), keys), keys)
     for i, n in enumerate(counts):
         alone = compiled(jax.vmap(make_trainer(config, envs.make("discrete-bandit", num_actions=n)).init), keys[:3])
         rows = slice(3 * i, 3 * i + 3)
@@ -94,7 +97,7 @@ def test_a_padded_run_starts_on_the_task_it_draws_alone():
 
 
 def test_arm_counts_and_objectives_share_one_program():
-    sweep = registry.get("failure-discrete").plan(registry.Options())
+    sweep = registry.get("failure-discrete").plan(Options())
     (program,) = group_programs(sweep)  # arm counts vmapped, the three objectives packed
     assert len(sweep.configurations) == 30
     assert program.vmapped == "num_actions" and program.env_params["num_actions"] == 100
@@ -170,10 +173,10 @@ ROLLOUT = ("reward", "episode_return", "episodes")  # what the first rollout alo
 def entry_points(tmp_path_factory):
     """failure-discrete with all ten arm counts in one program (600 runs: 20 seeds, 3 iterations),
     and the quick start (`ppo-jax train discrete-bandit --objective all`, 60 runs) on the same seeds."""
-    from experiments.sweep import run_sweep
     from ppo_jax.cli import main as cli
+    from ppo_jax.study.runner import run_sweep
 
-    options = registry.Options(seeds=20, config_sets={"iterations": "3"})
+    options = Options(seeds=20, config_sets={"iterations": "3"})
     sweep = run_sweep(registry.get("failure-discrete").plan(options), log=lambda line: None)
     out = tmp_path_factory.mktemp("quickstart") / "run"
     argv = ["train", "discrete-bandit", "--objective", "all", "--seeds", "20", "--iterations", "3"]
@@ -270,10 +273,10 @@ def test_gaussian_mass_per_cell_matches_the_familys_own_samples(tanh_squash, gau
 def test_every_experiment_plans_its_paper_set_up():
     for name in registry.EXPERIMENTS:
         module = registry.get(name)
-        sweep = module.plan(registry.Options())
+        sweep = module.plan(Options())
         assert sweep.experiment == name and sweep.configurations
         assert all(hasattr(module, f) for f in ("claims", "figures", "DESCRIPTION", "KIND"))
-    bvg = registry.get("beta-vs-gaussian").plan(registry.Options(tasks=("humanoid", "hopper")))
+    bvg = registry.get("beta-vs-gaussian").plan(Options(tasks=("humanoid", "hopper")))
     assert [c.name for c in bvg.configurations] == [
         "humanoid_beta",
         "humanoid_gaussian",
@@ -289,7 +292,7 @@ def test_mjx_experiments_evaluate_once_and_cap_the_solver_where_the_check_chose_
     from experiments.mjx_sweep import EVALUATION, SOLVER_CAPS
 
     appendix = registry.get("mujoco-appendix")
-    full = appendix.plan(registry.Options(tasks=("hopper", "halfcheetah")))
+    full = appendix.plan(Options(tasks=("hopper", "halfcheetah")))
     for c in full.configurations:
         assert (c.config.num_evals, c.config.eval_envs) == (EVALUATION["num_evals"], EVALUATION["eval_envs"])
         caps = SOLVER_CAPS.get(c.labels["task"], {"solver_iterations": None, "ls_iterations": None})
@@ -297,9 +300,9 @@ def test_mjx_experiments_evaluate_once_and_cap_the_solver_where_the_check_chose_
     assert full.configurations[0].env_params["ls_iterations"] == 8  # hopper's caps
     assert full.configurations[-1].env_params["ls_iterations"] is None  # halfcheetah keeps brax's
     # --set env.KEY overrides the table; --quick keeps brax's settings and evaluates nothing.
-    mine = appendix.plan(registry.Options(tasks=("hopper",), env_sets={"ls_iterations": "16"}))
+    mine = appendix.plan(Options(tasks=("hopper",), env_sets={"ls_iterations": "16"}))
     assert {c.env_params["ls_iterations"] for c in mine.configurations} == {16}
-    quick = appendix.plan(registry.Options(quick=True))
+    quick = appendix.plan(Options(quick=True))
     assert all(c.env_params["ls_iterations"] is None and c.config.eval_envs == 0 for c in quick.configurations)
 
 
@@ -308,12 +311,12 @@ def test_the_appendix_is_one_program_per_task():
     # pack into one program of 90 runs: 8 programs for the paper's tasks, one for --quick.
     from experiments.mjx_sweep import PAPER_TASKS
 
-    programs = group_programs(registry.get("mujoco-appendix").plan(registry.Options()))
+    programs = group_programs(registry.get("mujoco-appendix").plan(Options()))
     assert [p.configurations[0].labels["task"] for p in programs] == list(PAPER_TASKS)
     for p in programs:
         assert len({c.labels["task"] for c in p.configurations}) == 1 and len(p.configurations) == 9
         assert sorted({c.config.policy for c in p.configurations}) == ["beta", "gaussian"] and len(p.seeds) == 90
-    assert len(group_programs(registry.get("mujoco-appendix").plan(registry.Options(quick=True)))) == 1
+    assert len(group_programs(registry.get("mujoco-appendix").plan(Options(quick=True)))) == 1
 
 
 def test_the_appendix_projection_counts_programs_in_flight_as_running_at_once():
@@ -321,10 +324,9 @@ def test_the_appendix_projection_counts_programs_in_flight_as_running_at_once():
     # summed and halved (they shared the device the whole time), the compile the longer one's when
     # each compiled in a process of its own, else both one after another.
     from experiments.mujoco_appendix import projected_cost
-    from experiments.sweep import SweepResult
-    from ppo_jax.cli.experiment import CHECKPOINTS_PER_RUN
+    from ppo_jax.study.sweep import CHECKPOINTS_PER_RUN, SweepResult
 
-    plan = registry.get("mujoco-appendix").plan(registry.Options(tasks=("hopper",)))
+    plan = registry.get("mujoco-appendix").plan(Options(tasks=("hopper",)))
     programs = {c.name: ("g" if c.config.policy == "gaussian" else "b") for c in plan.configurations}
     cost = {"g": (1.0, 0.5, 100, 4.0, 2), "b": (2.0, 1.0, 200, 6.0, 3)}  # s/it, eval s, eval steps, ckpt s, writes
 
@@ -361,9 +363,9 @@ def test_the_appendix_cost_table_names_each_programs_card():
     # Calls of one appendix land on different cards: each program's row shows the one it ran on
     # (its timing's `device`), a program of an older folder without one the folder's.
     from experiments.mujoco_appendix import cost_lines
-    from experiments.sweep import SweepResult
+    from ppo_jax.study.sweep import SweepResult
 
-    plan = registry.get("mujoco-appendix").plan(registry.Options(tasks=("hopper",)))
+    plan = registry.get("mujoco-appendix").plan(Options(tasks=("hopper",)))
     cards = {"gaussian": "gpu:NVIDIA H100 80GB HBM3 x1", "beta": None}
     timing = {
         c.name: {"program": c.config.policy, **({"device": cards[c.config.policy]} if cards[c.config.policy] else {})}
@@ -422,9 +424,9 @@ def test_list_names_every_experiment(capsys):
 
 
 def test_a_stopped_sweep_keeps_what_ran_and_skips_the_rest():
-    from experiments import sweep as sweeps
+    from ppo_jax.study import runner
 
-    sweep = two_programs(registry.Options(quick=True))
+    sweep = two_programs(Options(quick=True))
     programs = group_programs(sweep)
     asked = []
 
@@ -433,7 +435,7 @@ def test_a_stopped_sweep_keeps_what_ran_and_skips_the_rest():
         return len(asked) > 2  # the first program runs one chunk; the others never start
 
     # One program at a time (the default on a single-core CPU), so that the stops count in this order.
-    result = sweeps.run_sweep(sweep, log=lambda line: None, should_stop=should_stop, workers=1)
+    result = runner.run_sweep(sweep, log=lambda line: None, should_stop=should_stop, workers=1)
     assert len(programs) > 1
     assert [c.name for c in result.sweep.configurations] == [c.name for c in programs[0].configurations]
     for c in result.sweep.configurations:
@@ -445,16 +447,16 @@ def test_a_stopped_sweep_keeps_what_ran_and_skips_the_rest():
 def test_a_program_stopped_while_compiling_is_left_out_without_an_error():
     # The stop comes after the first program has started (asked before it) and before its first
     # chunk (asked before each dispatch): that program has no iteration to summarise or keep.
-    from experiments import sweep as sweeps
+    from ppo_jax.study import runner
 
-    sweep = registry.get("failure-double-peak").plan(registry.Options(quick=True))
+    sweep = registry.get("failure-double-peak").plan(Options(quick=True))
     asked, lines = [], []
 
     def should_stop():
         asked.append(1)
         return len(asked) > 1
 
-    result = sweeps.run_sweep(sweep, log=lines.append, should_stop=should_stop, workers=1)
+    result = runner.run_sweep(sweep, log=lines.append, should_stop=should_stop, workers=1)
     assert result.sweep.configurations == () and result.metrics == {}
     assert any("stopped before its first iteration" in line for line in lines), lines
 
@@ -475,9 +477,9 @@ def test_an_experiment_stopped_before_anything_ran_writes_nothing(tmp_path, monk
 
 def test_runs_cut_short_are_compared_at_the_iterations_both_did():
     from experiments import beta_vs_gaussian
-    from experiments.sweep import SweepResult
+    from ppo_jax.study.sweep import SweepResult
 
-    sweep = beta_vs_gaussian.plan(registry.Options(quick=True))
+    sweep = beta_vs_gaussian.plan(Options(quick=True))
     (beta,), (gaussian,) = ([c for c in sweep.configurations if c.labels["policy"] == p] for p in ("beta", "gaussian"))
     assert beta.config.iterations == gaussian.config.iterations == 3
     seeds = len(beta.seeds)
@@ -517,22 +519,22 @@ def test_paper_preset_plot_draws_every_curve_and_rejects_a_bad_with(tmp_path):
 @pytest.mark.slow
 def test_programs_compiled_in_processes_of_their_own_are_loaded_and_give_the_same_results():
     # Two programs (one per family, kept apart: two_programs), one in flight at a time, each
-    # compiled first in a process of its own (experiments.precompile) into this worker's
+    # compiled first in a process of its own (ppo_jax.study.precompile) into this worker's
     # compilation cache: the run finds what
     # those processes compiled there, and its results are bit for bit those of the same sweep
     # compiled in its own thread. On a CPU the run does not load the programs the processes wrote
     # (ppo_jax.run.lowering says why). 5 seeds:
     # programs of a shape no other test compiles, so the hits are the compile processes' entries.
-    from experiments import sweep as sweeps
+    from ppo_jax.study import runner
 
-    sweep = two_programs(registry.Options(seeds=5, quick=True))
+    sweep = two_programs(Options(seeds=5, quick=True))
     assert len(group_programs(sweep)) == 2
     events = []
     listener = lambda name, **kwargs: events.append(name)  # noqa: E731
     jax.monitoring.register_event_listener(listener)
     try:
         lines = []
-        precompiled = sweeps.run_sweep(sweep, log=lines.append, workers=1, compile_processes=2)
+        precompiled = runner.run_sweep(sweep, log=lines.append, workers=1, compile_processes=2)
     finally:
         jax.monitoring.unregister_event_listener(listener)
     assert any("process(es) of their own" in line for line in lines), lines
@@ -543,7 +545,7 @@ def test_programs_compiled_in_processes_of_their_own_are_loaded_and_give_the_sam
     # Runs from iteration 0: their compile processes' seconds over the calls are this call's.
     records = [precompiled.timing[c.name]["precompile"] for c in sweep.configurations]
     assert all(r["total_seconds"] == r["seconds"] > 0 for r in records), records
-    alone = sweeps.run_sweep(sweep, log=lambda line: None, workers=2, compile_processes=0)
+    alone = runner.run_sweep(sweep, log=lambda line: None, workers=2, compile_processes=0)
     assert not any("loaded" in run.timing[c.name] for run in (precompiled, alone) for c in sweep.configurations)
     assert set(alone.metrics) == set(precompiled.metrics) == {c.name for c in sweep.configurations}
     for name, metrics in alone.metrics.items():
@@ -555,7 +557,7 @@ def test_the_solver_check_plans_both_settings_and_reads_speed_and_learning_from_
     # Nothing compiled: the plan's two settings per task, then its summary of a sweep result made
     # here (capped twice as fast, the same final returns within noise: "within").
     from experiments.benchmarks import solver_check
-    from experiments.sweep import SweepResult
+    from ppo_jax.study.sweep import SweepResult
 
     sweep = solver_check.plan(("hopper",), seeds=4, iterations=12, caps=(2, 8))
     brax, capped = sweep.configurations
@@ -577,10 +579,10 @@ def test_the_solver_check_plans_both_settings_and_reads_speed_and_learning_from_
 def test_a_stop_counts_only_this_commands_configurations_as_cut_short_or_not_run():
     # The folder's other --tasks (here: held results of the other family, finished) are part of the
     # result but neither cut short nor "not run" by this command.
-    from experiments.sweep import SweepResult
     from ppo_jax.cli.experiment import stopped_summary
+    from ppo_jax.study.sweep import SweepResult
 
-    planned = registry.get("beta-vs-gaussian").plan(registry.Options(quick=True))
+    planned = registry.get("beta-vs-gaussian").plan(Options(quick=True))
     beta, gaussian = (next(c for c in planned.configurations if c.labels["policy"] == p) for p in ("beta", "gaussian"))
     this = dataclasses.replace(planned, configurations=(beta,))
     held_only = dataclasses.replace(planned, configurations=(gaussian,))
@@ -602,9 +604,10 @@ def test_compile_processes_default_to_one_per_program_for_mjx_on_a_gpu_only(kind
 
 
 def test_drop_tasks_takes_a_task_out_of_a_results_folder_and_keeps_the_rest(tmp_path):
-    from experiments.mjx_sweep import drop_tasks
-    from experiments.sweep import Configuration, Sweep, SweepResult, save_sweep
     from ppo_jax.core.config import ConfigError, PPOConfig
+    from ppo_jax.study.results_folder import save_sweep
+    from ppo_jax.study.sweep import Configuration, Sweep, SweepResult
+    from ppo_jax.study.tasks import drop_tasks
 
     configurations = [
         Configuration(f"{task}_{v}", {"task": task, "variant": v}, task, {}, PPOConfig(iterations=3), (0, 1))
@@ -630,9 +633,10 @@ def test_drop_tasks_takes_a_task_out_of_a_results_folder_and_keeps_the_rest(tmp_
 
 
 def test_merge_tasks_adds_a_folders_tasks_as_if_they_had_run_there(tmp_path):
-    from experiments.mjx_sweep import merge_tasks
-    from experiments.sweep import Configuration, Sweep, SweepResult, save_sweep
     from ppo_jax.core.config import ConfigError, PPOConfig
+    from ppo_jax.study.results_folder import save_sweep
+    from ppo_jax.study.sweep import Configuration, Sweep, SweepResult
+    from ppo_jax.study.tasks import merge_tasks
 
     def folder(name, tasks, wall, calls, device, experiment="mujoco-appendix"):
         configurations = tuple(

@@ -1,4 +1,4 @@
-"""The MuJoCo claims' verdicts (experiments.mjx_sweep, mujoco_appendix) and report.md's "Where the numbers differ".
+"""The MuJoCo claims' verdicts (ppo_jax.study.tasks, mujoco_appendix) and report.md's "Where the numbers differ".
 
 Every sweep here is built by hand: fixed per-seed returns, nothing compiled. A curve starts at 0
 and holds its final value over the last FINAL_WINDOW iterations, so a task's score range is its
@@ -21,13 +21,16 @@ from experiments import (
     kl_symmetry,
     mujoco_appendix,
 )
-from experiments.mjx_sweep import (
+from experiments.mjx_sweep import FINAL_WINDOW, PAPER_TASKS
+from ppo_jax.core.config import PPOConfig
+from ppo_jax.io.stats import bootstrap_difference_ci as difference_ci
+from ppo_jax.study.report import Claim, differ_lines, report_text
+from ppo_jax.study.sweep import Configuration, Sweep, SweepResult
+from ppo_jax.study.tasks import (
     AT_LEAST,
     BETTER,
     COMPARABLE,
     EITHER,
-    FINAL_WINDOW,
-    PAPER_TASKS,
     WORSE,
     compare_claims,
     most_tasks,
@@ -35,10 +38,6 @@ from experiments.mjx_sweep import (
     some_each_way,
     verdict,
 )
-from experiments.report import Claim, differ_lines, report_text
-from experiments.sweep import Configuration, Sweep, SweepResult
-from ppo_jax.core.config import PPOConfig
-from ppo_jax.io.stats import bootstrap_difference_ci as difference_ci
 
 ITERATIONS = 100  # >= 50: not a quick run, so no "budget" row
 CEILING = [1000.0, 1000.0000061, 1000.0, 1000.0, 1000.0000061]  # float32 noise at inverted-pendulum's cap
@@ -71,7 +70,7 @@ def pair(a_finals, b_finals, task: str = "inverted-pendulum") -> SweepResult:
 
 
 def rows(result: SweepResult, relation: str, paper=None) -> list[Claim]:
-    return compare_claims(result, "policy", "a", "b", "the paper's statement", relation, paper)
+    return compare_claims(result, "policy", "a", "b", "the paper's statement", relation, paper, paper_tasks=PAPER_TASKS)
 
 
 # ---- one task ------------------------------------------------------------------------------------
@@ -461,7 +460,7 @@ def test_the_report_no_longer_reads_as_all_agreed_when_nothing_was_checked(tmp_p
 
 
 def test_a_resumed_runs_compile_processes_add_up_over_its_calls():
-    from experiments.sweep import precompile_record
+    from ppo_jax.study.runner import precompile_record
 
     first = precompile_record({"seconds": 88.0, "ok": True}, None)
     assert first == {"seconds": 88.0, "ok": True, "total_seconds": 88.0}

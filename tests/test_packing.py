@@ -451,7 +451,7 @@ def test_packed_hyperparams_carry_each_configurations_values_once_per_seed():
 
 
 def test_a_sweep_packs_its_families_and_splits_what_changes_shapes():
-    from experiments.sweep import Configuration, Sweep, group_programs
+    from ppo_jax.study.sweep import Configuration, Sweep, group_programs
 
     sweep = _two_program_sweep(Configuration, Sweep)
     programs = group_programs(sweep)
@@ -531,7 +531,8 @@ def test_a_diverging_configuration_stops_alone_and_the_others_run_on(alone):
 def sweep_runs(tmp_path_factory):
     """The two-program sweep uninterrupted; stopped after its first program and rerun into the same
     folder; cut short after the first program's first chunk (with checkpoints) and rerun."""
-    from experiments.sweep import Configuration, Sweep, run_sweep
+    from ppo_jax.study.runner import run_sweep
+    from ppo_jax.study.sweep import Configuration, Sweep
 
     sweep = _two_program_sweep(Configuration, Sweep)
     whole = run_sweep(sweep, log=lambda line: None)
@@ -583,8 +584,9 @@ def assert_same_sweep_metrics(a, b) -> None:
 
 @pytest.mark.slow
 def test_a_stopped_sweep_keeps_its_finished_program_and_runs_the_rest(sweep_runs):
-    from experiments.sweep import group_programs, load_sweep
     from ppo_jax.core import advantage_histogram
+    from ppo_jax.study.results_folder import load_sweep
+    from ppo_jax.study.sweep import group_programs
 
     sweep, first, second = sweep_runs["sweep"], sweep_runs["first"], sweep_runs["second"]
     programs = group_programs(sweep)
@@ -615,7 +617,7 @@ def test_a_resumed_sweep_does_not_rewrite_the_kept_programs_files(sweep_runs):
 
 @pytest.mark.slow
 def test_a_program_cut_short_resumes_from_its_checkpoint_bit_for_bit(sweep_runs):
-    from experiments.sweep import group_programs
+    from ppo_jax.study.sweep import group_programs
 
     sweep, cut, resumed = sweep_runs["sweep"], sweep_runs["cut"], sweep_runs["resumed"]
     programs = group_programs(sweep)
@@ -633,7 +635,9 @@ def test_a_program_resumed_and_cut_short_again_has_its_longer_metrics_to_save(tm
     """Two commands into one folder, each stopped after one chunk of the first program and saved as
     `ppo-jax experiment` saves (the metrics of what `saved` does not name): the second resumed the
     first's checkpoint, so its metrics are longer than the first's files and must not count as saved."""
-    from experiments.sweep import Configuration, Sweep, group_programs, load_sweep, run_sweep, save_sweep
+    from ppo_jax.study.results_folder import load_sweep, save_sweep
+    from ppo_jax.study.runner import run_sweep
+    from ppo_jax.study.sweep import Configuration, Sweep, group_programs
 
     sweep = _two_program_sweep(Configuration, Sweep)
     first = group_programs(sweep)[0]
@@ -655,7 +659,8 @@ def test_a_program_resumed_and_cut_short_again_has_its_longer_metrics_to_save(tm
 
 @pytest.mark.slow
 def test_a_rerun_with_another_set_up_into_the_same_folder_is_refused(sweep_runs):
-    from experiments.sweep import Configuration, Sweep, run_sweep
+    from ppo_jax.study.runner import run_sweep
+    from ppo_jax.study.sweep import Configuration, Sweep
 
     other = _two_program_sweep(Configuration, Sweep, seeds=(0, 1, 2))
     with pytest.raises(ConfigError) as err:
@@ -672,7 +677,8 @@ def test_a_rerun_with_another_set_up_into_the_same_folder_is_refused(sweep_runs)
 def test_a_program_cut_short_is_not_resumed_under_another_set_up(sweep_runs):
     """The cut folder (a checkpoint, no sweep.json yet) rerun with other seeds of the same count:
     the checkpoint holds the other seeds' runs, so resuming it would label them with these seeds."""
-    from experiments.sweep import Configuration, Sweep, run_sweep
+    from ppo_jax.study.runner import run_sweep
+    from ppo_jax.study.sweep import Configuration, Sweep
 
     other = _two_program_sweep(Configuration, Sweep, seeds=(5, 6))
     with pytest.raises(ConfigError) as err:
@@ -682,7 +688,8 @@ def test_a_program_cut_short_is_not_resumed_under_another_set_up(sweep_runs):
 
 @pytest.mark.slow
 def test_a_program_with_a_diverged_configuration_is_kept_by_a_rerun(tmp_path):
-    from experiments.sweep import Configuration, Sweep, run_sweep
+    from ppo_jax.study.runner import run_sweep
+    from ppo_jax.study.sweep import Configuration, Sweep
 
     _, base = SETUPS["gaussian"]()
     healthy = base.replace(iterations=4, epochs=1, batch_size=128, minibatches=1)

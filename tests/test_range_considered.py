@@ -11,18 +11,20 @@ import zlib
 import numpy as np
 import pytest
 
-from experiments import failure_discrete, failure_double_peak, failure_single_peak, registry
+from experiments import failure_discrete, failure_double_peak, failure_single_peak
 from experiments import range_considered as rc
-from experiments.report import report_text
-from experiments.sweep import SweepResult, group_programs, load_sweep
 from ppo_jax.cli import experiment as cli_experiment
+from ppo_jax.study.experiment import Options, description_of, kind_of
+from ppo_jax.study.report import report_text
+from ppo_jax.study.results_folder import load_sweep
+from ppo_jax.study.sweep import CHECKPOINTS_PER_RUN, SweepResult, group_programs
 
 # ---- the plan (nothing compiled) ----------------------------------------------------------------
 
 
 @pytest.fixture(scope="module")
 def full():
-    return rc.plan(registry.Options())
+    return rc.plan(Options())
 
 
 def test_each_axis_spans_the_papers_range_log_spaced_with_its_defaults():
@@ -76,16 +78,16 @@ def test_the_bases_are_the_failure_modules_own_set_ups(full):
     def point(name):
         return next(c for c in full.configurations if c.name == name)
 
-    single = {c.name: c for c in failure_single_peak.plan(registry.Options()).configurations}
+    single = {c.name: c for c in failure_single_peak.plan(Options()).configurations}
     for objective in ("clip", "kl-forward", "kl-reverse"):
         for policy in ("gaussian", "beta", "discretized"):
             mine, theirs = point(f"single-peak_{objective}_{policy}_default"), single[f"{objective}_{policy}"]
             assert mine.config == theirs.config and dict(mine.env_params) == dict(theirs.env_params)
-    double = {c.labels["policy"]: c for c in failure_double_peak.plan(registry.Options()).configurations}
+    double = {c.labels["policy"]: c for c in failure_double_peak.plan(Options()).configurations}
     assert point("double-peak_clip_beta_default").config == double["beta"].config
     assert point("double-peak_kl-reverse_beta_default").config == double["beta"].config.replace(objective="kl-reverse")
     assert point("double-peak_clip_beta_default").config.beta_bias_init == double["beta"].config.beta_bias_init
-    discrete = failure_discrete.plan(registry.Options(env_sets={"num_actions": "100"})).configurations
+    discrete = failure_discrete.plan(Options(env_sets={"num_actions": "100"})).configurations
     assert point("discrete_kl-forward_softmax_default").config == next(
         c.config for c in discrete if c.labels["objective"] == "kl-forward"
     )
@@ -110,7 +112,7 @@ def test_one_program_per_failure_mode_and_epochs_value(full):
 
 
 def test_quick_is_two_modes_two_values_four_seeds_four_programs():
-    sweep = rc.plan(registry.Options(quick=True))
+    sweep = rc.plan(Options(quick=True))
     assert {c.labels["mode"] for c in sweep.configurations} == {"single-peak", "discrete"}
     assert {c.labels["policy"] for c in sweep.configurations} == {"gaussian", "softmax"}
     assert all(c.seeds == (0, 1, 2, 3) for c in sweep.configurations)
@@ -145,14 +147,14 @@ def synthetic(outcome):
     """The full plan with made-up final values: `outcome(configuration)` -> per-seed rewards [20]
     (continuous modes) or p(optimal) [20] (discrete)."""
     metrics = {}
-    for c in rc.plan(registry.Options()).configurations:
+    for c in rc.plan(Options()).configurations:
         final = np.asarray(outcome(c), np.float32)
         curve = np.repeat(final[:, None], 3, axis=1)
         if c.labels["mode"] == "discrete":
             metrics[c.name] = {"p_optimal": curve, "p_half": 1.0 - curve, "reward": curve}
         else:
             metrics[c.name] = {"reward": curve}
-    sweep = rc.plan(registry.Options())
+    sweep = rc.plan(Options())
     return SweepResult(sweep, metrics, {})
 
 
@@ -313,7 +315,7 @@ PAPER_DEFAULTS = {"clip_eps": 0.2, "kl_beta": 3.0, "lr": 3e-4, "epochs": 10, "mi
 
 @pytest.fixture(scope="module")
 def mujoco():
-    return rc.plan(registry.Options(tasks=rc.MJX_TASKS))
+    return rc.plan(Options(tasks=rc.MJX_TASKS))
 
 
 def test_the_mujoco_axes_span_the_papers_ranges_log_spaced_with_the_preset_defaults():
@@ -345,7 +347,7 @@ def test_the_mujoco_plan_is_the_paper_preset_one_axis_at_a_time_eps_under_clip_b
     names = [c.name for c in configurations]
     assert len(names) == len(set(names)) == 3 * 64 and sum(len(c.seeds) for c in configurations) == 1920
     assert mujoco.final_window == 10 and mujoco.metrics == ("episode_return", "eval_return")
-    appendix = {c.name: c for c in mujoco_appendix.plan(registry.Options(tasks=rc.MJX_TASKS)).configurations}
+    appendix = {c.name: c for c in mujoco_appendix.plan(Options(tasks=rc.MJX_TASKS)).configurations}
     for c in configurations:
         assert c.seeds == tuple(range(10)) and c.config.iterations == 489 and c.config.batch_size == 2048
         assert c.config.num_envs == 32 and (c.config.eval_envs, c.config.num_evals) == (16, 1)
@@ -402,7 +404,7 @@ def test_a_mujoco_task_is_one_packed_program_and_one_per_other_epochs_or_minibat
 def test_mujoco_quick_is_three_programs_around_the_quick_defaults():
     from experiments.mjx_sweep import QUICK_CONFIG, QUICK_ENV
 
-    sweep = rc.plan(registry.Options(quick=True, tasks=("inverted-pendulum",)))
+    sweep = rc.plan(Options(quick=True, tasks=("inverted-pendulum",)))
     assert len(sweep.configurations) == 20 and len(group_programs(sweep)) == 3
     for c in sweep.configurations:
         assert c.seeds == (0, 1) and c.config.iterations == QUICK_CONFIG["iterations"] and c.config.eval_envs == 0
@@ -414,25 +416,25 @@ def test_mujoco_quick_is_three_programs_around_the_quick_defaults():
 def test_the_kind_of_the_set_up_makes_the_mujoco_part_an_mjx_experiment(mujoco, monkeypatch, tmp_path):
     import jax
 
-    from experiments import sweep as sweeps
+    from ppo_jax.study import runner
 
-    assert registry.kind_of(rc, mujoco) == "mjx" and rc.KIND == "bandit"
-    assert registry.kind_of(rc, rc.plan(registry.Options(quick=True))) == "bandit"
-    assert registry.kind_of(failure_discrete, mujoco) == "bandit"  # a module without kind(): its KIND
-    assert registry.description_of(rc, mujoco) == rc.MJX_DESCRIPTION
+    assert kind_of(rc, mujoco) == "mjx" and rc.KIND == "bandit"
+    assert kind_of(rc, rc.plan(Options(quick=True))) == "bandit"
+    assert kind_of(failure_discrete, mujoco) == "bandit"  # a module without kind(): its KIND
+    assert description_of(rc, mujoco) == rc.MJX_DESCRIPTION
     seen = []
 
     def run_sweep(sweep, **kwargs):
         seen.append((kwargs["checkpoints_per_run"], kwargs["compile_processes"]))
         return SweepResult(dataclasses.replace(sweep, configurations=()), {}, {})
 
-    monkeypatch.setattr(sweeps, "run_sweep", run_sweep)
+    monkeypatch.setattr(runner, "run_sweep", run_sweep)
     monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
     for i, extra in enumerate((["--tasks", "inverted-pendulum"], [])):
         args = ["range-considered", "--quick", *extra, "--no-figures", "--out", str(tmp_path / str(i))]
         assert cli_experiment.main(args) == 0
     # The MuJoCo part checkpoints during its runs and (on a GPU) compiles in processes; the bandits do neither.
-    assert seen == [(cli_experiment.CHECKPOINTS_PER_RUN, 20), (None, 0)]
+    assert seen == [(CHECKPOINTS_PER_RUN, 20), (None, 0)]
 
 
 @pytest.mark.parametrize(
@@ -454,9 +456,9 @@ def test_bad_mujoco_input_is_one_line_and_exit_2_before_anything_compiles(args, 
 
 
 def test_a_folder_of_the_bandits_refuses_the_mujoco_part(tmp_path, capsys):
-    from experiments.sweep import save_sweep
+    from ppo_jax.study.results_folder import save_sweep
 
-    bandits = rc.plan(registry.Options(quick=True))
+    bandits = rc.plan(Options(quick=True))
     save_sweep(SweepResult(dataclasses.replace(bandits, configurations=()), {}, {}), tmp_path)
     args = ["range-considered", "--quick", "--tasks", "inverted-pendulum", "--out", str(tmp_path)]
     assert cli_experiment.main(args) == 2

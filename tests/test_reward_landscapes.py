@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 from scipy.signal import find_peaks
 
-from experiments import registry
 from experiments import reward_landscapes as rl
 from ppo_jax.cli import experiment as cli_experiment
 from ppo_jax.core.config import ConfigError
+from ppo_jax.study.experiment import Options
 
 # ---- statistics ---------------------------------------------------------------------------------
 
@@ -98,18 +98,18 @@ def test_actions_span_the_box_and_the_widest_dimensions_come_first():
 
 
 def test_plan_the_eight_tasks_and_the_bandit_and_quick_reacher():
-    sweep = rl.plan(registry.Options())
+    sweep = rl.plan(Options())
     assert [c.name for c in sweep.configurations] == [*rl.PAPER_TASKS, "single-peak"]
     assert all(c.seeds == tuple(range(5)) and c.labels["grid"] == 61 for c in sweep.configurations[:-1])
-    quick = rl.plan(registry.Options(quick=True, seeds=3))
+    quick = rl.plan(Options(quick=True, seeds=3))
     assert [(c.name, len(c.seeds), c.labels["grid"]) for c in quick.configurations] == [
         ("reacher", 3, 13),
         ("single-peak", 1, 61),
     ]
-    capped = rl.plan(registry.Options(tasks=("hopper",), env_sets={"ls_iterations": "8"}))
+    capped = rl.plan(Options(tasks=("hopper",), env_sets={"ls_iterations": "8"}))
     assert capped.configurations[0].env_params["ls_iterations"] == 8
     with pytest.raises(ConfigError, match="not an MJX task"):
-        rl.plan(registry.Options(tasks=("single-peak",)))
+        rl.plan(Options(tasks=("single-peak",)))
 
 
 @pytest.mark.parametrize(

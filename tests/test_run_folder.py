@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 import envs
-from experiments.sweep import final_values
 from ppo_jax.core.config import ConfigError, PPOConfig
 from ppo_jax.io import results, run_folder
+from ppo_jax.study.values import final_values
 
 # ---- the final return and the final eval return -------------------------------------------------
 

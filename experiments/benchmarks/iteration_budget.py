@@ -65,7 +65,6 @@ import optax
 
 from experiments import mujoco_appendix
 from experiments.mjx_sweep import QUICK_TASK, mjx_tasks
-from experiments.registry import Options
 from ppo_jax.core.config import ConfigError, comma_list
 from ppo_jax.core.packing import Packing
 from ppo_jax.core.train import Trainer, make_trainer
@@ -74,6 +73,7 @@ from ppo_jax.run.bench import versions, zero_action
 from ppo_jax.run.packed import check_packable, packed_hparams
 from ppo_jax.run.runner import seed_keys
 from ppo_jax.run.runtime import configure_runtime
+from ppo_jax.study.experiment import Options
 
 PROG = "python -m experiments.benchmarks.iteration_budget"
 DEFAULT_TASKS = ("hopper", "halfcheetah", "inverted-double-pendulum")

@@ -12,7 +12,7 @@ experiments.mjx_sweep.SOLVER_CAPS takes the caps for a task only if they are fas
 (docs/mujoco.md, "Solver caps"). Humanoid is left out by default: brax's own settings for it are
 already capped (1 and 4).
 
-It runs as a sweep (experiments.sweep.run_sweep): DIR keeps each finished program and a rerun with
+It runs as a sweep (ppo_jax.study.runner.run_sweep): DIR keeps each finished program and a rerun with
 the same DIR continues; `solver_check.json` and `solver_check.png` are written at the end, and
 again with `--replot DIR`.
 """
@@ -23,6 +23,15 @@ import argparse
 import sys
 from pathlib import Path
 from typing import Any
+
+from experiments.mjx_sweep import FINAL_WINDOW, figures_by_task
+from ppo_jax.core.config import ConfigError, comma_list
+from ppo_jax.io.atomic import write_json
+from ppo_jax.io.stats import bootstrap_ci, bootstrap_difference_ci
+from ppo_jax.study.experiment import Options, configure
+from ppo_jax.study.results_folder import load_sweep, save_sweep
+from ppo_jax.study.sweep import Configuration, Sweep
+from ppo_jax.study.tasks import final_returns, tasks_of
 
 NAME = "solver-check"
 DEFAULT_TASKS = (
@@ -37,10 +46,6 @@ DEFAULT_TASKS = (
 
 
 def plan(tasks: tuple[str, ...], seeds: int, iterations: int, caps: tuple[int, int]) -> Any:
-    from experiments.mjx_sweep import FINAL_WINDOW
-    from experiments.registry import Options, configure
-    from experiments.sweep import Configuration, Sweep
-
     options = Options(seeds=seeds)
     configurations = []
     for task in tasks:
@@ -61,9 +66,6 @@ def plan(tasks: tuple[str, ...], seeds: int, iterations: int, caps: tuple[int, i
 
 def summarize(result: Any) -> dict[str, Any]:
     """task -> each setting's s/iteration, final return (mean [CI]) and the difference's CI."""
-    from experiments.mjx_sweep import final_returns, tasks_of
-    from ppo_jax.io.stats import bootstrap_ci, bootstrap_difference_ci
-
     out: dict[str, Any] = {"device": result.device, "tasks": {}}
     for task in tasks_of(result):
         row: dict[str, Any] = {}
@@ -90,14 +92,10 @@ def summarize(result: Any) -> dict[str, Any]:
 
 
 def figure(result: Any, out: Path) -> Path:
-    from experiments.mjx_sweep import figures_by_task
-
     return figures_by_task(result, out, "setting", "solver_check.png", "MJX solver: brax's settings vs capped")[0]
 
 
 def write(result: Any, out: Path, figures: bool = True) -> dict[str, Any]:
-    from ppo_jax.io.atomic import write_json
-
     summary = summarize(result)
     write_json(Path(out) / "solver_check.json", summary)
     if figures:
@@ -118,14 +116,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-figures", action="store_true")
     args = parser.parse_args(argv)
 
-    from experiments import sweep as sweeps
-    from ppo_jax.core.config import ConfigError, comma_list
+    # deferred: JAX (seconds to import) only for a run; --replot and bad input need none
     from ppo_jax.run.runtime import configure_runtime
+    from ppo_jax.study import runner
 
     out = Path(args.out)
     try:
         if args.replot:
-            summary = write(sweeps.load_sweep(out), out, not args.no_figures)
+            summary = write(load_sweep(out), out, not args.no_figures)
         else:
             allowed = "two integers >= 1, e.g. 2,8"
             parts = comma_list(args.caps, f"--caps {args.caps!r}", allowed, distinct=False)
@@ -136,14 +134,14 @@ def main(argv: list[str] | None = None) -> int:
             sweep = plan(tasks, args.seeds, args.iterations, caps)
             configure_runtime()
             out.mkdir(parents=True, exist_ok=True)
-            result = sweeps.run_sweep(
+            result = runner.run_sweep(
                 sweep,
                 out=out,
                 workers=args.in_flight,
                 compile_processes=args.compile_processes,
                 command=" ".join(sys.argv),
             )
-            sweeps.save_sweep(result, out, only=set(result.metrics) - set(result.saved))
+            save_sweep(result, out, only=set(result.metrics) - set(result.saved))
             summary = write(result, out, not args.no_figures)
     except (ConfigError, ValueError) as err:
         print(f"solver_check: error: {err}", file=sys.stderr)

@@ -9,9 +9,9 @@ summary.json (per configuration: mean and 95% bootstrap CI; for discrete bandits
 stuck rates with Wilson CIs), report.md (the paper's claims beside the measured numbers), and the
 raw results (sweep.json, metrics/*.npz) from which `--replot DIR` redraws the figures and the
 report, e.g. after a run on a machine without matplotlib. Configurations that may share a compiled
-program run packed in one (experiments.sweep). A rerun with the same --out continues: programs
+program run packed in one (ppo_jax.study.sweep). A rerun with the same --out continues: programs
 finished before are kept, a program cut short resumes from its checkpoint (MuJoCo programs save
-one about CHECKPOINTS_PER_RUN times per run), and results of other --tasks already in the folder
+one about ppo_jax.study.sweep.CHECKPOINTS_PER_RUN times per run), and results of other --tasks already in the folder
 stay and join the report. Bad input ends in one line, exit 2,
 before anything is compiled. SIGINT or SIGTERM (a second one stops at once) lets the programs
 running finish their chunk in flight, skips the rest, writes what ran (MJX comparisons of runs cut
@@ -32,13 +32,7 @@ from ppo_jax.cli import common
 from ppo_jax.core.config import ConfigError, comma_list
 
 if TYPE_CHECKING:
-    from experiments.sweep import Sweep, SweepResult
-
-# MuJoCo programs checkpoint about this often per run, so that a machine taken back mid-run loses
-# at most a quarter of a program (a stop by SIGINT or SIGTERM checkpoints where it stops); a
-# checkpoint of an appendix program took 0.6-4.7 s on an H100 (docs/mujoco.md). The bandits'
-# programs take seconds and checkpoint only when stopped.
-CHECKPOINTS_PER_RUN = 4
+    from ppo_jax.study.sweep import Sweep, SweepResult
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -96,7 +90,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _options(args: argparse.Namespace):
-    from experiments.registry import Options
+    from ppo_jax.study.experiment import Options
 
     config_sets, env_sets = common.split_sets(args.set or [])
     tasks = None
@@ -122,7 +116,7 @@ def _command(args: argparse.Namespace, out: Path) -> str:
 
 
 # What of a GPU's memory the command's own process takes at once (JAX's default is 0.75) when the
-# user sets none: the rest is for the compile processes (experiments.precompile), each of which
+# user sets none: the rest is for the compile processes (ppo_jax.study.precompile), each of which
 # takes a context and XLA's autotuning buffers as it goes. The paper preset's programs need a
 # few GiB.
 GPU_MEMORY_FRACTION = "0.5"
@@ -130,7 +124,7 @@ GPU_MEMORY_FRACTION = "0.5"
 
 def default_compile_processes(kind: str, configurations: int) -> int:
     """--compile-processes when none is given: for an MJX experiment on a GPU, one per program (the
-    sweep's configurations bound its programs, and experiments.precompile.start caps the processes
+    sweep's configurations bound its programs, and ppo_jax.study.precompile.start caps the processes
     at the programs it compiles and at what the host affords); else 0. On a GPU the runs load
     what those processes compiled (Humanoid and Hopper: 6.6-12.5 s of compile in the run after
     76-138 s side by side, against 148-191 s in the run's threads); a CPU gains nothing, and a
@@ -162,7 +156,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     module = registry.get(args.name)
     sweep = module.plan(_options(args))  # every input error surfaces here, before compiling
     if args.in_flight is not None:
-        from experiments.sweep import check_workers
+        from ppo_jax.study.sweep import check_workers
 
         check_workers(args.in_flight)
     if args.compile_processes is not None and args.compile_processes < 0:
@@ -177,19 +171,20 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     except (OSError, ValueError) as err:
         raise ConfigError(f"--out {str(out)!r} cannot be created ({err}); allowed: a writable folder path") from None
 
-    from experiments import report
-    from experiments import sweep as sweeps
     from ppo_jax.run.runtime import configure_runtime
+    from ppo_jax.study import report, results_folder, runner
+    from ppo_jax.study.experiment import kind_of
+    from ppo_jax.study.sweep import CHECKPOINTS_PER_RUN
 
     configure_runtime()
-    kind = registry.kind_of(module, sweep)
+    kind = kind_of(module, sweep)
     runs = sum(len(c.seeds) for c in sweep.configurations)
     print(f"{args.name}: {len(sweep.configurations)} configurations, {runs} runs")
     with common.stop_on_signals() as received:
         if hasattr(module, "run"):  # an experiment of one tiny program (score-weighting): no stopping
             result = module.run(sweep, log=print)
         else:
-            result = sweeps.run_sweep(
+            result = runner.run_sweep(
                 sweep,
                 log=print,
                 command=_command(args, out),
@@ -213,7 +208,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 128 + received[0]
-    sweeps.save_sweep(result, out, only=set(result.metrics) - set(result.saved))  # the rest is saved
+    results_folder.save_sweep(result, out, only=set(result.metrics) - set(result.saved))  # the rest is saved
     figures = report.write_outputs(module, result, out, figures=not args.no_figures)
     _print_claims(module, result)
     print(
@@ -244,8 +239,8 @@ def stopped_summary(sweep: Sweep, result: SweepResult) -> tuple[list[str], int]:
 
 
 def _replot(args: argparse.Namespace) -> int:
-    from experiments import registry, report
-    from experiments import sweep as sweeps
+    from experiments import registry
+    from ppo_jax.study import report, results_folder
 
     for flag, value in (
         ("--seeds", args.seeds),
@@ -260,7 +255,7 @@ def _replot(args: argparse.Namespace) -> int:
                 "allowed: ppo-jax experiment [NAME] --replot DIR"
             )
     out = Path(args.replot)
-    result = sweeps.load_sweep(out)
+    result = results_folder.load_sweep(out)
     if args.name is not None and args.name != result.sweep.experiment:
         raise ConfigError(
             f"--replot {str(out)!r} holds {result.sweep.experiment!r}, not {args.name!r}; "

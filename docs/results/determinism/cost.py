@@ -11,9 +11,10 @@ import envs
 import ppo_jax
 import ppo_jax.run.runner as runner
 from experiments import registry
-from experiments.sweep import run_sweep
 from ppo_jax.run import runtime
 from ppo_jax.run.packed import run_packed
+from ppo_jax.study.experiment import Options
+from ppo_jax.study.runner import run_sweep
 
 runtime.configure_runtime()
 ours = runtime.compiler_options()
@@ -30,7 +31,7 @@ jobs = {
     "failure-discrete, 600 runs": lambda: next(
         iter(
             run_sweep(
-                registry.get("failure-discrete").plan(registry.Options()), log=lambda line: None, workers=1
+                registry.get("failure-discrete").plan(Options()), log=lambda line: None, workers=1
             ).timing.values()
         )
     )["run_seconds"],

@@ -102,9 +102,10 @@ def arm_counts(objectives, seeds) -> None:
     """failure-discrete (ten arm counts in one program of 100 arms, 600 runs) against the quick
     start's program of each arm count alone (three objectives, 60 runs)."""
     from experiments import registry
-    from experiments.sweep import run_sweep
+    from ppo_jax.study.experiment import Options
+    from ppo_jax.study.runner import run_sweep
 
-    sweep = run_sweep(registry.get("failure-discrete").plan(registry.Options()), log=lambda line: None)
+    sweep = run_sweep(registry.get("failure-discrete").plan(Options()), log=lambda line: None)
     for n in (100, 50, 10):
         quick = run_packed(objectives, envs.make("discrete-bandit", num_actions=n), [seeds] * 3)
         for c, r in zip(objectives, quick, strict=True):

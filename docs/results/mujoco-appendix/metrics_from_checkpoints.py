@@ -19,8 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments.sweep import group_programs, load_sweep, save_sweep
 from ppo_jax.run import checkpoint as ckpt
+from ppo_jax.study.results_folder import load_sweep, save_sweep
+from ppo_jax.study.sweep import group_programs
 
 
 def main(out: Path) -> None:

@@ -16,8 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from experiments.report import fmt_ci
 from ppo_jax.core.config import ConfigError
+from ppo_jax.study.report import fmt_ci
 
 CONFIDENCE = 0.95
 
@@ -74,7 +74,7 @@ def normalize_scores(raw: Mapping[str, Any], low: Any, high: Any) -> dict[str, n
 
 def _rliable() -> tuple[Any, Any]:
     try:
-        from rliable import library, metrics
+        from rliable import library, metrics  # optional: the report extra
     except ImportError as err:
         raise ImportError(f"aggregate scores need rliable ({err}): pip install -e '.[report]'") from err
     return library, metrics

@@ -1,6 +1,6 @@
 """An experiment's output files from its results: results.csv, summary.json, report.md and the figures.
 
-Everything here reads a `sweep.SweepResult` (fresh, or loaded from a folder), so that a run made on
+Everything here reads a `ppo_jax.study.sweep.SweepResult` (fresh, or loaded from a folder), so that a run made on
 a machine without matplotlib can have its figures and report drawn later (`write_outputs` again).
 """
 
@@ -14,8 +14,11 @@ from typing import Any
 
 import numpy as np
 
-from experiments.registry import description_of
-from experiments.sweep import SweepResult, final_values, summarize
+from ppo_jax.io.atomic import atomic_write, write_json
+from ppo_jax.io.results import csv_text
+from ppo_jax.study.experiment import description_of
+from ppo_jax.study.sweep import SweepResult
+from ppo_jax.study.values import final_values, summarize
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,9 +57,6 @@ def summaries(module: ModuleType, result: SweepResult) -> dict[str, dict[str, An
 def write_outputs(module: ModuleType, result: SweepResult, out: Path, figures: bool = True) -> list[Path]:
     """results.csv, summary.json, report.md and (with matplotlib, if `figures`) the figures; returns
     the figure paths."""
-    from ppo_jax.io.atomic import atomic_write, write_json
-    from ppo_jax.io.results import csv_text
-
     out = Path(out)
     per_seed = seed_values(module, result)
     rows, configurations = [], []
@@ -96,7 +96,7 @@ def write_outputs(module: ModuleType, result: SweepResult, out: Path, figures: b
     drawn: list[Path] = []
     missing = None
     if figures:
-        try:
+        try:  # optional: matplotlib draws the figures
             import matplotlib  # noqa: F401
         except ImportError:
             missing = "matplotlib is not installed here: draw them with ppo-jax experiment --replot DIR"

@@ -1,15 +1,14 @@
 """A sweep's programs compiled in processes of their own, side by side, for the run to load.
 
 Tracing and lowering a program run Python code under one process's lock, so the threads of one
-process compile one program at a time whatever the host's cores (the appendix's humanoid programs,
-two in flight: 148-191 s each, against 60-80 s alone). Processes do not share that lock. Each one
-runs `python -m experiments.precompile SPEC`: it rebuilds its program from the program's record and
-calls experiments.sweep._run_program with compile_only=True, the code path of the run itself, so it
-compiles the same modules (init, chunk, guard, evaluation) for the same inputs. Both lower them from
-empty trace caches (ppo_jax.run.lowering), so they make the same modules and cache keys; the process
-also writes each compiled program to a folder of its own, and the run loads it from there on a GPU
-(no tracing: on an H200 host Hopper's run spent about 30 s of its 46 s compile outside XLA, two of
-its three large modules found in the cache) and finds it in the persistent cache on a CPU.
+process compile one program at a time whatever the host's cores. Processes do not share that lock.
+Each one runs `python -m ppo_jax.study.precompile SPEC`: it rebuilds its program from the program's
+record and calls ppo_jax.study.program_runner.run_program with compile_only=True, the code path of
+the run itself, so it compiles the same modules (init, chunk, guard, evaluation) for the same inputs.
+Both lower them from empty trace caches (ppo_jax.run.lowering), so they make the same modules and
+cache keys; the process also writes each compiled program to a folder of its own, and the run loads
+it from there on a GPU (no tracing, which otherwise takes much of a large program's compile there)
+and finds it in the persistent cache on a CPU.
 
     compiled = start(programs, processes, out, checkpoints_per_run, log, should_stop, count)
     compiled.wait(index)         # once program `index`'s process has ended: {"seconds", "ok"}, or None
@@ -18,11 +17,11 @@ its three large modules found in the cache) and finds it in the persistent cache
 
 A process that fails costs nothing but its time: the run then compiles that program itself.
 
-Measured (docs/mujoco.md, "What the appendix costs"): on a 2-core CPU the run finds a bandit
-sweep's programs in the cache and its results are bit for bit those of a sweep that compiles in
-its threads. On an H100/H200 host of 16 cores the run loads every module its processes compiled (Humanoid
-and Hopper: 6.6-12.5 s of compile in the run after 76-138 s in 2-4 processes side by side), so an
-MJX experiment on a GPU starts them by default (ppo_jax.cli.experiment.default_compile_processes).
+On a CPU the run finds a bandit sweep's programs in the cache and its results are bit for bit those
+of a sweep that compiles in its threads; on a GPU host the run loads every module its processes
+compiled, so an MJX experiment on a GPU starts them by default
+(ppo_jax.cli.experiment.default_compile_processes). docs/mujoco.md, "What the appendix costs", has
+the measurements.
 """
 
 from __future__ import annotations
@@ -36,9 +35,16 @@ import tempfile
 import threading
 import time
 from collections.abc import Callable, Mapping
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import CancelledError, Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
+
+import jax
+
+from ppo_jax.core.config import ConfigError
+from ppo_jax.run.runtime import configure_runtime
+from ppo_jax.study.program_runner import run_program
+from ppo_jax.study.sweep import Configuration, Program
 
 # Host memory one compiling process may take: MJX Humanoid's programs peak at a few GiB in XLA.
 MEMORY_PER_PROCESS = 6 << 30
@@ -46,7 +52,6 @@ MEMORY_PER_PROCESS = 6 << 30
 
 def cache_dir() -> str | None:
     """The persistent compilation cache's folder, None when it is off."""
-    import jax
 
     return jax.config.jax_compilation_cache_dir or None
 
@@ -85,7 +90,6 @@ class Precompiling:
     def wait(self, index: int) -> dict[str, Any] | None:
         """{"seconds": the process's wall time, "ok": whether it compiled} once program `index`'s
         process has ended; None for a program that has none."""
-        from concurrent.futures import CancelledError
 
         future = self._futures.get(index)
         try:
@@ -115,7 +119,7 @@ class Precompiling:
 
 
 def start(
-    programs: Mapping[int, Any],
+    programs: Mapping[int, Program],
     processes: int,
     out: Path | None,
     checkpoints_per_run: int | None,
@@ -123,7 +127,7 @@ def start(
     should_stop: Callable[[], bool],
     count: int,
 ) -> Precompiling:
-    """Starts compiling `programs` (index -> experiments.sweep.Program), `processes` at a time in
+    """Starts compiling `programs` (index -> ppo_jax.study.sweep.Program), `processes` at a time in
     index order (0: none)."""
     if processes < 1 or not programs:
         return Precompiling({}, {}, None)
@@ -150,7 +154,7 @@ def start(
         begin = time.perf_counter()
         with open(folder / f"{index}.log", "wb") as output:
             proc = subprocess.Popen(
-                [sys.executable, "-m", "experiments.precompile", str(spec)],
+                [sys.executable, "-m", "ppo_jax.study.precompile", str(spec)],
                 env=env,
                 stdout=output,
                 stderr=subprocess.STDOUT,
@@ -196,10 +200,7 @@ def _last_line(path: Path) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """`python -m experiments.precompile SPEC`: compile the program SPEC describes (see `start`)."""
-    from experiments.sweep import Configuration, Program, _run_program
-    from ppo_jax.core.config import ConfigError
-    from ppo_jax.run.runtime import configure_runtime
+    """`python -m ppo_jax.study.precompile SPEC`: compile the program SPEC describes (see `start`)."""
 
     args = sys.argv[1:] if argv is None else argv
     spec = json.loads(Path(args[0]).read_text())
@@ -210,7 +211,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     out = None if spec["out"] is None else Path(spec["out"])
     try:
-        _run_program(
+        run_program(
             spec["index"],
             program,
             spec["count"],
