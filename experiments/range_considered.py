@@ -74,7 +74,7 @@ MuJoCo (`--tasks T,..`, for the GPU; `plan_mujoco`): the GPU command is
     ppo-jax experiment range-considered --tasks hopper,walker2d,halfcheetah --out DIR
 (MJX_TASKS; any MJX task may be named). Without --tasks the experiment is the bandits above; with
 it, the MuJoCo part alone, in a results folder of its own (a folder of one part refuses the other:
-experiments.sweep keeps one final-return window and one list of kept metrics per folder). Per task:
+ppo_jax.study.results_folder keeps one final-return window and one list of kept metrics per folder). Per task:
 the paper preset (ppo_jax.core.config.PRESETS["paper"]: 489 iterations of 2048 samples = 32 envs x
 64 steps, 32 minibatches of 64, 10 epochs, lr 3e-4, ε 0.2, β 3), with the appendix's final
 evaluation (experiments.mjx_sweep.EVALUATION) and solver caps (SOLVER_CAPS), for each family
@@ -98,7 +98,7 @@ their ε, β and lr values are one program (4 lines x 9 points = 36 configuratio
 other epochs value and each other minibatch size changes the program's shape and is a program of
 its own (4 configurations, 40 runs): 8 programs, 64 configurations and 640 runs per task; 24, 192
 and 1920 for the three tasks. KIND is "bandit" (what `--list` shows), but `kind(sweep)` is "mjx"
-for this part (experiments.registry.kind_of, which the command line reads), so it runs as an MJX
+for this part (ppo_jax.study.experiment.kind_of, which the command line reads), so it runs as an MJX
 experiment: its programs checkpoint about four times per run, a rerun with the same --out keeps
 what finished and resumes what was cut short, and on a GPU each program compiles first in a
 process of its own. Its cost is recorded in report.md's "What it cost"
@@ -726,14 +726,14 @@ def is_mujoco(result: SweepResult) -> bool:
 
 
 def kind(sweep: Sweep) -> str:
-    """This set-up's kind for the command line (experiments.registry.kind_of): "mjx" for the MuJoCo
+    """This set-up's kind for the command line (ppo_jax.study.experiment.kind_of): "mjx" for the MuJoCo
     part (its programs checkpoint during their runs, and compile in processes of their own on a
     GPU), else the bandits' KIND."""
     return "mjx" if any("task" in c.labels for c in sweep.configurations) else KIND
 
 
 def description(sweep: Sweep) -> str:
-    """The report's description of this set-up (experiments.registry.description_of)."""
+    """The report's description of this set-up (ppo_jax.study.experiment.description_of)."""
     if any("task" in c.labels for c in sweep.configurations):
         return MJX_DESCRIPTION
     return DESCRIPTION

@@ -432,7 +432,7 @@ def test_softmax_kl_vs_monte_carlo(softmax):
 def test_softmax_draws_the_same_arms_with_absent_arms_appended(k):
     """A k-arm softmax and its logits padded to 100 arms with the absent arms' logit draw the same
     arm for every sample of a batch: what lets a k-arm bandit inside a program of 100 arms act
-    as it does alone (experiments.sweep). It rests on JAX's PRNG giving arm j's noise for
+    as it does alone (ppo_jax.study.sweep). It rests on JAX's PRNG giving arm j's noise for
     sample i the same place in the stream whatever the arm count, which this checks."""
     from envs.bandits import ABSENT_LOGIT
 
