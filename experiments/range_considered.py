@@ -74,7 +74,7 @@ MuJoCo (`--tasks T,..`, for the GPU; `plan_mujoco`): the GPU command is
     ppo-jax experiment range-considered --tasks hopper,walker2d,halfcheetah --out DIR
 (MJX_TASKS; any MJX task may be named). Without --tasks the experiment is the bandits above; with
 it, the MuJoCo part alone, in a results folder of its own (a folder of one part refuses the other:
-experiments.sweep keeps one final-return window and one list of kept metrics per folder). Per task:
+ppo_jax.study.results_folder keeps one final-return window and one list of kept metrics per folder). Per task:
 the paper preset (ppo_jax.core.config.PRESETS["paper"]: 489 iterations of 2048 samples = 32 envs x
 64 steps, 32 minibatches of 64, 10 epochs, lr 3e-4, ε 0.2, β 3), with the appendix's final
 evaluation (experiments.mjx_sweep.EVALUATION) and solver caps (SOLVER_CAPS), for each family
@@ -98,7 +98,7 @@ their ε, β and lr values are one program (4 lines x 9 points = 36 configuratio
 other epochs value and each other minibatch size changes the program's shape and is a program of
 its own (4 configurations, 40 runs): 8 programs, 64 configurations and 640 runs per task; 24, 192
 and 1920 for the three tasks. KIND is "bandit" (what `--list` shows), but `kind(sweep)` is "mjx"
-for this part (experiments.registry.kind_of, which the command line reads), so it runs as an MJX
+for this part (ppo_jax.study.experiment.kind_of, which the command line reads), so it runs as an MJX
 experiment: its programs checkpoint about four times per run, a rerun with the same --out keeps
 what finished and resumes what was cut short, and on a GPU each program compiles first in a
 process of its own. Its cost is recorded in report.md's "What it cost"
@@ -144,11 +144,16 @@ from typing import Any
 import numpy as np
 
 from experiments import failure_discrete, failure_double_peak, failure_single_peak
-from experiments.registry import Options, seeds_of
-from experiments.report import Claim, fmt_ci
-from experiments.sweep import Configuration, Sweep, SweepResult, final_values
-from ppo_jax.core.config import OBJECTIVE_READS, SWEEPABLE, ConfigError
+from experiments.bandit_plots import OBJECTIVE_COLORS, pyplot, save
+from experiments.mjx_sweep import EVALUATION, FINAL_WINDOW, QUICK_CONFIG, QUICK_ENV, SOLVER_CAPS, mjx_tasks
+from experiments.mujoco_appendix import cost_lines
+from ppo_jax.core.config import OBJECTIVE_READS, PRESETS, SWEEPABLE, ConfigError
 from ppo_jax.io.stats import bootstrap_ci, wilson_ci
+from ppo_jax.study.experiment import Options, configure, seeds_of
+from ppo_jax.study.report import Claim, fmt_ci
+from ppo_jax.study.sweep import Configuration, Sweep, SweepResult, group_programs
+from ppo_jax.study.tasks import final_returns, iterations_done, tasks_of
+from ppo_jax.study.values import final_values
 
 NAME = "range-considered"
 KIND = "bandit"
@@ -516,8 +521,6 @@ def lines(result: SweepResult, mode: str, axis: Axis) -> list[tuple[str, str]]:
 
 
 def figures(result: SweepResult, out: Path) -> list[Path]:
-    from experiments.bandit_plots import pyplot, save
-
     if is_mujoco(result):
         return mujoco_figures(result, out)
     plt = pyplot()
@@ -557,8 +560,6 @@ def figures(result: SweepResult, out: Path) -> list[Path]:
 def _draw_lines(ax: Any, series: list[tuple[str, str, list[float], np.ndarray]], default: float | None) -> None:
     """One panel's lines: per (objective, family) its mean against the values, with its 95% band
     (`ci`: rows of mean, low, high), coloured by objective and styled by family; the default dashed."""
-    from experiments.bandit_plots import OBJECTIVE_COLORS
-
     for objective, policy, x, ci in series:
         style, marker = FAMILY_STYLES[policy]
         color = OBJECTIVE_COLORS[objective]
@@ -571,7 +572,7 @@ def _draw_lines(ax: Any, series: list[tuple[str, str, list[float], np.ndarray]],
 
 def _log_ticks(ax: Any, values: list[float]) -> None:
     """A log x axis ticked at the values swept, each labelled as it is written."""
-    from matplotlib.ticker import FixedLocator, NullLocator
+    from matplotlib.ticker import FixedLocator, NullLocator  # optional: matplotlib draws the figures
 
     ax.set_xscale("log")
     ax.xaxis.set_major_locator(FixedLocator(values))
@@ -725,14 +726,14 @@ def is_mujoco(result: SweepResult) -> bool:
 
 
 def kind(sweep: Sweep) -> str:
-    """This set-up's kind for the command line (experiments.registry.kind_of): "mjx" for the MuJoCo
+    """This set-up's kind for the command line (ppo_jax.study.experiment.kind_of): "mjx" for the MuJoCo
     part (its programs checkpoint during their runs, and compile in processes of their own on a
     GPU), else the bandits' KIND."""
     return "mjx" if any("task" in c.labels for c in sweep.configurations) else KIND
 
 
 def description(sweep: Sweep) -> str:
-    """The report's description of this set-up (experiments.registry.description_of)."""
+    """The report's description of this set-up (ppo_jax.study.experiment.description_of)."""
     if any("task" in c.labels for c in sweep.configurations):
         return MJX_DESCRIPTION
     return DESCRIPTION
@@ -750,9 +751,6 @@ def plan_mujoco(options: Options) -> Sweep:
     caps; --quick: its tiny inverted-pendulum budget) and each other value of each axis its
     objective reads. ConfigError, before anything is compiled, for a task that is not an MJX task
     or a --set of a swept key."""
-    from experiments.mjx_sweep import EVALUATION, FINAL_WINDOW, QUICK_CONFIG, QUICK_ENV, SOLVER_CAPS, mjx_tasks
-    from experiments.registry import configure
-
     assert options.tasks is not None
     mjx = mjx_tasks()
     for task in options.tasks:
@@ -796,9 +794,6 @@ def estimated_seconds(sweep: Sweep, task: str) -> tuple[float, float] | None:
     SGD steps against the preset's 10 x 32 (never below the rate), as if it were all SGD. Both
     assume a program of 360 runs costs per iteration what Hopper's 90 did. Compiles, evaluations
     and checkpoints are left out (seconds to a minute per program, docs/mujoco.md)."""
-    from experiments.sweep import group_programs
-    from ppo_jax.core.config import PRESETS
-
     if task not in RATES:
         return None
     rate = RATES[task][0]
@@ -827,16 +822,12 @@ def _default_at(result: SweepResult, task: str, objective: str, policy: str, axi
 
 def _done(result: SweepResult, c: Configuration) -> bool:
     """Whether `c` ran to its end (or was stopped by the divergence guard), not cut short."""
-    from experiments.mjx_sweep import iterations_done
-
     stopped = result.timing.get(c.name, {}).get("stop_reason") == "diverged"
     return stopped or iterations_done(result, c) >= c.config.iterations
 
 
 def returns_of(result: SweepResult, c: Configuration) -> np.ndarray:
     """Per seed: the final training return over the appendix's window (mjx_sweep.final_returns)."""
-    from experiments.mjx_sweep import final_returns
-
     return final_returns(result, c)
 
 
@@ -886,8 +877,6 @@ def default_claim(result: SweepResult, task: str, objective: str, policy: str, a
 def mujoco_claims(result: SweepResult) -> list[Claim]:
     """Per task, family, objective and axis its objective reads: does the default work well; the
     issue's tasks not yet in the folder marked "not measured"."""
-    from experiments.mjx_sweep import tasks_of
-
     out = [
         default_claim(result, task, objective, policy, axis)
         for task in tasks_of(result)
@@ -920,9 +909,6 @@ def mujoco_figures(result: SweepResult, out: Path) -> list[Path]:
     """A row per task, a column per axis: the final return against the value (log x: every axis is
     about log-spaced), a line per objective and family with its 95% band, the default dashed; the
     bandits' drawing (`_draw_lines`, `_log_ticks`, `_row_legend`). Values cut short are left out."""
-    from experiments.bandit_plots import pyplot, save
-    from experiments.mjx_sweep import tasks_of
-
     plt = pyplot()
     tasks = tasks_of(result)
     fig, axes = plt.subplots(
@@ -960,9 +946,6 @@ def mujoco_figures(result: SweepResult, out: Path) -> list[Path]:
 def mujoco_report_sections(result: SweepResult, out: Path) -> str:
     """The verdict rule, per task and axis the final return of each value and line, the cost
     estimate and what the programs cost (experiments.mujoco_appendix.cost_lines)."""
-    from experiments.mjx_sweep import tasks_of
-    from experiments.mujoco_appendix import cost_lines
-
     text = [
         "## Verdict rule (fixed before the runs)",
         "",
@@ -1003,16 +986,11 @@ def _mjx_cell(result: SweepResult, c: Configuration) -> str:
     if timing.get("stop_reason") == "diverged":
         text += f" (diverged: stopped at iteration {timing.get('iterations_done')})"
     elif not _done(result, c):
-        from experiments.mjx_sweep import iterations_done
-
         text += f" (cut short at iteration {iterations_done(result, c)} of {c.config.iterations})"
     return text
 
 
 def _estimate_lines(result: SweepResult) -> list[str]:
-    from experiments.mjx_sweep import tasks_of
-    from experiments.sweep import group_programs
-
     rows = [
         "An estimate, not a measurement (`estimated_seconds`): each program's iterations at the task's rate "
         "(s per iteration of one program), low as if an iteration's cost did not grow with its SGD steps, "

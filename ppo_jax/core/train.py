@@ -129,7 +129,7 @@ class Trainer:
     @classmethod
     def task_key(cls, key: jax.Array) -> jax.Array:
         """The key `init(key)` draws the run's task with (`env.sample_task(task_key(key))`), for a
-        caller that gives a run its task itself (experiments.sweep's runs of several arm counts)."""
+        caller that gives a run its task itself (ppo_jax.study.program_runner's runs of several arm counts)."""
         return cls._init_keys(key)[2]
 
     def init_params(self, key: jax.Array) -> Any:

@@ -11,7 +11,7 @@ the run missed the cache it had waited for. `Compiler(clean=True)` lowers each p
 trace caches, one at a time in the process, with the cyclic garbage collector paused (it drops
 weakly keyed cache entries at times that depend on the process's history); the module then
 depends only on the program. It is what compile processes and the run they serve use
-(experiments.precompile); elsewhere it is off, as clearing JAX's caches costs other code in the
+(ppo_jax.study.precompile); elsewhere it is off, as clearing JAX's caches costs other code in the
 process (a notebook's jitted functions) a retrace.
 
 Even with its modules in the persistent cache, tracing and lowering a program holds its process

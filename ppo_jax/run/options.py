@@ -63,7 +63,7 @@ class RunOptions:
     - `compile_only=True` compiles what the call would run (the init, the chunk of the run or of
       its checkpoint, the guard and the evaluation) and returns None (run_packed: an empty list)
       without running anything: with the persistent compilation cache on, another process then
-      finds them compiled (experiments.precompile).
+      finds them compiled (ppo_jax.study.precompile).
     - `clean_lowering=True` lowers each program from empty trace caches (ppo_jax.run.lowering), so
       that this process and another one lower it to the same module and the same cache key: what
       the compile processes and the run they compile for both need.

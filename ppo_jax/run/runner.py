@@ -84,7 +84,7 @@ def run_seeds(
     `setup(states, keys) -> states` (optional, pure) rewrites the batch of initial states (leading
     axis: seeds, padded to fill the devices; `keys`: each one's seed key, as `init` got it) inside
     the compiled init, e.g. to give each seed its own task so that a sweep over an environment
-    parameter runs in one program (experiments.sweep).
+    parameter runs in one program (ppo_jax.study.program_runner.setup_for).
     `packing` and `groups` make a packed program (ppo_jax.run.packed builds them): the choices
     its runs select by their `hparams`, and which runs belong to one configuration; `seeds` may
     then repeat (each run's key is its seed's), and `RunResult.diverged` and `stopped_groups`
