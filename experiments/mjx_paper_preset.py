@@ -57,6 +57,7 @@ def main(argv=None) -> int:
     except ConfigError as err:
         parser.error(str(err))
 
+    # deferred: as above
     import jax
 
     import envs

@@ -22,6 +22,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--repeats", type=int, default=6, help="timed calls, the first a warm-up")
     args = parser.parse_args(argv)
 
+    # deferred: the arguments are checked (and --help printed) before JAX, seconds to import, is loaded
     import jax
 
     import envs

@@ -30,6 +30,7 @@ def run_counts(text: str) -> list[int]:
 
 
 def main(argv=None) -> int:
+    # deferred: this benchmark times the imports of a cold start, so it makes them itself, in order
     from experiments.mjx_sweep import QUICK_CONFIG, QUICK_ENV, QUICK_TASK, mjx_tasks
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -40,15 +41,16 @@ def main(argv=None) -> int:
     os.environ.setdefault("PPO_JAX_CACHE", "0")  # a cold start, as a new user meets it
 
     begin = time.perf_counter()
-    import jax
+    import jax  # deferred: timed (above)
 
     import envs
-    import ppo_jax
+    from ppo_jax.core.train import make_trainer
     from ppo_jax.run.runtime import compiler_options, configure_runtime
+    from ppo_jax.run.starts import seed_keys
 
     configure_runtime()
     imported = time.perf_counter()
-    import brax.envs  # noqa: F401  (what envs.mjx imports on first use)
+    import brax.envs  # noqa: F401  deferred: timed, as envs.mjx imports it on first use
     import mujoco.mjx  # noqa: F401
 
     physics = time.perf_counter()
@@ -57,8 +59,8 @@ def main(argv=None) -> int:
     quick = {} if opts.full else QUICK_CONFIG
     for policy, n in zip(("gaussian", "beta"), opts.runs):
         config = envs.get_spec(opts.task).default_config("paper").replace(policy=policy, **quick)
-        trainer = ppo_jax.make_trainer(config, env)
-        keys = ppo_jax.seed_keys(list(range(n)))
+        trainer = make_trainer(config, env)
+        keys = seed_keys(list(range(n)))
         t0 = time.perf_counter()
         traced = jax.jit(jax.vmap(trainer.init)).trace(keys)
         t1 = time.perf_counter()

@@ -27,7 +27,7 @@ ALL = (1e-5, 1e-6)
 def setups(iterations: int | None = None) -> dict:
     """name -> (env, the configurations packed together), as tests/test_packing.py packs them (4
     iterations of the discrete bandit, 3 of single-peak, or `iterations`)."""
-    import envs
+    import envs  # deferred: as in main, this script loads JAX only once it runs
 
     discrete_env = envs.make("discrete-bandit", num_actions=10)
     discrete = (
@@ -75,7 +75,7 @@ def largest_differences(packed, alone) -> dict:
     of a float (and where), and the largest share of tests/test_packing.py's tolerances that a
     difference uses, |packed - alone| / (atol + rtol |alone|): at iteration 1 (FIRST) and over every
     iteration and final-state leaf (ALL); 1 is the tolerance's limit. Integers must be equal (inf)."""
-    import jax
+    import jax  # deferred: as in main
     import numpy as np
 
     def raw(x):
@@ -109,6 +109,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--iterations", type=int, help="iterations per run (default: the tests', 3 or 4)")
     args = parser.parse_args(argv)
 
+    # deferred: the arguments are checked (and --help printed) before JAX, seconds to import, is loaded
     import jax
 
     from ppo_jax.run.packed import run_packed

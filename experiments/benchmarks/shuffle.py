@@ -34,6 +34,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser.add_argument("--repeats", type=count, default=7, help="timed calls after the warm-up")
     args = parser.parse_args(argv)
 
+    # deferred: the arguments are checked (and --help printed) before JAX, seconds to import, is loaded
     import jax
     import jax.numpy as jnp
     import numpy as np
