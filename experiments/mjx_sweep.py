@@ -44,8 +44,7 @@ QUICK_TASK = "inverted-pendulum"
 QUICK_ENV = {"episode_length": 8}
 # No evaluation in quick mode: it would be one more MJX program to compile on the CPU. Episodes
 # restart from the cached first start (reset_mode "first"), which keeps MJX's reset out of the
-# training step: the step compiles about 15 s (of 45 s) faster on a 2-core CPU, and a quick run
-# checks plumbing, not numbers.
+# training step, which then compiles markedly faster on a CPU; a quick run checks plumbing, not numbers.
 QUICK_CONFIG = dict(
     iterations=3, batch_size=32, num_envs=4, minibatches=2, epochs=2, eval_envs=0, num_evals=1, reset_mode="first"
 )

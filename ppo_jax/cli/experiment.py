@@ -126,9 +126,9 @@ def default_compile_processes(kind: str, configurations: int) -> int:
     """--compile-processes when none is given: for an MJX experiment on a GPU, one per program (the
     sweep's configurations bound its programs, and ppo_jax.study.precompile.start caps the processes
     at the programs it compiles and at what the host affords); else 0. On a GPU the runs load
-    what those processes compiled (Humanoid and Hopper: 6.6-12.5 s of compile in the run after
-    76-138 s side by side, against 148-191 s in the run's threads); a CPU gains nothing, and a
-    bandit's programs compile in seconds, less than a process takes to start."""
+    what those processes compiled, a fraction of compiling in the run's threads (measured in
+    docs/mujoco.md); a CPU gains nothing, and a bandit's programs compile faster than a process
+    starts."""
     import jax
 
     return configurations if kind == "mjx" and jax.default_backend() == "gpu" else 0

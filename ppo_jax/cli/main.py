@@ -78,7 +78,7 @@ def console() -> None:
     """The `ppo-jax` executable: main(), then an exit that skips unloading the modules.
 
     Unloading JAX, TensorFlow Probability's JAX substrate (distrax's) and matplotlib module by
-    module takes 0.3-0.5 s on a 2-core CPU, and a finished command gains nothing from it. At exit
+    module takes a noticeable part of a second on a small CPU, and a finished command gains nothing from it. At exit
     Python first joins the non-daemon threads, then runs the atexit handlers, the last registered
     first; `leave` is registered before JAX or any other library is imported, so it runs after
     every other handler (JAX's included, which shuts down a multi-process run's client), when

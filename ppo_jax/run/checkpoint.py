@@ -31,7 +31,7 @@ from typing import Any
 
 from ppo_jax.core.config import ConfigError
 
-FORMAT_VERSION = 2  # of complete.json and the orbax tree beside it (config.json's is ppo_jax.io.run_folder's)
+FORMAT_VERSION = 3  # of complete.json and the orbax tree beside it (config.json's is ppo_jax.io.run_folder's)
 MARKER = "complete.json"
 PREFIX = "iter_"
 FORMAT_NAME = "ppo-jax-checkpoint"

@@ -26,12 +26,12 @@ from ppo_jax.core.packing import program_key
 
 # The most programs in flight that `ppo_jax.study.runner.run_sweep` accepts. One process's programs
 # share its devices' compute stream and Python's lock: two already slow each other, and with 16 the
-# appendix printed nothing for 560 s on an H100 (docs/mujoco.md, "What the appendix costs").
+# appendix printed nothing for minutes (docs/mujoco.md, "What the appendix costs").
 MAX_PROGRAM_WORKERS = 4
 # MuJoCo programs checkpoint about this often per run (`run_sweep`'s checkpoints_per_run), so that a
 # machine taken back mid-run loses at most a quarter of a program (a stop by SIGINT or SIGTERM
-# checkpoints where it stops); a checkpoint of an appendix program took 0.6-4.7 s on an H100
-# (docs/mujoco.md). The bandits' programs take seconds and checkpoint only when stopped.
+# checkpoints where it stops); an appendix program's checkpoint costs seconds (docs/mujoco.md). The
+# bandits' programs take seconds and checkpoint only when stopped.
 CHECKPOINTS_PER_RUN = 4
 
 
