@@ -144,7 +144,7 @@ def test_render_pipeline_writes_one_captioned_frame_per_step_plus_the_first_and_
         return [render.caption(np.full((height, width, 3), 20 * t, np.uint8), captions[t]) for t in range(count)]
 
     video = run / "stand-in.gif"
-    info = render.render_rollout(run, 1, video, width=64, height=48, draw=stand_in)
+    info = render.render_rollout(run, 1, video, render.Video(width=64, height=48), draw=stand_in)
     assert seen["count"] == STEPS + 1 and seen["size"] == (64, 48)
     assert seen["qpos"].shape == (STEPS + 1, seen["nq"]) and not np.array_equal(seen["qpos"][0], seen["qpos"][-1])
     assert seen["captions"][0] == f"seed 1  step 0/{STEPS}  return 0.00"

@@ -91,12 +91,7 @@ def cmd_render(args: argparse.Namespace) -> int:
             run_dir,
             seed,
             out,
-            steps=args.steps,
-            width=args.width,
-            height=args.height,
-            camera=camera,
-            deterministic=not args.stochastic,
-            fps=args.fps,
+            render.Video(args.steps, args.width, args.height, camera, not args.stochastic, args.fps),
             compile_options=compiler_options(),
         )
         ended = "terminated" if info["terminated"] else "not terminated"

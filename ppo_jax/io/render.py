@@ -17,6 +17,7 @@ sorted by their mean in the run's task (the saved one), so the optimal arm is at
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 import os
 import re
@@ -324,22 +325,32 @@ def count_frames(path: Path) -> int:
     return int(imageio_ffmpeg.count_frames_and_secs(str(path))[0])
 
 
+@dataclasses.dataclass(frozen=True)
+class Video:
+    """What `render_rollout` draws: `steps` (None: the episode limit), the frame size, the camera
+    (a name or number; None: the model's first, else a free camera that follows it), the
+    deterministic action or a sample, `fps` (None: real time, at most GIF_MAX_FPS for a GIF) and
+    the key the rollout draws from (`key_seed`)."""
+
+    steps: int | None = None
+    width: int = 320
+    height: int = 240
+    camera: str | int | None = None
+    deterministic: bool = True
+    fps: float | None = None
+    key_seed: int = 0
+
+
 def render_rollout(
     run_dir: Path,
     seed: int,
     out: Path,
-    steps: int | None = None,
-    width: int = 320,
-    height: int = 240,
-    camera: str | int | None = None,
-    deterministic: bool = True,
-    fps: float | None = None,
-    key_seed: int = 0,
+    video: Video = Video(),
     draw: Callable[..., list[np.ndarray]] | None = None,
     compile_options: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Renders one episode of seed `seed`'s saved policy to `out` (.mp4 or .gif); returns what
-    FILE.json beside it holds (return, steps, frames, fps, ...).
+    """Renders one episode of seed `seed`'s saved policy to `out` (.mp4 or .gif), as `video` says;
+    returns what FILE.json beside it holds (return, steps, frames, fps, ...).
 
     `draw` turns the trace into frames, with `draw_frames`'s arguments; by default `draw_frames`
     itself, whose offscreen OpenGL is chosen (and its absence reported) before anything is compiled.
@@ -357,9 +368,9 @@ def render_rollout(
     policy = policies.load_policy(run_dir, seed=seed)
     env = policy.make_env()
     limit = episode_limit(policy.config, env)
-    steps = limit if steps is None else min(steps, limit)
-    rollout = make_rollout(env, steps, deterministic)
-    key = jax.random.fold_in(jax.random.key(key_seed), seed)
+    steps = limit if video.steps is None else min(video.steps, limit)
+    rollout = make_rollout(env, steps, video.deterministic)
+    key = jax.random.fold_in(jax.random.key(video.key_seed), seed)
     program = jax.jit(rollout).lower(policy, key).compile(compile_options)
     trace = jax.device_get(program(policy, key))
     taken = episode_steps(trace["done"])
@@ -367,9 +378,9 @@ def render_rollout(
     so_far = np.concatenate([[0.0], np.cumsum(rewards)])
     total = float(so_far[-1])
     dt = seconds_per_step(env)
-    fps = fps or (min(1.0 / dt, GIF_MAX_FPS) if Path(out).suffix == ".gif" else 1.0 / dt)
+    fps = video.fps or (min(1.0 / dt, GIF_MAX_FPS) if Path(out).suffix == ".gif" else 1.0 / dt)
     captions = [f"seed {seed}  step {t}/{taken}  return {so_far[t]:.2f}" for t in range(taken + 1)]
-    frames = draw(mj_model_of(env), trace, taken + 1, width, height, camera, captions)
+    frames = draw(mj_model_of(env), trace, taken + 1, video.width, video.height, video.camera, captions)
     write_video(out, frames, fps)
     info = {
         "env": policy.env_name,
@@ -379,11 +390,11 @@ def render_rollout(
         "frames": len(frames),
         "terminated": bool(np.asarray(trace["done"][:taken]).any()),
         "episode_limit": limit,
-        "deterministic": deterministic,
+        "deterministic": video.deterministic,
         "fps": fps,
         "seconds_per_step": dt,
-        "width": width,
-        "height": height,
+        "width": video.width,
+        "height": video.height,
         "video": str(out),
     }
     write_json(Path(f"{out}.json"), info)
