@@ -14,16 +14,11 @@ from typing import Any
 import numpy as np
 from scipy import special, stats
 
-from ppo_jax.io import plotting
-from ppo_jax.io.plotting import save_figure
+from ppo_jax.io.plotting import pyplot, save_figure  # noqa: F401  (pyplot re-exported: the figures draw with it)
 from ppo_jax.io.stats import bootstrap_ci_along, wilson_ci
 
 OBJECTIVE_COLORS = {"clip": "#d62728", "kl-forward": "#1f77b4", "kl-reverse": "#2ca02c", "none": "#7f7f7f"}
 POLICY_COLORS = {"gaussian": "#d62728", "beta": "#2ca02c", "discretized": "#9467bd", "softmax": "#1f77b4"}
-
-
-def pyplot():
-    return plotting.pyplot()
 
 
 def save(fig: Any, path: Path) -> Path:
